@@ -1,0 +1,25 @@
+"""jaxnav: a batched JAX world for event-camera human-following robots.
+
+Entry points: `make_env`, `rollout`, `plot` (matplotlib, imported on use), `python -m jaxnav.bench`.
+"""
+
+from jaxnav.detection import Detection, GaussianDetector
+from jaxnav.env import OBS_NAMES, EnvConfig, FollowEnv, Params, make_env
+from jaxnav.reward import Cause
+from jaxnav.rollout import Trajectory, rollout
+from jaxnav.scenario import Scenario, ScenarioError, StartRegion, load_scenario, save_scenario
+from jaxnav.wrappers import AutoReset
+
+__all__ = [
+    "AutoReset", "Cause", "Detection", "EnvConfig", "FollowEnv", "GaussianDetector", "OBS_NAMES",
+    "Params", "Scenario", "ScenarioError", "StartRegion", "Trajectory", "load_scenario",
+    "make_env", "rollout", "save_scenario",
+]
+
+
+def __getattr__(name):
+    if name == "plot":
+        import importlib
+
+        return importlib.import_module("jaxnav.plot")
+    raise AttributeError(f"module 'jaxnav' has no attribute {name!r}")

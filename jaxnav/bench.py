@@ -1,0 +1,92 @@
+"""Env throughput: `python -m jaxnav.bench [--batch 1 256 4096 16384] [--json PATH]`.
+
+Two cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
+cheap proportional follower as the policy:
+- `policy-obs`: what training needs each step (d_obs and theta_obs, box, depth);
+- `full-scan`: the 683-beam scan computed every step as well.
+Compile time is measured apart from the timed runs; figures are env-steps per second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+
+import jax
+import jax.numpy as jnp
+
+from jaxnav.env import make_env
+from jaxnav.wrappers import AutoReset
+
+CASES = {"policy-obs": {"lidar_mode": "nearest"}, "full-scan": {"lidar_mode": "scan"}}
+
+
+def follower(obs: jnp.ndarray) -> jnp.ndarray:
+    """A crude proportional follower (batched obs (B, 6) -> actions (B, 2)); keeps episodes long."""
+    dv = 2.0 * (obs[:, 3] - 2.0) - 0.5 * (obs[:, 0] - 0.7)
+    dw = -0.02 * (obs[:, 2] - 173.0) - obs[:, 1]
+    return jnp.clip(jnp.stack([dv, dw], -1), -1.0, 1.0)
+
+
+def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper") -> dict:
+    """Compile once, then time `repeats` runs of `num_steps` steps of `num_envs` envs."""
+    env = AutoReset(make_env(scenario, **CASES[case]), num_envs)
+
+    @jax.jit
+    def run(batch):
+        def one(batch, _):
+            return env.step(batch, follower(batch.state.obs)), ()
+
+        return jax.lax.scan(one, batch, (), length=num_steps)[0]
+
+    batch = jax.jit(env.reset)(jax.random.key(0))
+    t0 = time.perf_counter()
+    compiled = run.lower(batch).compile()
+    compile_s = time.perf_counter() - t0
+    batch = jax.block_until_ready(compiled(batch))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        batch = jax.block_until_ready(compiled(batch))
+        times.append(time.perf_counter() - t0)
+    best = min(times)
+    return {
+        "case": case, "num_envs": num_envs, "num_steps": num_steps, "compile_s": round(compile_s, 2),
+        "best_s": round(best, 4), "steps_per_s": round(num_envs * num_steps / best),
+    }
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m jaxnav.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, nargs="+", default=[1, 256, 4096, 16384], help="numbers of parallel envs")
+    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    parser.add_argument("--env-steps", type=int, default=2_000_000, help="env-steps per timed run (per batch size; at least 50 steps each)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", help="also write the results to this JSON file")
+    args = parser.parse_args(argv)
+    for b in args.batch:
+        if b < 1:
+            parser.error(f"--batch: expected positive numbers of envs, got {b}")
+    device = jax.devices()[0]
+    print(f"jaxnav.bench on {device.platform} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
+    print(f"{'case':<11} {'envs':>6} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
+    results = []
+    for case in args.cases:
+        for b in args.batch:
+            steps = max(50, args.env_steps // b)
+            r = measure(case, b, steps, args.repeats)
+            results.append(r)
+            print(f"{case:<11} {b:>6} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} {r['steps_per_s']:>13,}", flush=True)
+    best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in args.cases}
+    for c, r in best.items():
+        print(f"best {c}: {r['steps_per_s']:,} env-steps/s at {r['num_envs']} envs")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"device": str(device), "jax": jax.__version__, "results": results}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,306 @@
+"""The human-following env: composes robot, pedestrian, sensors, detection and reward.
+
+`reset(params, config, key)` and `step(params, config, state, action)` are pure functions of one
+episode; `FollowEnv` wraps them as a brax `Env` so brax's wrappers and trainers run on it. Batching
+and auto-reset live in `jaxnav.wrappers`, nowhere else.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav import camera, lidar, pedestrian, reward, robot
+from jaxnav.detection import GaussianDetector
+from jaxnav.scenario import Scenario, World, build_world, load_scenario
+
+with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
+    from brax.envs import base as brax_base
+
+OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")
+OBS_UNITS = ("m/s", "rad/s", "px", "m", "m", "rad")
+
+
+@struct.dataclass
+class Params:
+    """Everything physical: constants, noise scales, reward weights, the map. A pytree, so a batch
+    of Params can be vmapped for domain randomisation. Defaults from SPEC.md and paper Table 1."""
+
+    world: World
+    detector: Any = GaussianDetector()  # a detection model (jaxnav.detection)
+    # Robot (Pioneer 3-AT)
+    dt: float = 0.1  # s, control period
+    dv_max: float = 0.2  # m/s per step (2 m/s^2)
+    dw_max: float = 0.5  # rad/s per step (5.24 rad/s^2, rounded as in the paper)
+    v_min: float = 0.0  # m/s
+    v_max: float = 1.0  # m/s
+    w_max: float = 0.5  # rad/s
+    robot_radius: float = 0.30  # m, collision radius for geometry checks
+    # Pedestrian
+    ped_speed: float = 0.7  # m/s
+    ped_radius: float = 0.25  # m, as the LIDAR and the depth camera see it
+    ped_half_width: float = 0.25  # m, half the body's width for the camera box
+    ped_height: float = 1.75  # m
+    ped_stride: float = 1.0  # m walked per gait cycle
+    # Event camera (DAVIS346)
+    cam_fx: float = 293.0  # px
+    cam_fy: float = 293.0  # px
+    cam_cx: float = 173.0  # px
+    cam_cy: float = 130.0  # px
+    cam_width: float = 346.0  # px
+    cam_height: float = 260.0  # px
+    cam_mount: float = 0.8  # m above the floor
+    cam_near: float = 0.2  # m, nothing closer is imaged
+    min_visible: float = 0.5  # fraction of the body's width that must be in the image
+    # Depth camera (RealSense D435 depth stream, 640 x 480)
+    rs_fx: float = 385.0  # px
+    rs_fy: float = 385.0  # px
+    rs_cx: float = 320.0  # px
+    rs_cy: float = 240.0  # px
+    rs_width: float = 640.0  # px
+    rs_height: float = 480.0  # px
+    depth_noise_2m: float = 0.015  # m, std of the depth reading at 2 m; grows with depth^2
+    # LIDAR (Hokuyo URG-04LX class)
+    lidar_fov: float = math.radians(240.0)  # rad
+    lidar_range_min: float = 0.02  # m
+    lidar_range_max: float = 5.6  # m; beams with no return read this
+    lidar_noise: float = 0.01  # m, std per reading
+    # Task (paper Sec. 4.6, 4.8)
+    x_target: float = 173.0  # px
+    d_target: float = 2.0  # m
+    d_ped_min: float = 1.0  # m
+    d_ped_max: float = 3.0  # m
+    d_col_min: float = 0.5  # m
+    success_px: float = 1.0  # px, |e_x| below this and |e_d| below success_m pay r_success
+    success_m: float = 0.1  # m
+    r_success: float = 500.0
+    r_fail: float = -500.0  # collision, d_ped out of [d_ped_min, d_ped_max]
+    r_lost: float = -500.0  # pedestrian lost for more than lost_time
+    k_dist: float = 10.0  # per m^2: |e_d| = 0.3 m costs 0.9 per step
+    k_x: float = 1e-3  # per px^2: |e_x| = 30 px costs 0.9 per step
+    alpha: float = 4.0  # per m^2: the centring weight halves at |e_d| = 0.5 m
+    lost_time: float = 4.0  # s
+    time_limit: float = 120.0  # s, truncation
+    # Start region (from the scenario; see jaxnav.scenario.StartRegion)
+    start_distance: tuple = (1.5, 2.5)  # m
+    start_lateral: tuple = (-0.3, 0.3)  # m
+    start_heading: tuple = (-0.2, 0.2)  # rad
+    start_fraction: tuple = (0.0, 0.6)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Static settings: they fix array shapes or the computation, so changing them recompiles."""
+
+    num_beams: int = 683  # LIDAR beams over lidar_fov
+    lidar_mode: str = "nearest"  # "nearest": closest return only; "scan": every beam each step
+
+    def __post_init__(self):
+        if self.lidar_mode not in ("nearest", "scan"):
+            raise ValueError(f"lidar_mode: expected 'nearest' or 'scan', got {self.lidar_mode!r}")
+        if not isinstance(self.num_beams, int) or self.num_beams < 2:
+            raise ValueError(f"num_beams: expected an integer >= 2, got {self.num_beams!r}")
+
+
+@struct.dataclass
+class Sim:
+    """One episode's world state (brax's `State.pipeline_state`)."""
+
+    pose: jnp.ndarray  # (3,) x [m], y [m], theta [rad]
+    vel: jnp.ndarray  # (2,) v [m/s], w [rad/s]
+    ped_s: jnp.ndarray  # () m walked along the path
+    ped_xy: jnp.ndarray  # (2,) m, pedestrian position
+    held: jnp.ndarray  # (2,) last detected x_box [px], d_ped [m]
+    detected: jnp.ndarray  # () bool, detected this step
+    lost_steps: jnp.ndarray  # () int32, steps since the last detection
+    steps: jnp.ndarray  # () int32, steps since the episode began
+    cause: jnp.ndarray  # () int32, a jaxnav.reward.Cause
+    key: jax.Array  # the episode's random stream
+
+
+def _lerp(lo_hi, u):
+    return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u
+
+
+def sample_start(params: Params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """A random start (paper Alg. 2): the robot's pose (3,) and the pedestrian's arc length ()."""
+    u = jax.random.uniform(key, (4,))
+    dist = _lerp(params.start_distance, u[0])
+    lateral = _lerp(params.start_lateral, u[1])
+    heading_err = _lerp(params.start_heading, u[2])
+    length = params.world.path_length
+    s0 = dist + _lerp(params.start_fraction, u[3]) * (length - dist)
+    behind = pedestrian.locate(params.world, s0 - dist, params.ped_speed, params.ped_stride)
+    ahead = pedestrian.locate(params.world, s0, params.ped_speed, params.ped_stride)
+    left = jnp.stack([-jnp.sin(behind.heading), jnp.cos(behind.heading)])
+    xy = behind.xy + lateral * left
+    facing = jnp.arctan2(ahead.xy[1] - xy[1], ahead.xy[0] - xy[0])
+    return jnp.concatenate([xy, robot.wrap_angle(facing + heading_err)[None]]), s0
+
+
+class Sensed(struct.PyTreeNode):
+    obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
+    detected: jnp.ndarray  # () bool
+    clearance: jnp.ndarray  # () m
+    scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
+
+
+def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, key) -> Sensed:
+    """All sensors, the detection model and hold-last-value; `held` None means use the truth."""
+    key_det, key_noise, key_scan = jax.random.split(key, 3)
+    local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius)
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
+    target = camera.observe_target(params, local, vel, ped_vel)
+    det = params.detector.sample(key_det, target)
+    noise = jax.random.normal(key_noise, (2,))
+    depth = target.depth + params.depth_noise_2m * (target.depth / 2.0) ** 2 * noise[0]
+    if held is None:
+        held = jnp.stack([target.x_box, target.depth])
+    x_box = jnp.where(det.detected, jnp.clip(det.x_box, 0.0, params.cam_width), held[0])
+    d_ped = jnp.where(det.detected, depth, held[1])
+
+    r_min, r_max = params.lidar_range_min, params.lidar_range_max
+    scan = None
+    if config.lidar_mode == "scan":
+        beams = lidar.beam_directions(params.lidar_fov, config.num_beams)
+        true = lidar.scan(local, beams)
+        # Per-beam noise: a window of iid normals at a random offset into a fixed table. Fresh
+        # normals for all beams would cost 4x the scan itself.
+        table = params.world.noise_table
+        start = jax.random.randint(key_scan, (), 0, table.shape[0] - config.num_beams + 1)
+        noisy = true + params.lidar_noise * jax.lax.dynamic_slice(table, (start,), (config.num_beams,))
+        scan = jnp.where(true <= r_max, jnp.clip(noisy, r_min, r_max), r_max)
+        i = jnp.argmin(scan)
+        d_obs = scan[i]
+        theta_obs = jnp.where(d_obs < r_max, jnp.arctan2(beams[i, 1], beams[i, 0]), 0.0)
+    else:
+        near = lidar.nearest(local, params.lidar_fov)
+        in_range = near.distance <= r_max
+        d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
+        theta_obs = jnp.where(in_range, near.bearing, 0.0)
+    obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
+    return Sensed(obs, det.detected, lidar.clearance(local), scan)
+
+
+def _state(params, sim: Sim, sensed: Sensed, reward_value) -> brax_base.State:
+    info = {"truncation": (sim.cause == reward.Cause.TIME_LIMIT).astype(jnp.float32)}
+    if sensed.scan is not None:
+        info["scan"] = sensed.scan
+    done = (sim.cause != reward.Cause.RUNNING).astype(jnp.float32)
+    return brax_base.State(sim, sensed.obs, jnp.asarray(reward_value, jnp.float32), done, {}, info)
+
+
+def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
+    """A fresh episode from a random start; the first detection is initialised to the truth."""
+    key, key_start, key_obs = jax.random.split(key, 3)
+    pose, s0 = sample_start(params, key_start)
+    ped = pedestrian.locate(params.world, s0, params.ped_speed, params.ped_stride)
+    vel = jnp.zeros(2)
+    sensed = observe(params, config, pose, vel, ped, None, key_obs)
+    zero = jnp.zeros((), jnp.int32)
+    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, zero, zero, key)
+    return _state(params, sim, sensed, 0.0)
+
+
+def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.ndarray) -> brax_base.State:
+    """One control period: apply the action, move robot and pedestrian, sense, reward, terminate."""
+    sim = state.pipeline_state
+    key, key_obs = jax.random.split(sim.key)
+    vel = robot.apply_action(sim.vel, action, params)
+    pose = robot.integrate(sim.pose, vel, params.dt)
+    ped_s = sim.ped_s + params.ped_speed * params.dt
+    ped = pedestrian.locate(params.world, ped_s, params.ped_speed, params.ped_stride)
+    sensed = observe(params, config, pose, vel, ped, sim.held, key_obs)
+    lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
+    steps = sim.steps + 1
+    r, cause = reward.evaluate(
+        params, sensed.obs[2], sensed.obs[3], sensed.obs[4], sensed.clearance, lost_steps, steps, ped.at_end
+    )
+    sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, steps, cause, key)
+    return _state(params, sim, sensed, r)
+
+
+class FollowEnv(brax_base.Env):
+    """brax `Env` for one episode; immutable after construction. Use `make_env` to build one."""
+
+    def __init__(self, params: Params, config: EnvConfig, scenario: Scenario):
+        self._params = params
+        self._config = config
+        self._scenario = scenario
+
+    params = property(lambda self: self._params)
+    config = property(lambda self: self._config)
+    scenario = property(lambda self: self._scenario)
+
+    def reset(self, rng: jax.Array) -> brax_base.State:
+        return reset(self._params, self._config, rng)
+
+    def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
+        return step(self._params, self._config, state, action)
+
+    @property
+    def observation_size(self) -> int:
+        return len(OBS_NAMES)
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    @property
+    def backend(self) -> str:
+        return "jax"
+
+
+_PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
+_CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
+
+
+def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
+    """The human-following env on a scenario.
+
+    Args:
+      scenario: a built-in name (`paper`), a scenario JSON path, or a `Scenario`.
+      **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
+        or `EnvConfig` field (`num_beams`, `lidar_mode`).
+    Raises:
+      TypeError: an override that is neither; ValueError: a value of the wrong kind.
+    """
+    unknown = sorted(set(overrides) - _PARAM_FIELDS - _CONFIG_FIELDS)
+    if unknown:
+        raise TypeError(
+            f"make_env: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(_PARAM_FIELDS | _CONFIG_FIELDS))}"
+        )
+    config = EnvConfig(**{k: v for k, v in overrides.items() if k in _CONFIG_FIELDS})
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
+    start = scenario.start
+    values.setdefault("ped_speed", scenario.speed)
+    values.setdefault("start_distance", start.distance)
+    values.setdefault("start_lateral", start.lateral)
+    values.setdefault("start_heading", start.heading)
+    values.setdefault("start_fraction", start.path_fraction)
+    for name, value in values.items():
+        if name == "detector":
+            if not hasattr(value, "sample"):
+                raise ValueError(f"detector: expected a detection model with .sample(key, target), got {value!r}")
+        elif name.startswith("start_"):
+            if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):
+                raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")
+        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    defaults = Params(world=None)
+    # Cull obstacles beyond what the LIDAR or the camera can be asked about (+ one step's motion).
+    sensor_radius = max(values.get("lidar_range_max", defaults.lidar_range_max),
+                        values.get("d_ped_max", defaults.d_ped_max)) + 0.5
+    world = build_world(scenario, sensor_radius=sensor_radius)
+    params = Params(world=world, **values)
+    return FollowEnv(params, config, scenario)

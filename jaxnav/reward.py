@@ -1,0 +1,61 @@
+"""Reward and termination (paper Sec. 4.6 and 4.8; SPEC: Observation, reward, termination)."""
+
+import enum
+
+import jax.numpy as jnp
+
+
+class Cause(enum.IntEnum):
+    """Why an episode ended; RUNNING while it goes on. Recorded in the env state."""
+
+    RUNNING = 0
+    PATH_END = 1  # the pedestrian reached the end of the path (success)
+    LOST = 2  # the pedestrian was not detected for more than `lost_time`
+    TOO_FAR = 3  # d_ped > d_ped_max
+    TOO_CLOSE = 4  # d_ped < d_ped_min
+    COLLISION = 5  # d_obs <= d_col_min, or an obstacle inside the robot's collision radius
+    TIME_LIMIT = 6  # truncation at `time_limit`: not a terminal state, learners bootstrap
+
+
+def tracking_reward(params, x_box, d_ped) -> jnp.ndarray:
+    """r_eq = -k_dist e_d^2 - k_x / (1 + alpha e_d^2) e_x^2 (paper Eq. 9), or +r_success when
+    |e_x| < success_px and |e_d| < success_m (paper Eq. 8, first case)."""
+    e_x = x_box - params.x_target
+    e_d = d_ped - params.d_target
+    r_eq = -params.k_dist * e_d**2 - params.k_x / (1 + params.alpha * e_d**2) * e_x**2
+    centred = (jnp.abs(e_x) < params.success_px) & (jnp.abs(e_d) < params.success_m)
+    return jnp.where(centred, params.r_success, r_eq)
+
+
+def evaluate(params, x_box, d_ped, d_obs, clearance, lost_steps, steps, at_end):
+    """Reward and termination cause of one step, from what the robot observes.
+
+    The paper's cases overlap only when the robot is centred and at 2 m while an obstacle is
+    within d_col_min; here penalties win, so a terminal collision never pays +500.
+
+    Args:
+      params: env `Params`.
+      x_box: () px, observed (held) box centre; d_ped: () m, observed (held) distance.
+      d_obs: () m, LIDAR's closest return; clearance: () m, closest obstacle in any direction.
+      lost_steps: () steps since the last detection; steps: () steps since the episode began.
+      at_end: () bool, the pedestrian reached the end of its path.
+    Returns:
+      reward (), cause () int32 (a `Cause`).
+    """
+    collision = (d_obs <= params.d_col_min) | (clearance < params.robot_radius)
+    too_far = d_ped > params.d_ped_max
+    too_close = d_ped < params.d_ped_min
+    lost = lost_steps * params.dt > params.lost_time + 1e-6
+    timeout = steps * params.dt >= params.time_limit - 1e-6
+    cause = jnp.select(
+        [collision, too_close, too_far, lost, at_end, timeout],
+        [int(c) for c in (Cause.COLLISION, Cause.TOO_CLOSE, Cause.TOO_FAR, Cause.LOST,
+                          Cause.PATH_END, Cause.TIME_LIMIT)],
+        int(Cause.RUNNING),
+    ).astype(jnp.int32)
+    reward = jnp.where(
+        collision | too_far | too_close,
+        params.r_fail,
+        jnp.where(lost, params.r_lost, tracking_reward(params, x_box, d_ped)),
+    )
+    return reward, cause

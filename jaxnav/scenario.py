@@ -1,0 +1,370 @@
+"""Scenarios as data: walls, obstacles, the pedestrian's path and the robot's start region.
+
+A `Scenario` is plain, JSON-serialisable data (SPEC: Scenario). `build_world` turns it into the
+arrays the simulator reads under jit (`World`): line segments, circles, a dense arc-length table
+of the smoothed path, and a grid of the obstacles each map cell can see within sensor range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+from typing import Any
+
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+SCENARIO_DIR = pathlib.Path(__file__).parent / "scenarios"
+
+
+class ScenarioError(ValueError):
+    """A scenario file or value that does not describe a valid map."""
+
+
+@dataclasses.dataclass(frozen=True)
+class StartRegion:
+    """Where episodes start (paper Alg. 2: "randomly initialize the robot's position").
+
+    The pedestrian starts at arc length s0 = fraction * path_length, fraction drawn from
+    `path_fraction`; the robot is placed on the path `distance` metres of arc length behind it,
+    shifted `lateral` metres to its left, and faces the pedestrian up to a `heading` error.
+    Each pair is a uniform range (low, high); low == high fixes the value.
+    """
+
+    distance: tuple[float, float] = (1.5, 2.5)  # m of path behind the pedestrian
+    lateral: tuple[float, float] = (-0.3, 0.3)  # m, left of the path
+    heading: tuple[float, float] = (-0.2, 0.2)  # rad, error from facing the pedestrian
+    path_fraction: tuple[float, float] = (0.0, 0.6)  # of the path length, pedestrian start
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A map and a pedestrian route, in world metres (x right, y up)."""
+
+    name: str
+    size: tuple[float, float]  # (width, height) m
+    walls: tuple[tuple[float, float, float, float], ...]  # (x0, y0, x1, y1) m segments
+    boxes: tuple[tuple[float, float, float, float], ...]  # (xmin, ymin, xmax, ymax) m
+    circles: tuple[tuple[float, float, float], ...]  # (x, y, radius) m
+    path: tuple[tuple[float, float], ...]  # pedestrian waypoints (x, y) m
+    corner_radius: float = 1.5  # m, the path's corners are rounded with arcs of this radius
+    speed: float = 0.7  # m/s, pedestrian walking speed
+    start: StartRegion = StartRegion()
+
+    def to_json(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+def paper_scenario() -> Scenario:
+    """The built-in `paper` map: 21 x 12 m, two inner blocks, a figure-eight (paper Sec. 4.2)."""
+    w, h = 21.0, 12.0
+    c = (10.5, 6.0)  # where the figure-eight crosses itself
+    right = [(12.5, 10.5), (19.5, 10.5), (19.5, 1.5), (12.5, 1.5)]
+    left = [(8.5, 10.5), (1.5, 10.5), (1.5, 1.5), (8.5, 1.5)]
+    return Scenario(
+        name="paper",
+        size=(w, h),
+        walls=((0.0, 0.0, w, 0.0), (w, 0.0, w, h), (w, h, 0.0, h), (0.0, h, 0.0, 0.0)),
+        boxes=(
+            (3.5, 3.5, 7.5, 8.5),  # inner blocks; corridors of 3.5 m around, 6 m between
+            (13.5, 3.5, 17.5, 8.5),
+            (0.0, 5.25, 0.5, 6.75),  # cabinets against the walls, beside the path
+            (20.5, 5.25, 21.0, 6.75),
+            (4.75, 0.0, 6.25, 0.5),
+            (14.75, 11.5, 16.25, 12.0),
+        ),
+        circles=((10.5, 9.6, 0.3), (10.5, 2.4, 0.3)),  # pillars between the crossing arms
+        # One figure-eight from the crossing, then on to the top corridor: about 70 m.
+        path=(c, *right, c, *left, c, (12.5, 10.5), (15.5, 10.5)),
+    )
+
+
+BUILTIN = {"paper": paper_scenario}
+
+
+# ----------------------------------------------------------------------------------------------
+# JSON
+
+
+def save_scenario(scenario: Scenario, path: str | pathlib.Path) -> None:
+    pathlib.Path(path).write_text(json.dumps(scenario.to_json(), indent=1) + "\n")
+
+
+def load_scenario(name_or_path: str | pathlib.Path) -> Scenario:
+    """A built-in scenario by name (`paper`) or a scenario JSON file.
+
+    Raises:
+      ScenarioError: the file is missing, is not JSON, or a field is wrong (named in the message).
+    """
+    if isinstance(name_or_path, str) and name_or_path in BUILTIN:
+        return BUILTIN[name_or_path]()
+    path = pathlib.Path(name_or_path)
+    if not path.is_file():
+        raise ScenarioError(
+            f"{path}: no such scenario file (built-in scenarios: {', '.join(BUILTIN)})"
+        )
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ScenarioError(f"{path}: not valid JSON: {e}") from e
+    try:
+        return scenario_from_dict(data)
+    except ScenarioError as e:
+        raise ScenarioError(f"{path}: {e}") from e
+
+
+def _numbers(value: Any, field: str, n: int | None) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)) or (n is not None and len(value) != n):
+        want = f"a list of {n} numbers" if n else "a list of numbers"
+        raise ScenarioError(f"field '{field}': expected {want}, got {value!r}")
+    out = []
+    for v in value:
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ScenarioError(f"field '{field}': expected finite numbers, got {value!r}")
+        out.append(float(v))
+    return tuple(out)
+
+
+def _rows(data: dict, field: str, n: int) -> tuple[tuple[float, ...], ...]:
+    rows = data.get(field, [])
+    if not isinstance(rows, list):
+        raise ScenarioError(f"field '{field}': expected a list, got {rows!r}")
+    return tuple(_numbers(r, f"{field}[{i}]", n) for i, r in enumerate(rows))
+
+
+def _range(value: Any, field: str) -> tuple[float, float]:
+    lo, hi = _numbers(value, field, 2)
+    if lo > hi:
+        raise ScenarioError(f"field '{field}': low {lo} is above high {hi}")
+    return lo, hi
+
+
+def scenario_from_dict(data: Any) -> Scenario:
+    """Validates a scenario's JSON data; errors name the field that is wrong."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"expected a JSON object, got {type(data).__name__}")
+    known = {f.name for f in dataclasses.fields(Scenario)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ScenarioError(f"field '{unknown[0]}': unknown (known fields: {', '.join(sorted(known))})")
+    for required in ("name", "size", "path"):
+        if required not in data:
+            raise ScenarioError(f"field '{required}': missing")
+    if not isinstance(data["name"], str):
+        raise ScenarioError(f"field 'name': expected a string, got {data['name']!r}")
+    size = _numbers(data["size"], "size", 2)
+    if min(size) <= 0:
+        raise ScenarioError(f"field 'size': expected positive width and height, got {size}")
+    walls = _rows(data, "walls", 4)
+    for i, (x0, y0, x1, y1) in enumerate(walls):
+        if x0 == x1 and y0 == y1:
+            raise ScenarioError(f"field 'walls[{i}]': zero-length wall")
+    boxes = _rows(data, "boxes", 4)
+    for i, (x0, y0, x1, y1) in enumerate(boxes):
+        if not (x0 < x1 and y0 < y1):
+            raise ScenarioError(f"field 'boxes[{i}]': expected xmin < xmax and ymin < ymax")
+    circles = _rows(data, "circles", 3)
+    for i, (_, _, r) in enumerate(circles):
+        if r <= 0:
+            raise ScenarioError(f"field 'circles[{i}]': radius must be positive, got {r}")
+    path = _rows(data, "path", 2)
+    if len(path) < 2:
+        raise ScenarioError("field 'path': expected at least 2 waypoints")
+    corner_radius = _numbers([data.get("corner_radius", 1.5)], "corner_radius", 1)[0]
+    speed = _numbers([data.get("speed", 0.7)], "speed", 1)[0]
+    if corner_radius < 0:
+        raise ScenarioError(f"field 'corner_radius': must be >= 0, got {corner_radius}")
+    if speed <= 0:
+        raise ScenarioError(f"field 'speed': must be positive, got {speed}")
+    start_data = data.get("start", {})
+    if not isinstance(start_data, dict):
+        raise ScenarioError(f"field 'start': expected an object, got {start_data!r}")
+    start_fields = {f.name for f in dataclasses.fields(StartRegion)}
+    for k in start_data:
+        if k not in start_fields:
+            raise ScenarioError(f"field 'start.{k}': unknown (known: {', '.join(sorted(start_fields))})")
+    start = StartRegion(**{k: _range(v, f"start.{k}") for k, v in start_data.items()})
+    lo, hi = start.path_fraction
+    if lo < 0 or hi > 1:
+        raise ScenarioError(f"field 'start.path_fraction': expected within [0, 1], got {(lo, hi)}")
+    if start.distance[0] <= 0:
+        raise ScenarioError(f"field 'start.distance': must be positive, got {start.distance}")
+    return Scenario(
+        name=data["name"], size=size, walls=walls, boxes=boxes, circles=circles, path=path,
+        corner_radius=corner_radius, speed=speed, start=start,
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Arrays for the simulator
+
+
+@struct.dataclass
+class World:
+    """A scenario as arrays (static per env; a pytree so maps can be batched later)."""
+
+    segments: jnp.ndarray  # (M, 4) x0, y0, x1, y1 [m]: walls and box edges
+    circles: jnp.ndarray  # (C, 3) x, y, radius [m]
+    path_xy: jnp.ndarray  # (P, 2) [m] path points every `path_ds` metres of arc length
+    path_heading: jnp.ndarray  # (P,) [rad] walking direction at those points
+    path_ds: float  # m between path table points
+    path_length: float  # m
+    cell_size: float  # m, side of a visibility-grid cell
+    cell_segments: jnp.ndarray  # (Gx, Gy, K) int32, segments a sensor in that cell may see
+    cell_circles: jnp.ndarray  # (Gx, Gy, Kc) int32, circles a sensor in that cell may see
+    size: jnp.ndarray  # (2,) map width, height [m]
+    noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
+
+
+def box_segments(box: tuple[float, float, float, float]) -> list[tuple[float, float, float, float]]:
+    x0, y0, x1, y1 = box
+    return [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
+
+
+def smooth_path(
+    waypoints: np.ndarray, corner_radius: float, ds: float
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Rounds the polyline's corners with circular arcs and samples it every `ds` metres.
+
+    Returns:
+      points (P, 2) [m], headings (P,) [rad], equally spaced in arc length, and that
+      spacing [m] (`ds` or a little less, so that the last point is the path's end).
+    """
+    pts = [p for i, p in enumerate(waypoints) if i == 0 or np.any(p != waypoints[i - 1])]
+    pts = np.asarray(pts, np.float64)
+    pieces: list[np.ndarray] = []  # dense samples, 1 cm apart, concatenated then resampled
+    cursor = pts[0]
+    for i in range(1, len(pts)):
+        a, b = pts[i - 1], pts[i]
+        d_in = (b - a) / np.linalg.norm(b - a)
+        if i + 1 < len(pts):
+            d_out = (pts[i + 1] - b) / np.linalg.norm(pts[i + 1] - b)
+            turn = math.atan2(d_in[0] * d_out[1] - d_in[1] * d_out[0], d_in @ d_out)
+            half_seg = 0.5 * min(np.linalg.norm(b - a), np.linalg.norm(pts[i + 1] - b))
+            tangent = abs(math.tan(turn / 2))
+            radius = min(corner_radius, half_seg / tangent) if tangent > 1e-9 else 0.0
+            cut = radius * tangent
+        else:
+            turn, radius, cut = 0.0, 0.0, 0.0
+        end = b - d_in * cut
+        n = max(2, int(np.ceil(np.linalg.norm(end - cursor) / 0.01)) + 1)
+        pieces.append(np.linspace(cursor, end, n))
+        if radius > 0:
+            normal = np.array([-d_in[1], d_in[0]]) * np.sign(turn)
+            centre = end + normal * radius
+            a0 = math.atan2(*(end - centre)[::-1])
+            m = max(2, int(np.ceil(abs(turn) * radius / 0.01)) + 1)
+            ang = a0 + np.linspace(0.0, turn, m)
+            pieces.append(centre + radius * np.stack([np.cos(ang), np.sin(ang)], -1))
+            cursor = pieces[-1][-1]
+        else:
+            cursor = end
+    dense = np.concatenate(pieces)
+    step = np.linalg.norm(np.diff(dense, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(step)])
+    s_table = np.linspace(0.0, s[-1], max(2, math.ceil(s[-1] / ds) + 1))
+    xy = np.stack([np.interp(s_table, s, dense[:, 0]), np.interp(s_table, s, dense[:, 1])], -1)
+    grad = np.gradient(xy, axis=0)
+    heading = np.arctan2(grad[:, 1], grad[:, 0])
+    return xy, heading, float(s_table[1])
+
+
+def _cell_lists(
+    size: tuple[float, float],
+    segs: np.ndarray,
+    one_sided: np.ndarray,
+    circles: np.ndarray,
+    cell: float,
+    radius: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For each grid cell, the obstacles that a sensor anywhere in the cell can reach.
+
+    Conservative: a segment is kept if it comes within `radius` of the cell and the cell is not
+    wholly on its back side (box edges face outwards; walls are seen from both sides). Lists are
+    padded by repeating an entry, which changes no minimum.
+    """
+    gx, gy = max(1, math.ceil(size[0] / cell)), max(1, math.ceil(size[1] / cell))
+    half = cell * math.sqrt(0.5)
+    reach = radius + half
+    seg_lists, circ_lists = [], []
+    for ix in range(gx):
+        for iy in range(gy):
+            c = np.array([(ix + 0.5) * cell, (iy + 0.5) * cell])
+            a, b = segs[:, :2], segs[:, 2:4]
+            e = b - a
+            t = np.clip(((c - a) * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
+            dist = np.linalg.norm(a + t[:, None] * e - c, axis=1)
+            # A box edge seen from its inner side is hidden behind the box's other edges.
+            outward = np.stack([e[:, 1], -e[:, 0]], -1)
+            corners = c + 0.5 * cell * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
+            front = (((corners[:, None, :] - a[None]) * outward[None]).sum(-1) > 0).any(0)
+            keep = (dist <= reach) & (front | ~one_sided)
+            seg_lists.append(np.nonzero(keep)[0])
+            if len(circles):
+                cd = np.linalg.norm(circles[:, :2] - c, axis=1) - circles[:, 2]
+                circ_lists.append(np.nonzero(cd <= reach)[0])
+            else:
+                circ_lists.append(np.zeros(0, np.int64))
+
+    def pad(lists: list[np.ndarray], fallback: np.ndarray) -> np.ndarray:
+        k = max(1, max(len(x) for x in lists))
+        out = np.zeros((len(lists), k), np.int32)
+        for i, x in enumerate(lists):
+            x = x if len(x) else fallback
+            out[i] = np.resize(x, k)
+        return out.reshape(gx, gy, k)
+
+    seg_grid = pad(seg_lists, np.zeros(1, np.int64))
+    circ_grid = pad(circ_lists, np.zeros(1, np.int64)) if len(circles) else np.zeros((gx, gy, 0), np.int32)
+    return seg_grid, circ_grid
+
+
+def build_world(
+    scenario: Scenario,
+    sensor_radius: float,
+    path_ds: float = 0.05,
+    cell: float = 0.5,
+    noise_table: int = 16384,
+    seed: int = 0,
+) -> World:
+    """Arrays for the simulator.
+
+    Args:
+      scenario: the map and route.
+      sensor_radius: m; obstacles farther than this from a cell are left out of its lists. It
+        must cover the LIDAR range and the farthest pedestrian the camera is asked to see.
+      path_ds: m between entries of the path table.
+      cell: m, side of a visibility-grid cell.
+      noise_table: length of the table of standard normals for per-beam LIDAR noise.
+      seed: for that table.
+    """
+    segs = [list(w) for w in scenario.walls]
+    for box in scenario.boxes:
+        segs += box_segments(box)
+    one_sided = np.arange(len(segs)) >= len(scenario.walls)
+    if not segs:
+        raise ScenarioError(f"scenario '{scenario.name}': no walls or boxes")
+    segs_np = np.asarray(segs, np.float64)
+    circles_np = np.asarray(scenario.circles, np.float64).reshape(-1, 3)
+    xy, heading, ds = smooth_path(
+        np.asarray(scenario.path, np.float64), scenario.corner_radius, path_ds
+    )
+    seg_grid, circ_grid = _cell_lists(
+        scenario.size, segs_np, one_sided, circles_np, cell, sensor_radius
+    )
+    return World(
+        segments=jnp.asarray(segs_np, jnp.float32),
+        circles=jnp.asarray(circles_np, jnp.float32),
+        path_xy=jnp.asarray(xy, jnp.float32),
+        path_heading=jnp.asarray(heading, jnp.float32),
+        path_ds=ds,
+        path_length=ds * (len(xy) - 1),
+        cell_size=float(cell),
+        cell_segments=jnp.asarray(seg_grid),
+        cell_circles=jnp.asarray(circ_grid),
+        size=jnp.asarray(scenario.size, jnp.float32),
+        noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
+    )
