@@ -19,16 +19,10 @@ import jax
 import jax.numpy as jnp
 
 from jaxnav.env import make_env
+from jaxnav.policies import follower
 from jaxnav.wrappers import AutoReset
 
 CASES = {"policy-obs": {"lidar_mode": "nearest"}, "full-scan": {"lidar_mode": "scan"}}
-
-
-def follower(obs: jnp.ndarray) -> jnp.ndarray:
-    """A crude proportional follower (batched obs (B, 6) -> actions (B, 2)); keeps episodes long."""
-    dv = 2.0 * (obs[:, 3] - 2.0) - 0.5 * (obs[:, 0] - 0.7)
-    dw = -0.02 * (obs[:, 2] - 173.0) - obs[:, 1]
-    return jnp.clip(jnp.stack([dv, dw], -1), -1.0, 1.0)
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper") -> dict:
@@ -38,7 +32,7 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
     @jax.jit
     def run(batch):
         def one(batch, _):
-            return env.step(batch, follower(batch.state.obs)), ()
+            return env.step(batch, jax.vmap(follower)(batch.state.obs)), ()
 
         return jax.lax.scan(one, batch, (), length=num_steps)[0]
 

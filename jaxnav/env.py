@@ -190,12 +190,15 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
     return Sensed(obs, det.detected, lidar.clearance(local), scan)
 
 
-def _state(params, sim: Sim, sensed: Sensed, reward_value) -> brax_base.State:
-    info = {"truncation": (sim.cause == reward.Cause.TIME_LIMIT).astype(jnp.float32)}
+def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
+    """A brax State; keeps the `info` and `metrics` entries that wrappers put there."""
+    info = dict(info or {})
+    info["truncation"] = (sim.cause == reward.Cause.TIME_LIMIT).astype(jnp.float32)
     if sensed.scan is not None:
         info["scan"] = sensed.scan
     done = (sim.cause != reward.Cause.RUNNING).astype(jnp.float32)
-    return brax_base.State(sim, sensed.obs, jnp.asarray(reward_value, jnp.float32), done, {}, info)
+    reward_value = jnp.asarray(reward_value, jnp.float32)
+    return brax_base.State(sim, sensed.obs, reward_value, done, dict(metrics or {}), info)
 
 
 def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
@@ -207,7 +210,7 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     sensed = observe(params, config, pose, vel, ped, None, key_obs)
     zero = jnp.zeros((), jnp.int32)
     sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, zero, zero, key)
-    return _state(params, sim, sensed, 0.0)
+    return _state(sim, sensed, 0.0)
 
 
 def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.ndarray) -> brax_base.State:
@@ -225,7 +228,7 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
         params, sensed.obs[2], sensed.obs[3], sensed.obs[4], sensed.clearance, lost_steps, steps, ped.at_end
     )
     sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, steps, cause, key)
-    return _state(params, sim, sensed, r)
+    return _state(sim, sensed, r, state.info, state.metrics)
 
 
 class FollowEnv(brax_base.Env):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import jax
@@ -36,23 +37,28 @@ def rollout(env, policy: Policy, key: jax.Array, num_envs: int, num_steps: int) 
       key: PRNG key.
       num_envs, num_steps: batch size and number of steps.
     """
+    return Trajectory(*_compiled(env, policy, num_envs, num_steps)(key))
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled(env, policy: Policy, num_envs: int, num_steps: int):
+    """The jitted rollout, kept so that a second call with the same arguments does not retrace."""
     batched = AutoReset(env, num_envs)
     vpolicy = jax.vmap(policy)
 
+    def one(batch, key):
+        obs = batch.state.obs
+        action = vpolicy(obs, jax.random.split(key, num_envs))
+        batch = batched.step(batch, action)
+        final = batch.final
+        sim = final.pipeline_state
+        return batch, (obs, action, final.reward, batch.done, batch.truncated, sim.cause,
+                       sim.pose, sim.ped_xy, final.obs)
+
+    @jax.jit
     def run(key):
         key_reset, key_steps = jax.random.split(key)
+        steps = jax.random.split(key_steps, num_steps)
+        return jax.lax.scan(one, batched.reset(key_reset), steps)[1]
 
-        def one(batch, key):
-            obs = batch.state.obs
-            action = vpolicy(obs, jax.random.split(key, num_envs))
-            batch = batched.step(batch, action)
-            final = batch.final
-            sim = final.pipeline_state
-            return batch, (obs, action, final.reward, batch.done, batch.truncated, sim.cause,
-                           sim.pose, sim.ped_xy, final.obs)
-
-        _, out = jax.lax.scan(one, batched.reset(key_reset), jax.random.split(key_steps, num_steps))
-        return out
-
-    out = jax.jit(run)(key)
-    return Trajectory(*out)
+    return run

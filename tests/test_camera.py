@@ -1,0 +1,67 @@
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import camera, lidar
+from jaxnav.scenario import Scenario, build_world
+
+ROOM = ((0, 0, 30, 0), (30, 0, 30, 30), (30, 30, 0, 30), (0, 30, 0, 0))
+
+
+def _target(params, ped_xy, walls=(), circles=(), pose=(10.0, 10.0, 0.0), vel=(0.0, 0.0), ped_vel=(0.0, 0.0)):
+    scenario = Scenario("room", (30.0, 30.0), ROOM + tuple(walls), (), tuple(circles), ((1.0, 1.0), (2.0, 1.0)))
+    world = build_world(scenario, sensor_radius=100.0)
+    local = lidar.local_obstacles(world, jnp.array(pose), jnp.array(ped_xy), params.ped_radius)
+    return camera.observe_target(params, local, jnp.array(vel), jnp.array(ped_vel))
+
+
+@pytest.fixture(scope="module")
+def params():
+    return jaxnav.make_env().params
+
+
+def test_pedestrian_straight_ahead_is_at_the_principal_point(params):
+    t = _target(params, (12.0, 10.0))
+    assert bool(t.visible)
+    assert abs(float(t.x_box) - 173.0) < 1e-4
+    u0, v0, u1, v1 = np.asarray(t.box)
+    half_width_px = 293.0 * 0.25 / 2.0
+    np.testing.assert_allclose([u0, u1], [173 - half_width_px, 173 + half_width_px], atol=1e-3)
+    assert v0 == 0.0 and abs(v1 - (130 + 293 * 0.8 / 2.0)) < 1e-3  # head cut at 2 m, feet in view
+    assert abs(float(t.depth) - 1.75) < 1e-5  # the body's front surface
+    assert abs(float(t.range) - 2.0) < 1e-6
+
+
+def test_box_column_follows_the_pinhole_model(params):
+    t = _target(params, (13.0, 10.5))  # 3 m ahead, 0.5 m to the left
+    assert abs(float(t.x_box) - (173.0 - 293.0 * 0.5 / 3.0)) < 1e-3
+
+
+@pytest.mark.parametrize("ped", [(12.0, 10.0 + 2.0 * math.tan(math.radians(40))), (8.0, 10.0), (10.0, 12.0)])
+def test_outside_the_field_of_view_is_not_visible(params, ped):
+    assert not bool(_target(params, ped).visible)
+
+
+def test_behind_a_wall_or_a_pillar_is_not_visible(params):
+    assert not bool(_target(params, (13.0, 10.0), walls=[(11.5, 9.0, 11.5, 11.0)]).visible)
+    assert not bool(_target(params, (13.0, 10.0), circles=[(11.5, 10.0, 0.3)]).visible)
+    assert bool(_target(params, (13.0, 10.0), walls=[(11.5, 11.0, 11.5, 12.0)]).visible)
+
+
+def test_image_speed_of_lateral_walk_and_of_turning(params):
+    walking = _target(params, (12.0, 10.0), ped_vel=(0.0, 0.7))
+    assert abs(float(walking.image_speed) - (-293.0 * 0.7 / 2.0)) < 1e-3
+    turning = _target(params, (12.0, 10.0), vel=(0.0, 0.5))
+    assert abs(float(turning.image_speed) - 293.0 * 0.5) < 1e-3
+
+
+def test_homography_maps_davis_pixels_onto_the_same_rays(params):
+    h = np.asarray(camera.homography(params))
+    for u, v in [(173.0, 130.0), (0.0, 0.0), (346.0, 260.0), (90.0, 200.0)]:
+        q = h @ [u, v, 1.0]
+        xr, yr = q[:2] / q[2]
+        assert abs((xr - 320.0) / 385.0 - (u - 173.0) / 293.0) < 1e-6
+        assert abs((yr - 240.0) / 385.0 - (v - 130.0) / 293.0) < 1e-6

@@ -1,0 +1,122 @@
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxnav
+from jaxnav import AutoReset, Cause
+from jaxnav.policies import follower, random_policy
+from jaxnav.wrappers import Batch
+
+
+def test_brax_env_interface(env):
+    assert env.observation_size == 6 and env.action_size == 2 and env.backend == "jax"
+    state = env.reset(jax.random.PRNGKey(0))
+    assert state.obs.shape == (6,) and state.reward.shape == () and float(state.done) == 0.0
+    v, w, x_box, d_ped, d_obs, theta_obs = np.asarray(state.obs)
+    assert v == 0.0 and w == 0.0 and 0 <= x_box <= 346 and 1.0 < d_ped < 3.0
+    assert 0.02 <= d_obs <= 5.6 and abs(theta_obs) <= np.radians(120) + 1e-6
+
+
+def test_step_compiles_once(env):
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(state, action):
+        return env.step(state, action)
+
+    state = env.reset(jax.random.PRNGKey(1))
+    for a in ([0.5, 0.0], [1.0, -1.0], [jnp.nan, 0.3]):
+        state = step(state, jnp.array(a))
+    chex.clear_trace_counter()
+
+
+def test_10000_random_steps_on_256_envs_stay_finite(env):
+    traj = jaxnav.rollout(env, random_policy, jax.random.key(0), num_envs=256, num_steps=10_000)
+    for name in ("obs", "reward", "pose", "ped_xy", "final_obs"):
+        assert bool(jnp.isfinite(getattr(traj, name)).all()), name
+    causes = np.bincount(np.asarray(traj.cause[traj.done]), minlength=len(Cause))
+    assert causes.sum() > 1000 and causes[Cause.RUNNING] == 0
+    obs = np.asarray(traj.obs).reshape(-1, 6)
+    assert obs[:, 0].min() >= 0 and obs[:, 0].max() <= 1 and np.abs(obs[:, 1]).max() <= 0.5
+
+
+def test_same_key_same_rollout_other_key_other_rollout(env):
+    a = jaxnav.rollout(env, random_policy, jax.random.key(7), num_envs=8, num_steps=300)
+    b = jaxnav.rollout(env, random_policy, jax.random.key(7), num_envs=8, num_steps=300)
+    c = jaxnav.rollout(env, random_policy, jax.random.key(8), num_envs=8, num_steps=300)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.pose, c.pose)
+
+
+def test_follower_tracks_the_pedestrian_to_the_end_of_the_path(env):
+    traj = jaxnav.rollout(env, follower, jax.random.key(0), num_envs=16, num_steps=1500)
+    first = [Cause(int(traj.cause[np.flatnonzero(traj.done[:, i])[0], i])) for i in range(16)]
+    assert first.count(Cause.PATH_END) >= 12, first
+
+
+def test_auto_reset_draws_fresh_starts_and_keeps_the_final_observation():
+    # Truncate after 10 steps; standing still, the pedestrian stays within 3 m for that long.
+    env = jaxnav.make_env(time_limit=1.0, start_fraction=(0.0, 0.8), start_distance=(1.5, 2.0))
+    batched = AutoReset(env, num_envs=16, pool_size=16)
+    batch = jax.jit(batched.reset)(jax.random.key(0))
+    step = jax.jit(batched.step)
+    starts = [np.asarray(batch.state.pipeline_state.pose)]
+    for k in range(30):
+        batch = step(batch, jnp.zeros((16, 2)))
+        if k % 10 == 9:
+            assert bool(batch.truncated.all()) and not bool(batch.terminated.any())
+            assert (np.asarray(batch.cause) == Cause.TIME_LIMIT).all()
+            assert (np.asarray(batch.state.pipeline_state.steps) == 0).all()
+            assert not np.allclose(batch.final.obs, batch.state.obs)
+            assert (np.asarray(batch.final.pipeline_state.steps) == 10).all()
+            starts.append(np.asarray(batch.state.pipeline_state.pose))
+        else:
+            assert not bool(batch.done.any())
+    starts = np.concatenate(starts)
+    assert len(np.unique(starts.round(5), axis=0)) == len(starts)  # 64 different starts
+
+
+def test_terminal_states_are_not_truncations():
+    env = jaxnav.make_env(d_col_min=10.0)  # everything counts as a collision
+    batched = AutoReset(env, num_envs=4)
+    batch = jax.jit(batched.step)(jax.jit(batched.reset)(jax.random.key(0)), jnp.zeros((4, 2)))
+    assert bool(batch.terminated.all()) and not bool(batch.truncated.any())
+    assert (np.asarray(batch.final.reward) == -500.0).all()
+
+
+def test_an_overflowing_pool_still_gives_each_env_its_own_stream():
+    env = jaxnav.make_env(time_limit=0.5)
+    batched = AutoReset(env, num_envs=8, pool_size=1)
+    batch: Batch = jax.jit(batched.reset)(jax.random.key(0))
+    step = jax.jit(batched.step)
+    for _ in range(5):
+        batch = step(batch, jnp.zeros((8, 2)))
+    keys = np.asarray(jax.random.key_data(batch.state.pipeline_state.key))
+    assert len(np.unique(keys, axis=0)) == 8
+    batch = step(batch, jnp.zeros((8, 2)))
+    assert len(np.unique(np.asarray(batch.state.obs[:, 3]))) == 8  # depth noise differs
+
+
+def test_brax_wrappers_run_unchanged(env):
+    from brax.envs.wrappers import training
+
+    wrapped = training.wrap(env, episode_length=20)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    step = jax.jit(wrapped.step)
+    for _ in range(25):
+        state = step(state, jnp.zeros((4, 2)))
+    assert state.obs.shape == (4, 6) and bool(jnp.isfinite(state.obs).all())
+    assert float(state.info["steps"].max()) <= 20
+
+
+def test_brax_sac_trains_a_few_hundred_steps(env):
+    from brax.training.agents.sac import train as sac
+
+    progress = []
+    _, _, metrics = sac.train(
+        environment=env, num_timesteps=512, episode_length=100, num_envs=8, num_eval_envs=4,
+        batch_size=32, min_replay_size=64, max_replay_size=2048, num_evals=2, seed=0,
+        progress_fn=lambda step, m: progress.append(step),
+    )
+    assert progress[-1] >= 512 and np.isfinite(float(metrics["eval/episode_reward"]))
