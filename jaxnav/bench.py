@@ -4,7 +4,8 @@ Two cases, each stepping auto-resetting batches under one jit (`lax.scan` over s
 cheap proportional follower as the policy:
 - `policy-obs`: what training needs each step (d_obs and theta_obs, box, depth);
 - `full-scan`: the 683-beam scan computed every step as well.
-Compile time is measured apart from the timed runs; figures are env-steps per second.
+Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
+is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import time
 import jax
 import jax.numpy as jnp
 
+from jaxnav import parallel
 from jaxnav.env import make_env
 from jaxnav.policies import follower
 from jaxnav.wrappers import AutoReset
@@ -25,18 +27,23 @@ from jaxnav.wrappers import AutoReset
 CASES = {"policy-obs": {"lidar_mode": "nearest"}, "full-scan": {"lidar_mode": "scan"}}
 
 
-def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper") -> dict:
-    """Compile once, then time `repeats` runs of `num_steps` steps of `num_envs` envs."""
-    env = AutoReset(make_env(scenario, **CASES[case]), num_envs)
+def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
+            max_devices: int | None = None) -> dict:
+    """Compile once, then time `repeats` runs of `num_steps` steps of `num_envs` envs, the batch
+    split evenly over the devices (at most `max_devices`)."""
+    mesh = parallel.env_mesh(num_envs, max_devices)
+    n = mesh.devices.size
+    env = AutoReset(make_env(scenario, **CASES[case]), num_envs // n)
 
-    @jax.jit
-    def run(batch):
+    def steps(batch):  # one device's block: collection only, nothing leaves the device
         def one(batch, _):
             return env.step(batch, jax.vmap(follower)(batch.state.obs)), ()
 
         return jax.lax.scan(one, batch, (), length=num_steps)[0]
 
-    batch = jax.jit(env.reset)(jax.random.key(0))
+    run = jax.jit(parallel.per_device(steps, mesh))
+    reset = jax.jit(jax.vmap(env.reset), out_shardings=parallel.device_sharding(mesh))
+    batch = reset(jax.random.split(jax.random.key(0), n))
     t0 = time.perf_counter()
     compiled = run.lower(batch).compile()
     compile_s = time.perf_counter() - t0
@@ -48,8 +55,9 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
         times.append(time.perf_counter() - t0)
     best = min(times)
     return {
-        "case": case, "num_envs": num_envs, "num_steps": num_steps, "compile_s": round(compile_s, 2),
-        "best_s": round(best, 4), "steps_per_s": round(num_envs * num_steps / best),
+        "case": case, "num_envs": num_envs, "devices": n, "num_steps": num_steps,
+        "compile_s": round(compile_s, 2), "best_s": round(best, 4),
+        "steps_per_s": round(num_envs * num_steps / best),
     }
 
 
@@ -57,23 +65,30 @@ def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m jaxnav.bench", description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 256, 4096, 16384], help="numbers of parallel envs")
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    parser.add_argument("--env-steps", type=int, default=2_000_000, help="env-steps per timed run (per batch size; at least 50 steps each)")
+    parser.add_argument("--env-steps", type=int, default=2_000_000, help="env-steps per timed run (per batch size; 50 to 20,000 steps each)")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--json", help="also write the results to this JSON file")
+    parser.add_argument("--devices", type=int, default=None,
+                        help="at most this many devices; on a CPU, one device per core by default")
     args = parser.parse_args(argv)
+    if args.devices is not None and args.devices < 1:
+        parser.error(f"--devices: expected a positive number, got {args.devices}")
+    parallel.use_cpu_cores(args.devices)  # only takes effect if jax has not started yet
     for b in args.batch:
         if b < 1:
             parser.error(f"--batch: expected positive numbers of envs, got {b}")
     device = jax.devices()[0]
-    print(f"jaxnav.bench on {device.platform} ({platform.processor() or platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
-    print(f"{'case':<11} {'envs':>6} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
+    print(f"jaxnav.bench on {jax.device_count()} {device.platform} device(s) "
+          f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
+    print(f"{'case':<11} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
     results = []
     for case in args.cases:
         for b in args.batch:
-            steps = max(50, args.env_steps // b)
-            r = measure(case, b, steps, args.repeats)
+            steps = max(50, min(args.env_steps // b, 20_000))
+            r = measure(case, b, steps, args.repeats, max_devices=args.devices)
             results.append(r)
-            print(f"{case:<11} {b:>6} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} {r['steps_per_s']:>13,}", flush=True)
+            print(f"{case:<11} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
+                  f"{r['steps_per_s']:>13,}", flush=True)
     best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in args.cases}
     for c, r in best.items():
         print(f"best {c}: {r['steps_per_s']:,} env-steps/s at {r['num_envs']} envs")

@@ -47,8 +47,7 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
       vel: (2,) robot v [m/s], w [rad/s].
       ped_vel_local: (2,) pedestrian velocity rotated into the robot frame [m/s].
     """
-    p = local.circles[-1, :2]
-    x, y = p[0], p[1]
+    x, y = local.pedestrian
     front = x > params.cam_near
     xs = jnp.maximum(x, params.cam_near)
     fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
@@ -59,7 +58,7 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
     u0, u1 = jnp.clip(u_left, 0, params.cam_width), jnp.clip(u_right, 0, params.cam_width)
     v0, v1 = jnp.clip(v_top, 0, params.cam_height), jnp.clip(v_bottom, 0, params.cam_height)
     enough = (u1 - u0) >= params.min_visible * (u_right - u_left)
-    visible = front & enough & ~lidar.occluded(local, p)
+    visible = front & enough & ~lidar.occluded(local, x, y)
     x_box = 0.5 * (u0 + u1)
 
     # d/dt of u = cx - fx y / x, with the relative motion in the rotating robot frame.
@@ -68,33 +67,35 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
     dy = ped_vel_local[1] - w * x
     image_speed = -fx * (dy * xs - y * dx) / (xs * xs)
 
-    depth, in_depth_image = read_depth(params, p, x_box, 0.5 * (v0 + v1))
+    depth, in_depth_image = read_depth(params, x, y, x_box, 0.5 * (v0 + v1))
     return Target(
         visible=visible & in_depth_image,
         x_box=x_box,
         box=jnp.stack([u0, v0, u1, v1]),
         depth=depth,
-        range=jnp.linalg.norm(p),
+        range=jnp.sqrt(x * x + y * y),
         bearing=jnp.arctan2(y, x),
         image_speed=image_speed,
     )
 
 
-def read_depth(params, ped: jnp.ndarray, u: jnp.ndarray, v: jnp.ndarray):
+def read_depth(params, x, y, u, v):
     """RealSense z-depth [m] of the pedestrian at DAVIS pixel (u, v), and whether it maps in-image.
 
     The pixel goes through the homography into the RealSense image and back out as a ray; the
-    ray meets the pedestrian's cylinder (radius `ped_radius`, centre `ped` (2,) in the robot
-    frame). A ray that passes beside the body reads the depth of its closest approach: the
-    depth image here holds only the pedestrian's silhouette.
+    ray meets the pedestrian's cylinder (radius `ped_radius`, centre (x, y) in the robot frame).
+    A ray that passes beside the body reads the depth of its closest approach: the depth image
+    here holds only the pedestrian's silhouette.
     """
-    q = homography(params) @ jnp.stack([u, v, 1.0])
-    xr, yr = q[0] / q[2], q[1] / q[2]
+    h = homography(params)  # constant under jit; applied with scalar arithmetic (fast on CPU)
+    w = h[2, 0] * u + h[2, 1] * v + h[2, 2]
+    xr = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / w
+    yr = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / w
     inside = (xr >= 0) & (xr <= params.rs_width) & (yr >= 0) & (yr <= params.rs_height)
     k = -(xr - params.rs_cx) / params.rs_fx  # ray (1, k) in the robot frame
     a = 1.0 + k * k
-    b = ped[0] + k * ped[1]
-    c = ped @ ped - params.ped_radius**2
+    b = x + k * y
+    c = x * x + y * y - params.ped_radius**2
     disc = b * b - a * c
     s = (b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a
     return jnp.maximum(s, 0.0), inside

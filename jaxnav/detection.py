@@ -1,12 +1,15 @@
 """Detection models: what the policy observes of the true target (SPEC: Detection in training).
 
-A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with a method
-`sample(key, target) -> Detection`. `jaxnav.camera.Target` carries the conditions a distilled,
-table-driven model looks up: range, bearing, true x_box and image speed. The default here is an
-ideal detector plus Gaussian pixel noise; the distilled YOLOv5s table plugs in the same way.
+A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with
+`num_uniforms` (how many U(0, 1) variates it needs per step) and `sample(u, target) ->
+Detection`. The env draws those uniforms with its own per-step draw, so a model adds no random
+key splits to the step. `jaxnav.camera.Target` carries the conditions a distilled, table-driven
+model looks up: range, bearing, true x_box and image speed. The default is an ideal detector
+plus Gaussian pixel noise; the distilled YOLOv5s table plugs in the same way.
 """
 
-from typing import NamedTuple
+import math
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -27,9 +30,10 @@ class GaussianDetector:
 
     p_detect: float = 1.0
     sigma_px: float = 2.0  # px
+    num_uniforms: ClassVar[int] = 2
 
-    def sample(self, key: jax.Array, target: Target) -> Detection:
-        key_miss, key_px = jax.random.split(key)
-        found = target.visible & (jax.random.uniform(key_miss) < self.p_detect)
-        x_box = target.x_box + self.sigma_px * jax.random.normal(key_px)
-        return Detection(found, x_box)
+    def sample(self, u: jnp.ndarray, target: Target) -> Detection:
+        """Args: u (2,) iid U(0, 1); target: the true target. Returns: the detection."""
+        found = target.visible & (u[0] < self.p_detect)
+        z = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[1] - 1.0)  # a standard normal
+        return Detection(found, target.x_box + self.sigma_px * z)

@@ -154,13 +154,14 @@ class Sensed(struct.PyTreeNode):
 
 def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, key) -> Sensed:
     """All sensors, the detection model and hold-last-value; `held` None means use the truth."""
-    key_det, key_noise, key_scan = jax.random.split(key, 3)
     local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius)
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
     target = camera.observe_target(params, local, vel, ped_vel)
-    det = params.detector.sample(key_det, target)
-    noise = jax.random.normal(key_noise, (2,))
+    # One draw per step for every noise source: depth, LIDAR, scan offset, then the detector's.
+    u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
+    det = params.detector.sample(u[3:], target)
+    noise = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[:2] - 1.0)  # standard normals: depth, LIDAR
     depth = target.depth + params.depth_noise_2m * (target.depth / 2.0) ** 2 * noise[0]
     if held is None:
         held = jnp.stack([target.x_box, target.depth])
@@ -175,19 +176,22 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         # Per-beam noise: a window of iid normals at a random offset into a fixed table. Fresh
         # normals for all beams would cost 4x the scan itself.
         table = params.world.noise_table
-        start = jax.random.randint(key_scan, (), 0, table.shape[0] - config.num_beams + 1)
+        start = (u[2] * (table.shape[0] - config.num_beams)).astype(jnp.int32)
         noisy = true + params.lidar_noise * jax.lax.dynamic_slice(table, (start,), (config.num_beams,))
         scan = jnp.where(true <= r_max, jnp.clip(noisy, r_min, r_max), r_max)
-        i = jnp.argmin(scan)
-        d_obs = scan[i]
+        d_obs = jnp.min(scan)
+        # First beam at the minimum; a plain min over indices vectorises, argmin does not.
+        i = jnp.min(jnp.where(scan == d_obs, jnp.arange(config.num_beams), config.num_beams))
         theta_obs = jnp.where(d_obs < r_max, jnp.arctan2(beams[i, 1], beams[i, 0]), 0.0)
+        clear = lidar.clearance(local)
     else:
         near = lidar.nearest(local, params.lidar_fov)
         in_range = near.distance <= r_max
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
+        clear = near.clearance
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, det.detected, lidar.clearance(local), scan)
+    return Sensed(obs, det.detected, clear, scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -293,8 +297,10 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     values.setdefault("start_fraction", start.path_fraction)
     for name, value in values.items():
         if name == "detector":
-            if not hasattr(value, "sample"):
-                raise ValueError(f"detector: expected a detection model with .sample(key, target), got {value!r}")
+            if not (hasattr(value, "sample") and hasattr(value, "num_uniforms")):
+                raise ValueError(
+                    f"detector: expected a detection model with num_uniforms and sample(u, target), got {value!r}"
+                )
         elif name.startswith("start_"):
             if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):
                 raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")

@@ -26,24 +26,33 @@ _TINY = 1e-9
 
 
 class Local(NamedTuple):
-    """Obstacles near the sensor, in the sensor frame (x forward, y left) [m]."""
+    """Obstacles near the sensor, in the sensor frame (x forward, y left) [m].
 
-    a: jnp.ndarray  # (K, 2) segment starts, ordered so that cross(a, b) >= 0
-    b: jnp.ndarray  # (K, 2) segment ends
-    m: jnp.ndarray  # (K, 2) inverse-range vectors: 1 / range = u . m on a hit (0: degenerate)
-    circles: jnp.ndarray  # (Kc + 1, 3) x, y, radius; the last row is the pedestrian
+    One (K,) array per coordinate rather than (K, 2) points: XLA's CPU code vectorises poorly
+    over a trailing axis of 2, and this layout made the whole step about 1.5x faster.
+    """
+
+    ax: jnp.ndarray  # (K,) segment starts, ordered so that cross(a, b) >= 0
+    ay: jnp.ndarray
+    bx: jnp.ndarray  # (K,) segment ends
+    by: jnp.ndarray
+    mx: jnp.ndarray  # (K,) inverse-range vector m: 1 / range = u . m on a hit (0: degenerate)
+    my: jnp.ndarray
+    cx: jnp.ndarray  # (Kc + 1,) circle centres; the last circle is the pedestrian
+    cy: jnp.ndarray
+    cr: jnp.ndarray  # (Kc + 1,) radii
+
+    @property
+    def pedestrian(self) -> tuple[jnp.ndarray, jnp.ndarray]:
+        """() x, y of the pedestrian's centre."""
+        return self.cx[-1], self.cy[-1]
 
 
-def cross(p: jnp.ndarray, q: jnp.ndarray) -> jnp.ndarray:
-    """z of the 2D cross product, over the last axis."""
-    return p[..., 0] * q[..., 1] - p[..., 1] * q[..., 0]
-
-
-def to_frame(points: jnp.ndarray, pose: jnp.ndarray) -> jnp.ndarray:
-    """World points (..., 2) into the frame at `pose` (3,) = x, y, theta."""
+def to_frame(x, y, pose: jnp.ndarray):
+    """World coordinates (arrays of any shape) into the frame at `pose` (3,) = x, y, theta."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    d = points - pose[:2]
-    return jnp.stack([d[..., 0] * c + d[..., 1] * s, d[..., 1] * c - d[..., 0] * s], -1)
+    dx, dy = x - pose[0], y - pose[1]
+    return dx * c + dy * s, dy * c - dx * s
 
 
 def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -> Local:
@@ -51,21 +60,20 @@ def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -
     gx, gy = world.cell_segments.shape[:2]
     ix = jnp.clip((pose[0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip((pose[1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
-    seg = world.segments[world.cell_segments[ix, iy]]  # (K, 4)
-    p, q = to_frame(seg[:, :2], pose), to_frame(seg[:, 2:], pose)
-    ccw = cross(p, q) >= 0
-    a = jnp.where(ccw[:, None], p, q)
-    b = jnp.where(ccw[:, None], q, p)
-    e = b - a
-    area = cross(a, b)
+    seg = world.cell_segments[ix, iy]  # (K, 4)
+    px, py = to_frame(seg[:, 0], seg[:, 1], pose)
+    qx, qy = to_frame(seg[:, 2], seg[:, 3], pose)
+    area = px * qy - py * qx
+    ccw = area >= 0
+    ax, ay = jnp.where(ccw, px, qx), jnp.where(ccw, py, qy)
+    bx, by = jnp.where(ccw, qx, px), jnp.where(ccw, qy, py)
+    area = jnp.abs(area)
     ok = area > _TINY  # a segment on a line through the sensor has no inverse range
-    normal = jnp.stack([e[:, 1], -e[:, 0]], -1)
-    m = jnp.where(ok[:, None], normal / jnp.where(ok, area, 1.0)[:, None], 0.0)
-    circ = world.circles[world.cell_circles[ix, iy]]  # (Kc, 3)
-    ped = jnp.concatenate([ped_xy, jnp.reshape(ped_radius, (1,))])[None]
-    circ = jnp.concatenate([circ, ped], 0)
-    centres = to_frame(circ[:, :2], pose)
-    return Local(a, b, m, jnp.concatenate([centres, circ[:, 2:]], -1))
+    inv_area = jnp.where(ok, 1.0 / jnp.where(ok, area, 1.0), 0.0)
+    circ = world.cell_circles[ix, iy]  # (Kc, 3)
+    cx, cy = to_frame(jnp.append(circ[:, 0], ped_xy[0]), jnp.append(circ[:, 1], ped_xy[1]), pose)
+    cr = jnp.append(circ[:, 2], ped_radius)
+    return Local(ax, ay, bx, by, (by - ay) * inv_area, (ax - bx) * inv_area, cx, cy, cr)
 
 
 def beam_directions(fov: float, num_beams: int) -> jnp.ndarray:
@@ -74,9 +82,8 @@ def beam_directions(fov: float, num_beams: int) -> jnp.ndarray:
     return jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
 
 
-def _ray_circle(ux, uy, circle):
-    """Distance along unit rays (ux, uy) from the origin to a circle's near side (inf: none)."""
-    cx, cy, r = circle[0], circle[1], circle[2]
+def _ray_circle(ux, uy, cx, cy, r):
+    """Distance along unit rays (ux, uy) from the origin to circles' near sides (inf: none)."""
     proj = ux * cx + uy * cy
     outside = cx * cx + cy * cy - r * r
     disc = proj * proj - outside
@@ -95,35 +102,38 @@ def scan(local: Local, beams: jnp.ndarray) -> jnp.ndarray:
     """
     ux, uy = beams[:, 0], beams[:, 1]
     inv = jnp.zeros_like(ux)
-    for a, b, m in zip(local.a, local.b, local.m):
-        hit = (a[0] * uy - a[1] * ux >= 0) & (ux * b[1] - uy * b[0] >= 0)
-        inv = jnp.maximum(inv, jnp.where(hit, ux * m[0] + uy * m[1], 0.0))
+    for ax, ay, bx, by, mx, my in zip(*local[:6]):
+        hit = (ax * uy - ay * ux >= 0) & (ux * by - uy * bx >= 0)
+        inv = jnp.maximum(inv, jnp.where(hit, ux * mx + uy * my, 0.0))
     r = jnp.where(inv > 0, 1.0 / jnp.maximum(inv, _TINY), jnp.inf)
-    for circle in local.circles:
-        r = jnp.minimum(r, _ray_circle(ux, uy, circle))
+    for cx, cy, cr in zip(local.cx, local.cy, local.cr):
+        r = jnp.minimum(r, _ray_circle(ux, uy, cx, cy, cr))
     return r
 
 
-def _ray_segments(d, a: jnp.ndarray, e: jnp.ndarray) -> jnp.ndarray:
-    """Distances (K,) along the unit ray d = (dx, dy) from the origin to segments a + t e."""
-    den = d[0] * e[:, 1] - d[1] * e[:, 0]
-    ok = jnp.abs(den) > _TINY
-    den = jnp.where(ok, den, 1.0)
-    s = cross(a, e) / den
-    t = (a[:, 0] * d[1] - a[:, 1] * d[0]) / den
-    return jnp.where(ok & (s >= 0) & (t >= 0) & (t <= 1), s, jnp.inf)
+def _ray_segments(dx, dy, local: Local) -> jnp.ndarray:
+    """Distances (K,) along the unit ray (dx, dy) from the origin to the segments."""
+    ex, ey = local.bx - local.ax, local.by - local.ay
+    den = dx * ey - dy * ex
+    sign = jnp.where(den < 0, -1.0, 1.0)
+    s_num = (local.ax * ey - local.ay * ex) * sign  # s = s_num / |den|, t = t_num / |den|
+    t_num = (local.ax * dy - local.ay * dx) * sign
+    size = jnp.abs(den)
+    ok = (size > _TINY) & (s_num >= 0) & (t_num >= 0) & (t_num <= size)
+    return jnp.where(ok, s_num / jnp.where(ok, size, 1.0), jnp.inf)
 
 
-def _closest_points(local: Local) -> jnp.ndarray:
-    """(K, 2) the point of each segment closest to the sensor."""
-    e = local.b - local.a
-    t = jnp.clip(-jnp.sum(local.a * e, -1) / jnp.maximum(jnp.sum(e * e, -1), _TINY), 0.0, 1.0)
-    return local.a + t[:, None] * e
+def _closest_points(local: Local):
+    """(K,) x, y of the point of each segment closest to the sensor."""
+    ex, ey = local.bx - local.ax, local.by - local.ay
+    t = jnp.clip(-(local.ax * ex + local.ay * ey) / jnp.maximum(ex * ex + ey * ey, _TINY), 0.0, 1.0)
+    return local.ax + t * ex, local.ay + t * ey
 
 
 class Nearest(NamedTuple):
     distance: jnp.ndarray  # () m to the closest return in the field of view (inf: none)
     bearing: jnp.ndarray  # () rad in the sensor frame, counter-clockwise from forward (0: none)
+    clearance: jnp.ndarray  # () m to the closest obstacle surface in any direction (blind side too)
 
 
 def nearest(local: Local, fov) -> Nearest:
@@ -131,43 +141,58 @@ def nearest(local: Local, fov) -> Nearest:
     half = 0.5 * fov
     cos_half, sin_half = jnp.cos(half), jnp.sin(half)
     edges = ((cos_half, sin_half), (cos_half, -sin_half))
-    a, b, c = local.a, local.b, local.circles[:, :2]
-    closest = _closest_points(local)
-    candidates = [closest, a, b]  # (K, 2) each: valid where inside the field of view
-    dists = [jnp.linalg.norm(p, axis=-1) for p in candidates]
-    dists = [jnp.where(p[:, 0] >= cos_half * d, d, jnp.inf) for p, d in zip(candidates, dists)]
-    for d in edges:  # where the segments cross the edges of the field of view
-        s = _ray_segments(d, a, b - a)
-        candidates.append(s[:, None] * jnp.stack(d))
-        dists.append(s)
-    centre = jnp.linalg.norm(c, axis=-1)
-    surface = centre - local.circles[:, 2]
-    candidates.append(c)  # a circle's nearest point has its centre's bearing
-    dists.append(jnp.where((c[:, 0] >= cos_half * centre) & (surface > 0), surface, jnp.inf))
-    for d in edges:
-        s = _ray_circle(d[0], d[1], local.circles.T)
-        candidates.append(s[:, None] * jnp.stack(d))
-        dists.append(s)
-    dist = jnp.concatenate(dists)
+
+    def pick(best, dist, x, y, valid):
+        """Per obstacle, keep the nearer of the best so far and a valid candidate."""
+        better = valid & (dist < best[0])
+        return tuple(jnp.where(better, new, old) for new, old in zip((dist, x, y), best))
+
+    def in_view(x, y):
+        d = jnp.sqrt(x * x + y * y)
+        return d, x >= cos_half * d
+
+    def from_edges(best, ray_dist):
+        for dx, dy in edges:  # where the obstacles cross the edges of the field of view
+            s = ray_dist(dx, dy)
+            best = pick(best, s, s * dx, s * dy, jnp.isfinite(s))
+        return best
+
+    qx, qy = _closest_points(local)
+    d_closest, seen = in_view(qx, qy)
+    seg = (jnp.where(seen, d_closest, jnp.inf), qx, qy)
+    for x, y in ((local.ax, local.ay), (local.bx, local.by)):
+        d, seen = in_view(x, y)
+        seg = pick(seg, d, x, y, seen)
+    seg = from_edges(seg, lambda dx, dy: _ray_segments(dx, dy, local))
+
+    cx, cy, cr = local.cx, local.cy, local.cr
+    centre, seen = in_view(cx, cy)
+    surface = centre - cr
+    # A circle's nearest point has its centre's bearing.
+    circ = (jnp.where(seen & (surface > 0), surface, jnp.inf), cx, cy)
+    circ = from_edges(circ, lambda dx, dy: _ray_circle(dx, dy, cx, cy, cr))
+
+    dist, px, py = (jnp.concatenate([a, b]) for a, b in zip(seg, circ))
     i = jnp.argmin(dist)
-    point = jnp.where(jnp.isfinite(dist[i]), jnp.concatenate(candidates)[i], jnp.array([1.0, 0.0]))
-    return Nearest(dist[i], jnp.arctan2(point[1], point[0]))
+    found = jnp.isfinite(dist[i])
+    bearing = jnp.arctan2(jnp.where(found, py[i], 0.0), jnp.where(found, px[i], 1.0))
+    return Nearest(dist[i], bearing, jnp.minimum(jnp.min(d_closest), jnp.min(surface)))
 
 
 def clearance(local: Local) -> jnp.ndarray:
     """() m from the sensor to the closest obstacle surface in any direction (blind side too)."""
-    d_seg = jnp.linalg.norm(_closest_points(local), axis=-1)
-    c = local.circles
-    d_circ = jnp.linalg.norm(c[:, :2], axis=-1) - c[:, 2]
-    return jnp.minimum(jnp.min(d_seg), jnp.min(d_circ))
+    qx, qy = _closest_points(local)
+    d_circ = jnp.sqrt(local.cx**2 + local.cy**2) - local.cr
+    return jnp.minimum(jnp.min(jnp.sqrt(qx * qx + qy * qy)), jnp.min(d_circ))
 
 
-def occluded(local: Local, target: jnp.ndarray) -> jnp.ndarray:
-    """Whether the sight line from the sensor to `target` (2,) crosses a segment or a static circle."""
-    a, b, m = local.a, local.b, local.m
-    by_seg = (cross(a, target) >= 0) & (cross(target, b) >= 0) & (m @ target > 1.0)
-    c = local.circles[:-1]  # the pedestrian does not hide itself
-    t = jnp.clip(c[:, :2] @ target / jnp.maximum(target @ target, _TINY), 0.0, 1.0)
-    gap = c[:, :2] - t[:, None] * target
-    by_circ = jnp.sum(gap * gap, -1) < c[:, 2] ** 2
+def occluded(local: Local, x, y) -> jnp.ndarray:
+    """Whether the sight line from the sensor to the point (x, y) crosses a segment or a static
+    circle (the pedestrian, last, does not hide itself)."""
+    by_seg = (local.ax * y - local.ay * x >= 0) & (x * local.by - y * local.bx >= 0)
+    by_seg &= local.mx * x + local.my * y > 1.0
+    cx, cy, cr = local.cx[:-1], local.cy[:-1], local.cr[:-1]
+    t = jnp.clip((cx * x + cy * y) / jnp.maximum(x * x + y * y, _TINY), 0.0, 1.0)
+    gx, gy = cx - t * x, cy - t * y
+    by_circ = gx * gx + gy * gy < cr * cr
     return jnp.any(by_seg) | jnp.any(by_circ)

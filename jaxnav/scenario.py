@@ -213,8 +213,8 @@ class World:
     path_ds: float  # m between path table points
     path_length: float  # m
     cell_size: float  # m, side of a visibility-grid cell
-    cell_segments: jnp.ndarray  # (Gx, Gy, K) int32, segments a sensor in that cell may see
-    cell_circles: jnp.ndarray  # (Gx, Gy, Kc) int32, circles a sensor in that cell may see
+    cell_segments: jnp.ndarray  # (Gx, Gy, K, 4) the segments a sensor in that cell may see
+    cell_circles: jnp.ndarray  # (Gx, Gy, Kc, 3) the circles a sensor in that cell may see
     size: jnp.ndarray  # (2,) map width, height [m]
     noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
 
@@ -363,8 +363,9 @@ def build_world(
         path_ds=ds,
         path_length=ds * (len(xy) - 1),
         cell_size=float(cell),
-        cell_segments=jnp.asarray(seg_grid),
-        cell_circles=jnp.asarray(circ_grid),
+        # Coordinates stored per cell (not indices): one contiguous block to gather per step.
+        cell_segments=jnp.asarray(segs_np[seg_grid], jnp.float32),
+        cell_circles=jnp.asarray(circles_np[circ_grid], jnp.float32),
         size=jnp.asarray(scenario.size, jnp.float32),
         noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
     )

@@ -70,15 +70,27 @@ class AutoReset:
         """Steps every episode with `action` (num_envs, 2); finished ones restart from the pool."""
         state = jax.vmap(self.env.step)(batch.state, action)
         done = state.pipeline_state.cause != Cause.RUNNING
-        slot = (jnp.cumsum(done) - 1) % self.pool_size
-        fresh = jax.tree.map(lambda p: p[slot], batch.pool)
-        # The new episode keeps the env's own random stream: unique even when starts are shared.
-        fresh = fresh.replace(pipeline_state=fresh.pipeline_state.replace(key=state.pipeline_state.key))
+        keys = state.pipeline_state.key
 
-        def pick(new, old):
-            return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+        def with_keys(fresh, rows):
+            # A new episode keeps its env's own random stream: unique even when starts are shared.
+            return fresh.replace(pipeline_state=fresh.pipeline_state.replace(key=keys[rows]))
 
-        restarted = jax.tree.map(pick, fresh, state)
+        def scatter(_):  # the usual case: write the pool into the finished rows, O(pool_size)
+            rows = jnp.nonzero(done, size=self.pool_size, fill_value=self.num_envs)[0]
+            fresh = with_keys(batch.pool, jnp.minimum(rows, self.num_envs - 1))
+            return jax.tree.map(lambda old, new: old.at[rows].set(new, mode="drop"), state, fresh)
+
+        def gather(_):  # more episodes ended than the pool holds: some share a start, O(num_envs)
+            slot = (jnp.cumsum(done) - 1) % self.pool_size
+            fresh = with_keys(jax.tree.map(lambda p: p[slot], batch.pool), jnp.arange(self.num_envs))
+
+            def pick(new, old):
+                return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+
+            return jax.tree.map(pick, fresh, state)
+
+        restarted = jax.lax.cond(jnp.sum(done) > self.pool_size, gather, scatter, None)
         restarted = restarted.replace(reward=state.reward, done=state.done)
         key_pool, key = jax.random.split(batch.key)
         pool = jax.vmap(self.env.reset)(jax.random.split(key_pool, self.pool_size))
