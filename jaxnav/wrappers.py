@@ -2,10 +2,10 @@
 
 brax's AutoResetWrapper restores the first state it cached, so every env would replay one start
 for the whole run. `AutoReset` instead resets a finished episode from a pool of fresh random
-starts, computed `pool_size` at a time each step (num_envs / 32 by default): a reset costs a
-small fraction of a step rather than a second step. If more episodes end in one step than the
-pool holds, some of them share a start pose (each keeps its own random stream, so they part at
-once). The finished episode's last state stays in `Batch.final`, with `terminated` and
+starts, computed `pool_size` at a time each step (num_envs / 32 by default) and written into the
+finished rows (a scatter, O(pool_size)): a reset costs a small fraction of a step rather than a
+second step. If more episodes end in one step than the pool holds, some of them share a start
+pose (each keeps its own random stream, so they part at once). The finished episode's last state stays in `Batch.final`, with `terminated` and
 `truncated`, so learners bootstrap from its observation on time-limit truncations only.
 """
 
