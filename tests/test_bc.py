@@ -1,0 +1,73 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train.bc import BCConfig, fit, parse_config
+from train.checkpoint import CheckpointError, load_actor, save_actor
+from train.networks import Actor
+
+
+def teacher(obs):
+    """A known smooth teacher in the network's reach."""
+    return jnp.tanh(jnp.stack([2.0 * (obs[..., 3] - 2.0) - obs[..., 0], -0.01 * (obs[..., 2] - 173.0)], -1))
+
+
+def _data(n=6000, seed=0):
+    rng = np.random.default_rng(seed)
+    obs = rng.uniform([0, -0.5, 0, 1, 0.02, -2], [1, 0.5, 346, 3, 5.6, 2], (n, 6)).astype(np.float32)
+    return obs, np.asarray(teacher(obs)), np.arange(n) // 100  # 60 "episodes"
+
+
+def test_bc_learns_a_known_teacher():
+    obs, act, episode = _data()
+    config = BCConfig(max_epochs=60, patience=60, learning_rate=3e-3, batch_size=128)
+    params, history = fit(obs, act, episode, config, log=lambda *_: None)
+    assert history[-1]["val_mse"] < 2e-3 < history[0]["val_mse"]
+    test_obs, test_act, _ = _data(2000, seed=1)
+    pred = np.asarray(Actor((30, 30)).apply(params, test_obs))
+    assert np.abs(pred - test_act).mean() < 0.03
+
+
+def test_checkpoint_round_trip(tmp_path):
+    actor = Actor((30, 30))
+    params = actor.init(jax.random.key(3), jnp.zeros(6))
+    save_actor(tmp_path / "ckpt", params, (30, 30))
+    policy, loaded, settings = load_actor(tmp_path / "ckpt")
+    obs = jnp.asarray(_data(64)[0])
+    np.testing.assert_array_equal(jax.vmap(policy)(obs, jnp.zeros(64)), actor.apply(params, obs))
+    assert settings["hidden"] == [30, 30]
+
+
+def test_missing_or_corrupt_checkpoints_name_the_path(tmp_path):
+    with pytest.raises(CheckpointError, match="nowhere"):
+        load_actor(tmp_path / "nowhere")
+    path = save_actor(tmp_path / "ckpt", Actor((30, 30)).init(jax.random.key(0), jnp.zeros(6)), (30, 30))
+    (path / "network.json").write_text("{ not json")
+    with pytest.raises(CheckpointError, match="network.json"):
+        load_actor(path)
+    path = save_actor(tmp_path / "ckpt2", Actor((30, 30)).init(jax.random.key(0), jnp.zeros(6)), (30, 30))
+    for f in (path / "params").rglob("*"):
+        if f.is_file() and "manifest" in f.name:
+            f.write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="ckpt2"):
+        load_actor(path)
+
+
+def test_bad_config_is_rejected_before_any_work():
+    with pytest.raises(ValueError, match="val_fraction"):
+        BCConfig(val_fraction=1.5)
+    with pytest.raises(SystemExit):
+        parse_config(["--batch-size", "0"])
+
+
+def test_train_bc_end_to_end_writes_a_loadable_checkpoint(tmp_path, capsys):
+    from train import evaluate
+    from train.bc import train
+
+    out = tmp_path / "bc"
+    result = train(BCConfig(out=str(out), expert_episodes=8, eval_episodes=8, max_epochs=3, patience=3))
+    assert result["expert"]["kept"] >= 6 and len(result["history"]) == 3
+    assert (out / "metrics.json").is_file() and (out / "network.json").is_file()
+    evaluate.main(["--policy", str(out), "--episodes", "8", "--json", str(tmp_path / "eval.json")])
+    assert "checkpoint" in capsys.readouterr().out and (tmp_path / "eval.json").is_file()

@@ -1,0 +1,172 @@
+"""Behaviour cloning of the PD expert (paper Sec. 4.5, Alg. 1, Eq. 4).
+
+`python -m train.bc --out runs/bc` collects PD episodes from random starts, keeps the successful
+ones, fits the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result
+with the shared evaluation and writes an orbax checkpoint, `network.json` and `metrics.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxnav.env import make_env
+from jaxnav.reward import Cause
+from train.checkpoint import save_actor
+from train.evaluate import evaluate, format_report, run_episodes
+from train.networks import Actor
+from train.pd import make_pd_policy
+
+
+@dataclasses.dataclass(frozen=True)
+class BCConfig:
+    """Settings of `python -m train.bc` (each is a flag of the same name)."""
+
+    out: str = "runs/bc"  # directory for the checkpoint and metrics
+    scenario: str = "paper"  # built-in name or scenario JSON
+    expert_episodes: int = 1000  # PD episodes from random starts; the successful ones are kept
+    seed: int = 0  # expert episodes, split, init and batches; evaluation uses seed 0 episodes
+    hidden: tuple[int, ...] = (30, 30)  # actor hidden layers (paper: 30, 30)
+    learning_rate: float = 1e-3  # Adam
+    batch_size: int = 256
+    max_epochs: int = 100
+    patience: int = 8  # stop after this many epochs without a better validation loss
+    val_fraction: float = 0.1  # of the kept episodes, held out for validation
+    eval_episodes: int = 1000  # episodes of the shared evaluation of the trained actor
+
+    def __post_init__(self):
+        positive = ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if not (0.0 < self.val_fraction < 1.0):
+            raise ValueError(f"val_fraction: expected a number in (0, 1), got {self.val_fraction!r}")
+        if not self.learning_rate > 0:
+            raise ValueError(f"learning_rate: expected a positive number, got {self.learning_rate!r}")
+        if not self.hidden or any(h < 1 for h in self.hidden):
+            raise ValueError(f"hidden: expected positive layer widths, got {self.hidden!r}")
+
+
+def expert_data(env, teacher, key: jax.Array, num_episodes: int):
+    """The teacher's successful episodes: (obs (S, 6), actions (S, 2), episode id (S,)), stats."""
+    episodes = run_episodes(env, teacher, key, num_episodes)
+    keep = episodes["cause"] == Cause.PATH_END
+    alive = episodes["alive"] & keep[None, :]
+    obs = episodes["obs"][alive]
+    episode = np.broadcast_to(np.arange(num_episodes)[None, :], alive.shape)[alive]
+    actions = np.asarray(jax.jit(jax.vmap(lambda o: teacher(o, None)))(obs))
+    return obs, actions, episode, {"episodes": num_episodes, "kept": int(keep.sum()), "steps": int(len(obs))}
+
+
+def fit(obs, actions, episode, config: BCConfig, log=print):
+    """Fits the actor by MSE (paper Eq. 4), split by episode, early-stopped on validation loss.
+
+    Returns: (best params, history: list of dicts per epoch).
+    """
+    rng = np.random.default_rng(config.seed)
+    ids = np.unique(episode)
+    val_ids = rng.choice(ids, size=max(1, int(round(config.val_fraction * len(ids)))), replace=False)
+    is_val = np.isin(episode, val_ids)
+    if is_val.all():
+        raise ValueError("fit: too few episodes to hold some out for validation")
+    x_train, y_train = jnp.asarray(obs[~is_val]), jnp.asarray(actions[~is_val])
+    x_val, y_val = jnp.asarray(obs[is_val]), jnp.asarray(actions[is_val])
+    actor = Actor(tuple(config.hidden))
+    key_init, key = jax.random.split(jax.random.key(config.seed))
+    params = actor.init(key_init, x_train[:1])
+    optimiser = optax.adam(config.learning_rate)
+    opt_state = optimiser.init(params)
+    num_batches = max(1, len(x_train) // config.batch_size)
+
+    def loss_fn(params, x, y):
+        return jnp.mean((actor.apply(params, x) - y) ** 2)
+
+    @jax.jit
+    def epoch(params, opt_state, key):
+        order = jax.random.permutation(key, len(x_train))[: num_batches * config.batch_size]
+
+        def one(carry, idx):
+            params, opt_state = carry
+            loss, grads = jax.value_and_grad(loss_fn)(params, x_train[idx], y_train[idx])
+            updates, opt_state = optimiser.update(grads, opt_state)
+            return (optax.apply_updates(params, updates), opt_state), loss
+
+        (params, opt_state), losses = jax.lax.scan(one, (params, opt_state), order.reshape(num_batches, -1))
+        return params, opt_state, losses.mean(), loss_fn(params, x_val, y_val)
+
+    best, best_val, since, history = params, np.inf, 0, []
+    for i in range(config.max_epochs):  # host loop: progress and early stopping only
+        key, key_epoch = jax.random.split(key)
+        t0 = time.perf_counter()
+        params, opt_state, train_loss, val_loss = epoch(params, opt_state, key_epoch)
+        train_loss, val_loss = float(train_loss), float(val_loss)
+        if not (np.isfinite(train_loss) and np.isfinite(val_loss)):
+            raise FloatingPointError(f"fit: loss became {train_loss} / {val_loss} at epoch {i + 1}")
+        if val_loss < best_val:
+            best, best_val, since = params, val_loss, 0
+        else:
+            since += 1
+        history.append({"epoch": i + 1, "train_mse": train_loss, "val_mse": val_loss})
+        log(f"epoch {i + 1:3d}/{config.max_epochs}  train mse {train_loss:.5f}  val mse {val_loss:.5f}  "
+            f"best {best_val:.5f}  ({time.perf_counter() - t0:.2f} s)")
+        if since >= config.patience:
+            log(f"stopped: no better validation loss for {config.patience} epochs")
+            break
+    return best, history
+
+
+def train(config: BCConfig, log=print) -> dict:
+    """Expert data, fit, evaluation, checkpoint: the whole of `python -m train.bc`."""
+    t_start = time.perf_counter()
+    env = make_env(config.scenario)
+    teacher = make_pd_policy()
+    obs, actions, episode, stats = expert_data(env, teacher, jax.random.key(config.seed + 1), config.expert_episodes)
+    log(f"expert: kept {stats['kept']} of {stats['episodes']} PD episodes ({stats['steps']} steps)")
+    if stats["kept"] < 2:
+        raise RuntimeError("train.bc: fewer than 2 successful expert episodes; nothing to learn from")
+    t_data = time.perf_counter() - t_start
+    params, history = fit(obs, actions, episode, config, log)
+    t_fit = time.perf_counter() - t_start - t_data
+    out = save_actor(config.out, params, tuple(config.hidden), {"trained_by": "train.bc"})
+    actor = Actor(tuple(config.hidden))
+    metrics = evaluate(env, lambda o, k: actor.apply(params, o), config.eval_episodes, seed=0)
+    log(format_report(metrics, "BC", "IL"))
+    result = {
+        "config": dataclasses.asdict(config), "expert": stats, "history": history,
+        "best_val_mse": min(h["val_mse"] for h in history), "evaluation": metrics,
+        "seconds": {"expert_data": round(t_data, 2), "fit": round(t_fit, 2),
+                    "total": round(time.perf_counter() - t_start, 2)},
+    }
+    (out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
+    log(f"wrote {config.out} in {result['seconds']['total']:.1f} s")
+    return result
+
+
+def parse_config(argv=None) -> BCConfig:
+    parser = argparse.ArgumentParser(prog="python -m train.bc", description=__doc__.splitlines()[0])
+    for field in dataclasses.fields(BCConfig):
+        default = field.default
+        flag = "--" + field.name.replace("_", "-")
+        if isinstance(default, tuple):
+            parser.add_argument(flag, type=int, nargs="+", default=list(default))
+        else:
+            parser.add_argument(flag, type=type(default), default=default)
+    args = vars(parser.parse_args(argv))
+    args["hidden"] = tuple(args["hidden"])
+    try:
+        return BCConfig(**args)
+    except ValueError as e:
+        parser.error(str(e))
+
+
+if __name__ == "__main__":
+    train(parse_config(sys.argv[1:]))

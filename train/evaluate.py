@@ -1,0 +1,162 @@
+"""The shared evaluation: N seeded episodes of a policy, one per env, and their statistics.
+
+Used by `train.bc`, `train.ddpg` and `eval`. `python -m train.evaluate --policy pd` prints the
+table and writes JSON. Errors and Table 2's statistics are of what the robot observes (the
+detector's x_box, the depth camera's d_ped), as in the paper.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav.env import FollowEnv, make_env
+from jaxnav.reward import Cause
+
+Policy = Callable[[jnp.ndarray, jax.Array], jnp.ndarray]
+
+# Paper Table 2 (SPEC.md): mean, median, std, min, max of v_r, w_r, x_box, d_ped.
+PAPER_TABLE2 = {
+    "PD": {"v_r": (0.6923, 0.6923, 0.1782, 0.0, 1.0), "w_r": (0.0328, 0.0318, 0.2711, -0.5, 0.5),
+           "x_box": (167.0698, 167.0, 46.9139, 83.0, 260.0), "d_ped": (2.5889, 2.6414, 0.2587, 1.958, 3.1453)},
+    "IL": {"v_r": (0.6704, 0.6977, 0.1778, 0.074, 1.0), "w_r": (0.0349, 0.0093, 0.3795, -0.5, 0.5),
+           "x_box": (172.2215, 172.0, 34.3104, 96.0, 255.0), "d_ped": (2.0846, 2.0737, 0.1853, 1.6653, 2.6043)},
+    "RL": {"v_r": (0.6568, 0.6692, 0.2407, 0.0, 1.0), "w_r": (0.0376, 0.0279, 0.3603, -0.5, 0.5),
+           "x_box": (171.2376, 172.0, 27.4392, 112.0, 253.0), "d_ped": (2.0756, 2.0696, 0.1982, 1.6754, 2.7543)},
+}
+STATS = ("mean", "median", "std", "min", "max")
+
+
+def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: int, max_steps: int | None = None):
+    """One episode per env from seeded random starts, stepped until all end.
+
+    Returns:
+      dict of NumPy arrays: obs (T, N, 6), alive (T, N) bool (the step belongs to the episode),
+      detected (T, N), cause (N,), length (N,) steps.
+    """
+    max_steps = max_steps or int(round(env.params.time_limit / env.params.dt))
+    vpolicy = jax.vmap(policy)
+
+    @jax.jit
+    def run(key):
+        key_reset, key_act = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
+
+        def one(carry, key):
+            state, alive = carry
+            action = vpolicy(state.obs, jax.random.split(key, num_episodes))
+            new = jax.vmap(env.step)(state, action)
+            # Ended episodes stay frozen at their last state.
+            new = jax.tree.map(lambda n, o: jnp.where(alive.reshape(alive.shape + (1,) * (n.ndim - 1)), n, o), new, state)
+            sim = new.pipeline_state
+            out = (new.obs, alive, sim.detected)
+            return (new, alive & (sim.cause == Cause.RUNNING)), out
+
+        (final, _), (obs, alive, detected) = jax.lax.scan(
+            one, (state, jnp.ones(num_episodes, bool)), jax.random.split(key_act, max_steps)
+        )
+        return obs, alive, detected, final.pipeline_state.cause, final.pipeline_state.steps
+
+    obs, alive, detected, cause, length = (np.asarray(x) for x in run(key))
+    return {"obs": obs, "alive": alive, "detected": detected, "cause": cause, "length": length}
+
+
+def summarize(episodes: dict, params) -> dict:
+    """Success, causes, errors, bands, lost time, obstacle distance and Table 2 statistics."""
+    obs, alive = episodes["obs"], episodes["alive"]
+    steps = obs[alive]  # (S, 6) every step of every episode
+    e_x = np.abs(steps[:, 2] - params.x_target)
+    e_d = np.abs(steps[:, 3] - params.d_target)
+    d = steps[:, 3]
+    cause = episodes["cause"]
+    lost = (~episodes["detected"] & alive).sum(0) * params.dt
+    min_obs = np.where(alive, obs[..., 4], np.inf).min(0)
+    table = {
+        name: dict(zip(STATS, (float(f(steps[:, i])) for f in (np.mean, np.median, np.std, np.min, np.max))))
+        for i, name in ((0, "v_r"), (1, "w_r"), (2, "x_box"), (3, "d_ped"))
+    }
+    return {
+        "episodes": int(len(cause)),
+        "success_rate": float(np.mean(cause == Cause.PATH_END)),
+        "causes": {c.name.lower(): int(np.sum(cause == c)) for c in Cause if c != Cause.RUNNING},
+        "episode_length_s": float(episodes["length"].mean() * params.dt),
+        "mean_abs_e_x_px": float(e_x.mean()),
+        "rms_e_x_px": float(np.sqrt(np.mean(e_x**2))),
+        "mean_abs_e_d_m": float(e_d.mean()),
+        "rms_e_d_m": float(np.sqrt(np.mean(e_d**2))),
+        "in_band_1_3m": float(np.mean((d >= 1.0) & (d <= 3.0))),
+        "in_band_1.5_2.5m": float(np.mean((d >= 1.5) & (d <= 2.5))),
+        "lost_s_per_episode": float(lost.mean()),
+        "min_obstacle_m": float(min_obs.min()),
+        "mean_min_obstacle_m": float(min_obs.mean()),
+        "table2": table,
+    }
+
+
+def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0) -> dict:
+    """`num_episodes` seeded episodes of `policy` on `env`, summarised (see `summarize`)."""
+    if num_episodes < 1:
+        raise ValueError(f"num_episodes: expected a positive number, got {num_episodes}")
+    return summarize(run_episodes(env, policy, jax.random.key(seed), num_episodes), env.params)
+
+
+def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
+    """The metrics as text; Table 2 beside the paper's row for `paper` (PD, IL or RL)."""
+    lines = [f"{name}: {metrics['episodes']} episodes, success {metrics['success_rate']:.1%}, "
+             f"mean length {metrics['episode_length_s']:.1f} s",
+             "  ends: " + ", ".join(f"{k} {v}" for k, v in metrics["causes"].items() if v)]
+    for key in ("mean_abs_e_x_px", "rms_e_x_px", "mean_abs_e_d_m", "rms_e_d_m", "in_band_1_3m",
+                "in_band_1.5_2.5m", "lost_s_per_episode", "min_obstacle_m", "mean_min_obstacle_m"):
+        lines.append(f"  {key:<20} {metrics[key]:10.4f}")
+    lines.append(f"  {'':6} {'stat':<7}" + "".join(f"{c:>10}" for c in ("v_r", "w_r", "x_box", "d_ped")))
+    for i, stat in enumerate(STATS):
+        ours = "".join(f"{metrics['table2'][c][stat]:>10.4f}" for c in ("v_r", "w_r", "x_box", "d_ped"))
+        lines.append(f"  {'ours':<6} {stat:<7}{ours}")
+        if paper:
+            theirs = "".join(f"{PAPER_TABLE2[paper][c][i]:>10.4f}" for c in ("v_r", "w_r", "x_box", "d_ped"))
+            lines.append(f"  {'paper':<6} {stat:<7}{theirs}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", required=True, help="'pd' (the PD expert) or a checkpoint directory")
+    parser.add_argument("--scenario", default="paper")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="write the metrics to this file")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes: expected a positive number, got {args.episodes}")
+    if args.policy == "pd":
+        from train.pd import make_pd_policy
+
+        policy, name, paper = make_pd_policy(), "PD", "PD"
+    else:
+        from train.checkpoint import CheckpointError, load_actor
+
+        try:
+            policy, _, settings = load_actor(args.policy)
+        except CheckpointError as e:
+            parser.error(f"--policy: expected 'pd' or a checkpoint directory: {e}")
+        name = f"checkpoint {args.policy}"
+        paper = "IL" if settings.get("trained_by") == "train.bc" else "RL"
+    env = make_env(args.scenario)
+    t0 = time.perf_counter()
+    metrics = evaluate(env, policy, args.episodes, args.seed)
+    metrics["seconds"] = round(time.perf_counter() - t0, 2)
+    print(format_report(metrics, name, paper))
+    print(f"  ({metrics['seconds']:.1f} s including compilation)")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(metrics, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
