@@ -75,6 +75,8 @@ def main(argv=None) -> None:
     parser.add_argument("--steps", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error(f"--steps: expected a positive number of steps, got {args.steps}")
     # Nominal start: pedestrian at the path's start, robot 2 m behind it, facing it.
     env = make_env(args.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
                    start_heading=(0.0, 0.0), start_fraction=(0.0, 0.0))

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 from jaxnav import bench, plot
 
 
@@ -17,3 +19,12 @@ def test_plot_writes_a_png(tmp_path):
     out = tmp_path / "map.png"
     plot.main(["--out", str(out), "--steps", "50"])
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("main, argv", [
+    (bench.main, ["--batch", "0"]), (bench.main, ["--devices", "0"]), (plot.main, ["--out", "x.png", "--steps", "0"]),
+])
+def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
+    with pytest.raises(SystemExit):
+        main(argv)
+    assert "expected" in capsys.readouterr().err
