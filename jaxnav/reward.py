@@ -18,8 +18,8 @@ class Cause(enum.IntEnum):
 
 
 def tracking_reward(params, x_box, d_ped) -> jnp.ndarray:
-    """r_eq = -k_dist e_d^2 - k_x / (1 + alpha e_d^2) e_x^2 (paper Eq. 9), or +r_success when
-    |e_x| < success_px and |e_d| < success_m (paper Eq. 8, first case)."""
+    """r_eq = -k_dist e_d^2 - k_x / (1 + alpha e_d^2) e_x^2 (paper Eq. 6), or +r_success when
+    |e_x| < success_px and |e_d| < success_m (paper Eq. 5, first case)."""
     e_x = x_box - params.x_target
     e_d = d_ped - params.d_target
     r_eq = -params.k_dist * e_d**2 - params.k_x / (1 + params.alpha * e_d**2) * e_x**2
