@@ -31,3 +31,17 @@ class Actor(nn.Module):
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         return jnp.tanh(nn.Dense(2)(x))
+
+
+class Critic(nn.Module):
+    """(obs (..., 6), action (..., 2)) -> Q (...,): the (6+2)-30-30-1 critic of paper Table 1 (the
+    paper's "2-D Q(s, a)" is a typo for this 1-D output). The action is the normalised one."""
+
+    hidden: Sequence[int] = (30, 30)
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+        x = jnp.concatenate([normalise(obs), action], -1)
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(1)(x)[..., 0]

@@ -1,0 +1,29 @@
+"""DDPG's losses and target update as pure functions (paper Eq. 7-11)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def td_target(reward: jnp.ndarray, terminal: jnp.ndarray, next_q: jnp.ndarray, gamma: float) -> jnp.ndarray:
+    """y = r + gamma Q'(s', mu'(s')) (paper Eq. 9), with no bootstrap from terminal states.
+
+    A time-limit truncation is not terminal: it bootstraps like any other step.
+    """
+    return reward + gamma * jnp.where(terminal, 0.0, next_q)
+
+
+def critic_loss(q: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
+    """Mean squared TD error (paper Eq. 8); no gradient flows into the target."""
+    return jnp.mean((q - jax.lax.stop_gradient(target)) ** 2)
+
+
+def actor_loss(q_of_policy: jnp.ndarray) -> jnp.ndarray:
+    """-Q(s, mu(s)) averaged: its gradient is the deterministic policy gradient (paper Eq. 10)."""
+    return -jnp.mean(q_of_policy)
+
+
+def soft_update(target, online, tau: float):
+    """theta' <- tau theta + (1 - tau) theta' for every leaf (paper Eq. 7 and 11)."""
+    return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
