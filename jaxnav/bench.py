@@ -17,7 +17,6 @@ import platform
 import time
 
 import jax
-import jax.numpy as jnp
 
 from jaxnav import parallel
 from jaxnav.env import make_env
