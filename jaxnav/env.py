@@ -183,15 +183,13 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         # First beam at the minimum; a plain min over indices vectorises, argmin does not.
         i = jnp.min(jnp.where(scan == d_obs, jnp.arange(config.num_beams), config.num_beams))
         theta_obs = jnp.where(d_obs < r_max, jnp.arctan2(beams[i, 1], beams[i, 0]), 0.0)
-        clear = lidar.clearance(local)
     else:
         near = lidar.nearest(local, params.lidar_fov)
         in_range = near.distance <= r_max
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
-        clear = near.clearance
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, det.detected, clear, scan)
+    return Sensed(obs, det.detected, lidar.clearance(local), scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:

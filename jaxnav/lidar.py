@@ -133,7 +133,6 @@ def _closest_points(local: Local):
 class Nearest(NamedTuple):
     distance: jnp.ndarray  # () m to the closest return in the field of view (inf: none)
     bearing: jnp.ndarray  # () rad in the sensor frame, counter-clockwise from forward (0: none)
-    clearance: jnp.ndarray  # () m to the closest obstacle surface in any direction (blind side too)
 
 
 def nearest(local: Local, fov) -> Nearest:
@@ -176,7 +175,7 @@ def nearest(local: Local, fov) -> Nearest:
     i = jnp.argmin(dist)
     found = jnp.isfinite(dist[i])
     bearing = jnp.arctan2(jnp.where(found, py[i], 0.0), jnp.where(found, px[i], 1.0))
-    return Nearest(dist[i], bearing, jnp.minimum(jnp.min(d_closest), jnp.min(surface)))
+    return Nearest(dist[i], bearing)
 
 
 def clearance(local: Local) -> jnp.ndarray:
