@@ -5,8 +5,9 @@ for the whole run. `AutoReset` instead resets a finished episode from a pool of 
 starts, computed `pool_size` at a time each step (num_envs / 32 by default) and written into the
 finished rows (a scatter, O(pool_size)): a reset costs a small fraction of a step rather than a
 second step. If more episodes end in one step than the pool holds, some of them share a start
-pose (each keeps its own random stream, so they part at once). The finished episode's last state stays in `Batch.final`, with `terminated` and
-`truncated`, so learners bootstrap from its observation on time-limit truncations only.
+pose (each keeps its own random stream, so they part at once). The finished episode's last
+state stays in `Batch.final`, with `terminated` and `truncated`, so learners bootstrap from its
+observation on time-limit truncations only.
 """
 
 from __future__ import annotations
