@@ -9,7 +9,6 @@ single-threaded devices step 2.4x faster than one device with two threads.
 from __future__ import annotations
 
 import os
-import re
 
 import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -21,12 +20,6 @@ def use_cpu_cores(count: int | None = None) -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" not in flags:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
-
-
-def cpu_device_count_flag() -> int | None:
-    """The device count asked for in XLA_FLAGS, if any."""
-    m = re.search(r"xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", ""))
-    return int(m.group(1)) if m else None
 
 
 def env_mesh(num_envs: int, max_devices: int | None = None) -> Mesh:
