@@ -8,6 +8,7 @@ detector's x_box, the depth camera's d_ped), as in the paper.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from typing import Callable
@@ -33,42 +34,57 @@ PAPER_TABLE2 = {
 STATS = ("mean", "median", "std", "min", "max")
 
 
-def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: int, max_steps: int | None = None):
+def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: int, max_steps: int | None = None,
+                 params=None):
     """One episode per env from seeded random starts, stepped until all end.
 
+    Args:
+      policy: (obs (6,), key) -> action (2,); or, with `params`, (params, obs, key) -> action, and
+        then the compiled run is kept for the next call with the same env, policy and sizes (a
+        trainer evaluating its actor every so often compiles once).
     Returns:
       dict of NumPy arrays: obs (T, N, 6), alive (T, N) bool (the step belongs to the episode),
-      detected (T, N), cause (N,), length (N,) steps.
+      detected (T, N), reward (T, N), cause (N,), length (N,) steps.
     """
     max_steps = max_steps or int(round(env.params.time_limit / env.params.dt))
-    vpolicy = jax.vmap(policy)
+    if params is None:
+        run = _runner(env, lambda _, obs, key: policy(obs, key), num_episodes, max_steps)
+    else:
+        run = _runner(env, policy, num_episodes, max_steps)
+    obs, alive, detected, reward, cause, length = (np.asarray(x) for x in run(params, key))
+    return {"obs": obs, "alive": alive, "detected": detected, "reward": reward, "cause": cause, "length": length}
+
+
+@functools.lru_cache(maxsize=8)
+def _runner(env: FollowEnv, policy, num_episodes: int, max_steps: int):
+    vpolicy = jax.vmap(policy, in_axes=(None, 0, 0))
 
     @jax.jit
-    def run(key):
+    def run(params, key):
         key_reset, key_act = jax.random.split(key)
         state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
 
         def one(carry, key):
             state, alive = carry
-            action = vpolicy(state.obs, jax.random.split(key, num_episodes))
+            action = vpolicy(params, state.obs, jax.random.split(key, num_episodes))
             new = jax.vmap(env.step)(state, action)
             # Ended episodes stay frozen at their last state.
             new = jax.tree.map(lambda n, o: jnp.where(alive.reshape(alive.shape + (1,) * (n.ndim - 1)), n, o), new, state)
             sim = new.pipeline_state
-            out = (new.obs, alive, sim.detected)
+            out = (new.obs, alive, sim.detected, new.reward)
             return (new, alive & (sim.cause == Cause.RUNNING)), out
 
-        (final, _), (obs, alive, detected) = jax.lax.scan(
+        (final, _), (obs, alive, detected, reward) = jax.lax.scan(
             one, (state, jnp.ones(num_episodes, bool)), jax.random.split(key_act, max_steps)
         )
-        return obs, alive, detected, final.pipeline_state.cause, final.pipeline_state.steps
+        return obs, alive, detected, reward, final.pipeline_state.cause, final.pipeline_state.steps
 
-    obs, alive, detected, cause, length = (np.asarray(x) for x in run(key))
-    return {"obs": obs, "alive": alive, "detected": detected, "cause": cause, "length": length}
+    return run
 
 
 def summarize(episodes: dict, params) -> dict:
-    """Success, causes, errors, bands, lost time, obstacle distance and Table 2 statistics."""
+    """Success, causes, return (paper Eq. 5-6), errors, bands, lost time, obstacle distance and
+    Table 2 statistics."""
     obs, alive = episodes["obs"], episodes["alive"]
     steps = obs[alive]  # (S, 6) every step of every episode
     e_x = np.abs(steps[:, 2] - params.x_target)
@@ -86,6 +102,7 @@ def summarize(episodes: dict, params) -> dict:
         "success_rate": float(np.mean(cause == Cause.PATH_END)),
         "causes": {c.name.lower(): int(np.sum(cause == c)) for c in Cause if c != Cause.RUNNING},
         "episode_length_s": float(episodes["length"].mean() * params.dt),
+        "mean_return": float(np.where(alive, episodes["reward"], 0.0).sum(0).mean()),
         "mean_abs_e_x_px": float(e_x.mean()),
         "rms_e_x_px": float(np.sqrt(np.mean(e_x**2))),
         "mean_abs_e_d_m": float(e_d.mean()),
@@ -99,11 +116,12 @@ def summarize(episodes: dict, params) -> dict:
     }
 
 
-def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0) -> dict:
-    """`num_episodes` seeded episodes of `policy` on `env`, summarised (see `summarize`)."""
+def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0, params=None) -> dict:
+    """`num_episodes` seeded episodes of `policy` on `env`, summarised (see `summarize`); with
+    `params`, policy is (params, obs, key) -> action (see `run_episodes`)."""
     if num_episodes < 1:
         raise ValueError(f"num_episodes: expected a positive number, got {num_episodes}")
-    return summarize(run_episodes(env, policy, jax.random.key(seed), num_episodes), env.params)
+    return summarize(run_episodes(env, policy, jax.random.key(seed), num_episodes, params=params), env.params)
 
 
 def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
@@ -111,7 +129,7 @@ def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
     lines = [f"{name}: {metrics['episodes']} episodes, success {metrics['success_rate']:.1%}, "
              f"mean length {metrics['episode_length_s']:.1f} s",
              "  ends: " + ", ".join(f"{k} {v}" for k, v in metrics["causes"].items() if v)]
-    for key in ("mean_abs_e_x_px", "rms_e_x_px", "mean_abs_e_d_m", "rms_e_d_m", "in_band_1_3m",
+    for key in ("mean_return", "mean_abs_e_x_px", "rms_e_x_px", "mean_abs_e_d_m", "rms_e_d_m", "in_band_1_3m",
                 "in_band_1.5_2.5m", "lost_s_per_episode", "min_obstacle_m", "mean_min_obstacle_m"):
         lines.append(f"  {key:<20} {metrics[key]:10.4f}")
     lines.append(f"  {'':6} {'stat':<7}" + "".join(f"{c:>10}" for c in ("v_r", "w_r", "x_box", "d_ped")))

@@ -16,8 +16,13 @@ def ou_step(x: jnp.ndarray, key: jax.Array, mu, theta, sigma, dt: float = 1.0) -
       the next noise, same shape as x. With theta = 0 (the paper's dv) it is a random walk, so
       callers reset it at each episode start.
     """
+    return ou_update(x, jax.random.normal(key, x.shape, x.dtype), mu, theta, sigma, dt)
+
+
+def ou_update(x: jnp.ndarray, z: jnp.ndarray, mu, theta, sigma, dt: float = 1.0) -> jnp.ndarray:
+    """`ou_step` with its standard normals `z` (shape of x) drawn by the caller."""
     mu, theta, sigma = (jnp.asarray(p, x.dtype) for p in (mu, theta, sigma))
-    return x + theta * (mu - x) * dt + sigma * jnp.sqrt(dt) * jax.random.normal(key, x.shape, x.dtype)
+    return x + theta * (mu - x) * dt + sigma * jnp.sqrt(dt) * z
 
 
 def ou_stationary_std(theta, sigma, dt: float = 1.0):

@@ -59,5 +59,11 @@ def add(replay: Replay, batch: Transition) -> Replay:
 
 def sample(replay: Replay, key: jax.Array, batch_size: int) -> Transition:
     """`batch_size` rows drawn uniformly, with replacement, from those written (buffer non-empty)."""
-    rows = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size, 1))
+    return take(replay, jax.random.uniform(key, (batch_size,)))
+
+
+def take(replay: Replay, u: jnp.ndarray) -> Transition:
+    """The rows that uniforms `u` (n,) in [0, 1) pick among those written: `sample` with its
+    random numbers drawn by the caller (a learner draws a whole call's at once: fewer RNG calls)."""
+    rows = jnp.minimum((u * replay.size).astype(jnp.int32), jnp.maximum(replay.size - 1, 0))
     return jax.tree.map(lambda store: store[rows], replay.data)

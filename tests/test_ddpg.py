@@ -1,0 +1,153 @@
+"""train.ddpg: config and CLI errors, a learning test, resume, the 2-device run, the NaN guard."""
+
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from train import ddpg
+from train.checkpoint import load_actor
+from train.config import DDPGConfig
+
+# A run small enough for a test: 3 calls of 10 steps of 16 envs, checkpoints after every call.
+TINY = dict(init_actor="random", num_envs=16, shards=2, steps_per_call=10, updates_per_step=2, batch_size=16,
+            buffer_size=2000, learning_starts=64, total_env_steps=480, critic_warmup=5, eval_episodes=4,
+            eval_every=320, checkpoint_every=160, final_episodes=0)
+
+
+def _tiny(tmp_path, name, **changes):
+    return DDPGConfig(out=str(tmp_path / name), **{**TINY, **changes})
+
+
+def _params(path):
+    return jax.tree.leaves(load_actor(path)[1])
+
+
+@pytest.mark.parametrize("field, value, match", [
+    ("num_envs", 0, "num_envs: expected a positive integer"),
+    ("batch_size", 15, r"batch_size: expected a multiple of shards \(2\)"),
+    ("gamma", 1.0, r"gamma: expected a number in \[0, 1\)"),
+    ("tau", 0.0, "tau: expected a number in"),
+    ("ou_sigma", (0.2, -0.1), "ou_sigma: expected non-negative values"),
+    ("ou_theta", (0.2,), "ou_theta: expected two finite numbers"),
+    ("learning_starts", 10**7, "learning_starts: expected at most buffer_size"),
+    ("actor_lr", float("nan"), "actor_lr: expected a positive number"),
+])
+def test_bad_config_names_the_field(field, value, match):
+    with pytest.raises(ValueError, match=match):
+        DDPGConfig(**{field: value})
+
+
+def test_cli_parses_every_field_and_rejects_bad_values(capsys):
+    config = ddpg.parse_config(["--num-envs", "64", "--ou-sigma", "0.1", "0.2", "--twin-critics",
+                                "--target-noise", "0.2", "--policy-delay", "2"])
+    assert config == DDPGConfig(num_envs=64, ou_sigma=(0.1, 0.2), twin_critics=True, target_noise=0.2, policy_delay=2)
+    with pytest.raises(SystemExit):
+        ddpg.parse_config(["--batch-size", "63"])
+    assert "batch_size: expected a multiple of shards" in capsys.readouterr().err
+
+
+def test_every_config_field_is_a_flag():
+    import argparse
+
+    parser_flags = set()
+    original = argparse.ArgumentParser.add_argument
+
+    def spy(self, *args, **kwargs):
+        parser_flags.update(a for a in args if a.startswith("--"))
+        return original(self, *args, **kwargs)
+
+    argparse.ArgumentParser.add_argument = spy
+    try:
+        ddpg.parse_config([])
+    finally:
+        argparse.ArgumentParser.add_argument = original
+    assert {"--" + f.name.replace("_", "-") for f in dataclasses.fields(DDPGConfig)} <= parser_flags
+
+
+def test_learning_on_an_easy_setting(env):
+    """From a random actor, a short run learns to follow: the random actor never finishes an
+    episode of the paper scenario; after 400k env-steps most episodes succeed."""
+    from jax.sharding import Mesh
+
+    from train.evaluate import evaluate
+    from train.learner import AXIS, make_learner
+
+    config = DDPGConfig(init_actor="random", num_envs=256, steps_per_call=200, updates_per_step=4, batch_size=256,
+                        buffer_size=200_000, learning_starts=5000, critic_warmup=500, actor_lr=1e-3, critic_lr=1e-3,
+                        tau=0.005, ou_sigma=(0.05, 0.1))
+    learner = make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
+    params = learner.actor.init(jax.random.PRNGKey(3), jnp.zeros(6))
+    policy = lambda p, obs, key: learner.actor.apply(p, obs)  # noqa: E731
+    before = evaluate(env, policy, 64, seed=1, params=params)
+    state = learner.prefill(learner.init(jax.random.PRNGKey(0), params))
+    for _ in range(8):
+        state, metrics = learner.run(state)
+        assert bool(metrics.finite)
+    after = evaluate(env, policy, 64, seed=1, params=state.agent.actor)
+    assert before["success_rate"] == 0.0
+    assert after["success_rate"] >= 0.5, after["success_rate"]
+    assert after["mean_return"] > before["mean_return"]
+
+
+def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path):
+    whole = _tiny(tmp_path, "whole")
+    ddpg.train(whole, log=lambda line: None)
+
+    cut = _tiny(tmp_path, "cut")
+
+    progress = []
+
+    def interrupt(line):  # killed while it logs the third call: calls 1 and 2 are checkpointed
+        progress.append(line[:1] == "[")
+        if sum(progress) == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        ddpg.train(cut, log=interrupt)
+    assert len((tmp_path / "cut" / "metrics.jsonl").read_text().splitlines()) == 2
+    with pytest.raises(ddpg.RunError, match="holds a run already"):
+        ddpg.train(cut, log=lambda line: None)
+    with pytest.raises(ddpg.RunError, match="updates_per_step is 3 here but 2"):
+        ddpg.train(dataclasses.replace(cut, resume=True, updates_per_step=3), log=lambda line: None)
+    lines = []
+    ddpg.train(dataclasses.replace(cut, resume=True), log=lines.append)
+    assert lines[0].startswith("resumed") and "call 2 of 3" in lines[0]
+
+    for a, b in zip(_params(tmp_path / "whole" / "final_actor"), _params(tmp_path / "cut" / "final_actor")):
+        np.testing.assert_array_equal(a, b)
+    rows = lambda name: [json.loads(x) for x in (tmp_path / name / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    keys = ("env_steps", "critic_loss", "actor_loss", "q", "episodes", "train_mean_return", "eval")
+    assert [[r.get(k) for k in keys] for r in rows("whole")] == [[r.get(k) for k in keys] for r in rows("cut")]
+
+
+def test_two_devices_give_the_one_device_result(tmp_path):
+    one = _tiny(tmp_path, "one", total_env_steps=320)
+    ddpg.train(one, log=lambda line: None)
+    assert len(jax.devices()) == 1
+    two = dataclasses.replace(one, out=str(tmp_path / "two"))
+    code = (f"import jax; from train import ddpg; from train.config import DDPGConfig; "
+            f"assert len(jax.devices()) == 2; "
+            f"ddpg.train(DDPGConfig(**{dataclasses.asdict(two)!r}), log=lambda line: None)")
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
+    for a, b in zip(_params(tmp_path / "one" / "final_actor"), _params(tmp_path / "two" / "final_actor")):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
+    config = _tiny(tmp_path, "nan", critic_lr=1e30, actor_lr=1e30, critic_warmup=0)
+    with pytest.raises(FloatingPointError, match=r"NaN or infinite in call 1 .*last good checkpoint is .*checkpoints/0"):
+        ddpg.train(config, log=lambda line: None)
+    assert sorted(p.name for p in (tmp_path / "nan" / "checkpoints").iterdir() if p.name.isdigit()) == ["0"]
+
+
+def test_missing_init_actor_is_reported_by_path(tmp_path):
+    with pytest.raises(ddpg.CheckpointError, match="init_actor: .*nowhere.*not a checkpoint"):
+        ddpg.train(_tiny(tmp_path, "x", init_actor=str(tmp_path / "nowhere")), log=lambda line: None)

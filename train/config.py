@@ -1,0 +1,154 @@
+"""The DDPG / TD3 configuration: one frozen dataclass, every field a flag of `python -m train.ddpg`.
+
+Defaults are the paper's (Table 1) where it gives a value; the rest are ours and say why. TD3 is
+three switches of the same learner: `--twin-critics --target-noise 0.2 --policy-delay 2`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+
+@dataclasses.dataclass(frozen=True)
+class DDPGConfig:
+    """Settings of `python -m train.ddpg` (each is a flag of the same name, `_` written `-`)."""
+
+    out: str = "runs/ddpg"
+    """Run directory: checkpoints, metrics.jsonl, the trained actor, the BC actor if trained here."""
+    scenario: str = "paper"
+    """Built-in scenario name or scenario JSON path."""
+    init_actor: str = "bc"
+    """'bc' (behaviour cloning with train.bc's defaults into OUT/bc, reused if already there), a
+    checkpoint directory, or 'random' (the paper's alternative: no warm start)."""
+    seed: int = 0
+    """Seeds everything of the run: network init, envs, noise, replay sampling."""
+
+    num_envs: int = 512
+    """Envs stepped in parallel; each step of the batch adds num_envs transitions."""
+    total_env_steps: int = 8_000_000
+    """Length of the run in env-steps (transitions collected)."""
+    updates_per_step: int = 4
+    """Gradient updates per step of the env batch (per num_envs transitions)."""
+    batch_size: int = 256
+    """Transitions per gradient update (paper Table 1: 64; ours trains on 4x fewer updates per
+    transition than the paper's one-per-step, so each update averages more)."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions (paper Table 1)."""
+    learning_starts: int = 20_000
+    """Transitions collected with the initial actor before the first update."""
+
+    gamma: float = 0.99
+    """Discount (paper Table 1)."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the actor (paper Table 1)."""
+    critic_lr: float = 1e-4
+    """Adam learning rate of the critic (paper Table 1)."""
+    tau: float = 0.001
+    """Soft target update rate (paper Table 1)."""
+    reward_scale: float = 0.01
+    """Rewards are multiplied by this in the TD target: the paper's +-500 would put Q in the
+    tens of thousands. A positive rescaling leaves the optimal policy unchanged."""
+    critic_warmup: int = 2_000
+    """Updates of the critic alone before the actor learns, so a warm-started actor is not pushed
+    by an untrained critic."""
+
+    ou_mu: tuple[float, ...] = (0.0, 0.0)
+    """Ornstein-Uhlenbeck mean per action (dv, dw), in normalised action units (paper Table 1)."""
+    ou_theta: tuple[float, ...] = (0.0, 0.2)
+    """OU mean reversion per action and control step (paper Table 1)."""
+    ou_sigma: tuple[float, ...] = (0.2, 0.3)
+    """OU scale per action and control step, in normalised action units (paper Table 1). The
+    noise restarts at 0 with each episode; with theta = 0 the dv noise is a random walk."""
+
+    twin_critics: bool = False
+    """TD3's clipped double Q: two critics, the TD target takes the smaller."""
+    target_noise: float = 0.0
+    """TD3's target policy smoothing: std of the noise on the target action (0 = DDPG)."""
+    target_noise_clip: float = 0.5
+    """Clip of that noise, in normalised action units."""
+    policy_delay: int = 1
+    """TD3's delayed actor: the actor and the targets update every this many critic updates."""
+
+    shards: int = 2
+    """The env batch, replay and gradient batch are split into this many equal shards, each with
+    its own random stream; devices take equal parts, so a run gives the same result on any
+    device count that divides it."""
+    steps_per_call: int = 500
+    """Steps of the env batch per jitted call; the host logs and checks for NaN between calls."""
+    eval_every: int = 1_000_000
+    """Env-steps between evaluations (rounded up to whole calls); the best actor is kept."""
+    eval_episodes: int = 200
+    """Episodes per periodic evaluation (seed 1: not the final report's episodes)."""
+    checkpoint_every: int = 1_000_000
+    """Env-steps between checkpoints of the whole run (rounded up to whole calls)."""
+    final_episodes: int = 1000
+    """Episodes (seed 0) of the final comparison of the kept actor with the PD and BC actors
+    (0 skips it)."""
+    resume: bool = False
+    """Continue the run in OUT from its last checkpoint (the config must match)."""
+
+    def __post_init__(self):
+        positive = ("num_envs", "total_env_steps", "updates_per_step", "batch_size", "buffer_size",
+                    "policy_delay", "shards", "steps_per_call", "eval_every", "eval_episodes",
+                    "checkpoint_every")
+        for name in positive:
+            _require(name, getattr(self, name), isinstance(getattr(self, name), int)
+                     and not isinstance(getattr(self, name), bool) and getattr(self, name) >= 1,
+                     "a positive integer")
+        _require("learning_starts", self.learning_starts,
+                 isinstance(self.learning_starts, int) and self.learning_starts >= 0, "a non-negative integer")
+        _require("final_episodes", self.final_episodes,
+                 isinstance(self.final_episodes, int) and self.final_episodes >= 0, "a non-negative integer")
+        _require("critic_warmup", self.critic_warmup,
+                 isinstance(self.critic_warmup, int) and self.critic_warmup >= 0, "a non-negative integer")
+        for name in ("actor_lr", "critic_lr", "reward_scale"):
+            _require(name, getattr(self, name), _finite(getattr(self, name)) and getattr(self, name) > 0,
+                     "a positive number")
+        _require("gamma", self.gamma, _finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
+        _require("tau", self.tau, _finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
+        for name in ("target_noise", "target_noise_clip"):
+            _require(name, getattr(self, name), _finite(getattr(self, name)) and getattr(self, name) >= 0,
+                     "a non-negative number")
+        for name in ("ou_mu", "ou_theta", "ou_sigma"):
+            value = getattr(self, name)
+            _require(name, value, isinstance(value, tuple) and len(value) == 2 and all(map(_finite, value)),
+                     "two finite numbers (dv, dw)")
+        _require("ou_theta", self.ou_theta, all(0 <= t <= 1 for t in self.ou_theta), "values in [0, 1]")
+        _require("ou_sigma", self.ou_sigma, all(s >= 0 for s in self.ou_sigma), "non-negative values")
+        for name in ("num_envs", "batch_size", "buffer_size"):
+            _require(name, getattr(self, name), getattr(self, name) % self.shards == 0,
+                     f"a multiple of shards ({self.shards})")
+        _require("buffer_size", self.buffer_size, self.buffer_size >= self.num_envs,
+                 f"at least num_envs ({self.num_envs})")
+        _require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
+                 f"at most buffer_size ({self.buffer_size})")
+        _require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
+                 "'bc', 'random' or a checkpoint directory")
+
+    @property
+    def env_steps_per_call(self) -> int:
+        return self.num_envs * self.steps_per_call
+
+    @property
+    def num_calls(self) -> int:
+        """Jitted calls of the run, after the prefill (total_env_steps rounded up to whole calls)."""
+        return -(-self.total_env_steps // self.env_steps_per_call)
+
+    @property
+    def prefill_steps(self) -> int:
+        """Steps of the env batch before the first update (learning_starts rounded up)."""
+        return -(-self.learning_starts // self.num_envs)
+
+    def every(self, env_steps: int) -> int:
+        """An interval in env-steps as a number of calls (at least one)."""
+        return max(1, -(-env_steps // self.env_steps_per_call))
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _require(name: str, value, ok: bool, expected: str) -> None:
+    if not ok:
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")

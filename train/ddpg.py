@@ -1,0 +1,290 @@
+"""DDPG (and TD3) from the behaviour-cloned actor (paper Sec. 4.7-4.8, Alg. 2).
+
+`python -m train.ddpg --out runs/ddpg` warm-starts the actor from behaviour cloning (trained
+first if OUT/bc does not hold it), trains on many envs at once with `train.learner`, evaluates
+periodically (keeping the best actor in OUT/actor, the last in OUT/final_actor), checkpoints the
+whole run, and ends with a comparison of the kept actor with the PD and BC actors on the final
+evaluation episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import orbax.checkpoint as ocp
+from jax.sharding import Mesh
+
+from jaxnav.env import make_env
+from train.checkpoint import CheckpointError, load_actor, save_actor
+from train.config import DDPGConfig
+from train.evaluate import evaluate
+from train.learner import AXIS, make_learner
+from train.networks import Actor
+from train.pd import make_pd_policy
+
+HIDDEN = (30, 30)
+_ACTOR = Actor(HIDDEN)
+TRAINING_EVAL_SEED = 1  # periodic evaluations; the final comparison uses seed 0 (train.evaluate)
+
+
+class RunError(RuntimeError):
+    """A run directory that cannot be started or resumed as asked; the message names it."""
+
+
+def device_mesh(shards: int) -> Mesh:
+    """The most devices (of `jax.devices()`) that divide `shards` evenly, as a one-axis mesh."""
+    devices = jax.devices()
+    n = max(d for d in range(1, len(devices) + 1) if shards % d == 0)
+    return Mesh(devices[:n], (AXIS,))
+
+
+def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
+    """The actor params the run starts from (paper: the BC actor), and where they came from."""
+    if config.init_actor == "random":
+        return _ACTOR.init(jax.random.PRNGKey(config.seed + 7), jnp.zeros(6)), "random"
+    path = out / "bc" if config.init_actor == "bc" else pathlib.Path(config.init_actor)
+    if config.init_actor == "bc" and not (path / "network.json").is_file():
+        from train.bc import BCConfig
+        from train.bc import train as train_bc
+
+        log(f"init_actor: no BC actor in {path}; training one (python -m train.bc --out {path})")
+        train_bc(BCConfig(out=str(path), scenario=config.scenario, seed=config.seed), log=log)
+    try:
+        _, params, settings = load_actor(path)
+    except CheckpointError as e:
+        raise CheckpointError(f"init_actor: {e}") from e
+    if tuple(settings["hidden"]) != HIDDEN:
+        raise CheckpointError(f"init_actor: {path} has hidden layers {settings['hidden']}, expected {list(HIDDEN)}")
+    return params, str(path)
+
+
+def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
+    """Refuses to overwrite a run, or to resume one with another config, before any work."""
+    saved = out / "config.json"
+    has_run = (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
+    if config.resume:
+        if not has_run:
+            raise RunError(f"resume: {out} has no checkpoint to resume from")
+        try:
+            before = json.loads(saved.read_text())
+        except (OSError, ValueError) as e:
+            raise RunError(f"resume: cannot read {saved} ({e})") from e
+        now = _config_json(config)
+        for name in sorted(set(before) | set(now)):
+            if name != "resume" and before.get(name) != now.get(name):
+                raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
+    elif has_run:
+        raise RunError(f"out: {out} holds a run already; pass --resume to continue it, or choose another --out")
+
+
+def _config_json(config: DDPGConfig) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(config)))
+
+
+def _apply_actor(params, obs, key):
+    """The actor as a params-taking policy: periodic evaluations share one compiled run."""
+    return _ACTOR.apply(params, obs)
+
+
+def _brief(metrics: dict) -> dict:
+    return {"success_rate": metrics["success_rate"], "mean_return": metrics["mean_return"],
+            "mean_abs_e_x_px": metrics["mean_abs_e_x_px"], "mean_abs_e_d_m": metrics["mean_abs_e_d_m"]}
+
+
+def beats(a: dict, b: dict) -> bool:
+    """a beats b on the task the learner is given: at least b's success rate and a higher mean
+    return (paper Eq. 5-6). The errors are reported beside it: the paper's reward pays +500 for
+    |e_x| < 1 px with any |e_d| < 0.1 m, so it asks for centring, not for a distance tighter than
+    0.1 m."""
+    return a["success_rate"] >= b["success_rate"] and a["mean_return"] > b["mean_return"]
+
+
+def _better(a: dict, b: dict) -> bool:
+    """Which evaluation keeps its actor: success first, then return."""
+    return (a["success_rate"], a["mean_return"]) > (b["success_rate"], b["mean_return"])
+
+
+def _bar(fraction: float, width: int = 24) -> str:
+    done = int(round(width * min(max(fraction, 0.0), 1.0)))
+    return "[" + "#" * done + "." * (width - done) + "]"
+
+
+def train(config: DDPGConfig, log=print) -> dict:
+    """The whole of `python -m train.ddpg`; returns the final comparison (also in OUT/report.json).
+
+    The host loop below only logs, evaluates and checkpoints between jitted calls; collection,
+    replay and updates run inside `train.learner`.
+    """
+    out = pathlib.Path(config.out).resolve()
+    _check_run_dir(config, out)
+    env = make_env(config.scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    actor_params, actor_source = initial_actor(config, out, log)
+    (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
+
+    mesh = device_mesh(config.shards)
+    learner = make_learner(config, env, mesh, HIDDEN)
+    manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
+        max_to_keep=2, enable_async_checkpointing=False))
+    metrics_file = out / "metrics.jsonl"
+    pd_reference = _brief(evaluate(env, make_pd_policy(), config.eval_episodes, TRAINING_EVAL_SEED))
+
+    state = learner.init(jax.random.PRNGKey(config.seed), actor_params)
+    if config.resume:
+        step = manager.latest_step()
+        abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), state,
+                                learner.shardings)
+        try:
+            restored = manager.restore(step, args=ocp.args.Composite(
+                state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+        except Exception as e:  # orbax raises several kinds for missing or damaged files
+            raise CheckpointError(f"{out / 'checkpoints' / str(step)}: cannot restore the run "
+                                  f"({type(e).__name__}: {e})") from e
+        state, host = restored.state, dict(restored.host)
+        lines = metrics_file.read_text().splitlines()[: host["metrics_lines"]] if metrics_file.exists() else []
+        metrics_file.write_text("".join(line + "\n" for line in lines))
+        log(f"resumed {out} at call {host['call']} of {config.num_calls} ({int(state.env_steps):,} env-steps)")
+    else:
+        state = learner.prefill(state)
+        host = {"call": 0, "metrics_lines": 0, "elapsed_s": 0.0, "best": None, "beat_pd": None}
+        metrics_file.write_text("")
+        _save(manager, state, host)
+        log(f"train.ddpg: {config.num_envs} envs in {config.shards} shards on {mesh.devices.size} device(s) "
+            f"({jax.devices()[0].platform}), actor from {actor_source}; "
+            f"prefilled {int(state.env_steps):,} transitions")
+    log(f"PD on the {config.eval_episodes} evaluation episodes (seed {TRAINING_EVAL_SEED}): "
+        f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
+        f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
+        f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
+
+    eval_calls, checkpoint_calls = config.every(config.eval_every), config.every(config.checkpoint_every)
+    t_session = time.perf_counter()
+    elapsed0 = host["elapsed_s"]
+    for call in range(host["call"] + 1, config.num_calls + 1):
+        t0 = time.perf_counter()
+        state, m = learner.run(state)
+        m = jax.device_get(m)
+        seconds = time.perf_counter() - t0
+        if not m.finite:
+            last = manager.latest_step()
+            raise FloatingPointError(
+                f"train.ddpg: a loss or parameter became NaN or infinite in call {call} "
+                f"(critic loss {float(m.critic_loss)}, actor loss {float(m.actor_loss)}); stopped. The last "
+                f"good checkpoint is {out / 'checkpoints' / str(last)} (call {last}); lower the learning "
+                f"rates or the reward scale and start a new run")
+        elapsed = elapsed0 + time.perf_counter() - t_session
+        env_steps = int(state.env_steps)
+        row = {"call": call, "env_steps": env_steps, "updates": call * config.steps_per_call * config.updates_per_step,
+               "critic_loss": float(m.critic_loss), "actor_loss": float(m.actor_loss), "q": float(m.q),
+               "episodes": int(m.episodes),
+               "train_success_rate": float(m.successes / m.episodes) if m.episodes else None,
+               "train_mean_return": float(m.return_sum / m.episodes) if m.episodes else None,
+               "env_steps_per_s": config.env_steps_per_call / seconds,
+               "updates_per_s": config.steps_per_call * config.updates_per_step / seconds,
+               "elapsed_s": round(elapsed, 2)}
+        line = (f"{_bar(call / config.num_calls)} {env_steps / 1e6:6.2f}M env-steps  "
+                f"{row['env_steps_per_s'] / 1e3:5.0f}k steps/s  {row['updates_per_s']:5.0f} upd/s  "
+                f"critic {row['critic_loss']:.4f}  Q {row['q']:7.2f}  "
+                f"episodes {row['episodes']:4d} success {row['train_success_rate'] or 0:.0%}  {elapsed:5.0f} s")
+        if call % eval_calls == 0 or call == config.num_calls:
+            ev = _brief(evaluate(env, _apply_actor, config.eval_episodes, TRAINING_EVAL_SEED, params=state.agent.actor))
+            row["eval"] = ev
+            line += (f"  | eval success {ev['success_rate']:.1%} return {ev['mean_return']:.0f} "
+                     f"|e_x| {ev['mean_abs_e_x_px']:.2f} px "
+                     f"|e_d| {ev['mean_abs_e_d_m']:.4f} m")
+            if host["best"] is None or _better(ev, host["best"]):
+                save_actor(out / "actor", jax.device_get(state.agent.actor), HIDDEN,
+                           {"trained_by": "train.ddpg", "call": call, "env_steps": env_steps, "eval": ev})
+                host["best"] = {"call": call, "env_steps": env_steps, **ev}
+                line += "  (kept)"
+            if host["beat_pd"] is None and beats(ev, pd_reference):
+                host["beat_pd"] = {"call": call, "env_steps": env_steps, "elapsed_s": round(elapsed, 1)}
+                line += "  beats PD"
+        log(line)
+        with metrics_file.open("a") as f:
+            f.write(json.dumps(row) + "\n")
+        host.update(call=call, metrics_lines=host["metrics_lines"] + 1, elapsed_s=elapsed)
+        if call % checkpoint_calls == 0 or call == config.num_calls:
+            _save(manager, state, host)
+    manager.close()
+    save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
+               {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
+    return _final_report(config, env, out, host, actor_source, log)
+
+
+def _save(manager, state, host) -> None:
+    manager.save(host["call"], args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                                        host=ocp.args.JsonSave(host)), force=True)
+    manager.wait_until_finished()
+
+
+def _final_report(config: DDPGConfig, env, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
+    """The kept actor beside the PD and the initial (BC) actor on the final evaluation episodes."""
+    report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
+              "training_s": round(host["elapsed_s"], 1)}
+    if config.final_episodes == 0:
+        (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+        return report
+    policy, _, _ = load_actor(out / "actor")
+    controllers = {"PD": make_pd_policy()}
+    if actor_source != "random":
+        controllers["BC" if config.init_actor == "bc" else "initial actor"] = load_actor(actor_source)[0]
+    controllers["DDPG" if not config.twin_critics else "TD3"] = policy
+    results = {name: evaluate(env, p, config.final_episodes, seed=0) for name, p in controllers.items()}
+    log(f"final comparison, {config.final_episodes} episodes (seed 0):")
+    log(f"  {'controller':<14}{'success':>9}{'return':>10}{'mean |e_x| px':>15}{'mean |e_d| m':>14}"
+        f"{'rms e_x px':>12}{'rms e_d m':>11}")
+    for name, r in results.items():
+        log(f"  {name:<14}{r['success_rate']:>9.1%}{r['mean_return']:>10.0f}{r['mean_abs_e_x_px']:>15.3f}"
+            f"{r['mean_abs_e_d_m']:>14.4f}"
+            f"{r['rms_e_x_px']:>12.3f}{r['rms_e_d_m']:>11.4f}")
+    rl = results[list(controllers)[-1]]
+    verdict = {name: beats(rl, r) for name, r in results.items() if r is not rl}
+    log("  " + ", ".join(f"beats {name}: {'yes' if v else 'no'}" for name, v in verdict.items()))
+    if host["beat_pd"]:
+        b = host["beat_pd"]
+        log(f"  first beat the PD (periodic evaluation) at {b['env_steps']:,} env-steps, {b['elapsed_s']:.0f} s")
+    report.update(beats=verdict, final=results)
+    (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
+    return report
+
+
+def parse_config(argv=None) -> DDPGConfig:
+    """`DDPGConfig` from command-line flags; a bad value exits with the field's name."""
+    parser = argparse.ArgumentParser(prog="python -m train.ddpg", description=__doc__.splitlines()[0])
+    for field in dataclasses.fields(DDPGConfig):
+        flag = "--" + field.name.replace("_", "-")
+        default = field.default
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+        elif isinstance(default, tuple):
+            parser.add_argument(flag, type=float, nargs=len(default), default=list(default), metavar=("DV", "DW"))
+        else:
+            parser.add_argument(flag, type=type(default), default=default)
+    args = vars(parser.parse_args(argv))
+    for field in dataclasses.fields(DDPGConfig):
+        if isinstance(field.default, tuple):
+            args[field.name] = tuple(args[field.name])
+    try:
+        return DDPGConfig(**args)
+    except ValueError as e:
+        parser.error(str(e))
+
+
+def main(argv=None) -> None:
+    config = parse_config(argv)
+    try:
+        train(config)
+    except (RunError, CheckpointError, FloatingPointError) as e:
+        sys.exit(f"error: {e}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

@@ -1,0 +1,238 @@
+"""DDPG / TD3 as pure functions: collection, replay and updates of a whole call under one jit.
+
+`make_learner(config, env, mesh)` returns `init`, `prefill` and `run`: `run(state)` steps the env
+batch `config.steps_per_call` times in a `lax.scan`, each step followed by
+`config.updates_per_step` gradient updates (paper Alg. 2). The state is split into
+`config.shards` shards (envs, OU noise, replay, key), mapped over the mesh's devices with
+`shard_map`; the networks are replicated and their gradients averaged over shards, so every
+device count that divides the shards computes the same run.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+from jax.flatten_util import ravel_pytree
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxnav.reward import Cause
+from jaxnav.wrappers import AutoReset, Batch
+from train import replay
+from train.config import DDPGConfig
+from train.losses import actor_loss, critic_loss, soft_update, td_target
+from train.networks import Actor, Critic
+from train.noise import ou_update
+
+AXIS = "shard"
+
+
+@struct.dataclass
+class Agent:
+    """Networks and optimisers, replicated on every device."""
+
+    actor: Any  # actor params
+    critic: Any  # critic params, stacked: leading axis = number of critics (1, or 2 for TD3)
+    target_actor: Any
+    target_critic: Any
+    actor_opt: Any  # Adam state
+    critic_opt: Any
+    updates: jnp.ndarray  # () int32, gradient updates done
+
+
+@struct.dataclass
+class Shard:
+    """One shard's part of the run; in `State` every field has a leading (shards,) axis."""
+
+    envs: Batch  # (envs per shard,) auto-resetting episodes
+    noise: jnp.ndarray  # (envs per shard, 2) OU exploration noise, normalised action units
+    ret: jnp.ndarray  # (envs per shard,) return of the running episodes so far
+    replay: replay.Replay  # this shard's ring, buffer_size / shards rows
+    key: jax.Array  # (2,) uint32, this shard's stream: OU noise, replay rows, target smoothing
+
+
+@struct.dataclass
+class State:
+    agent: Agent
+    shards: Shard
+    env_steps: jnp.ndarray  # () int32, transitions collected
+
+
+class Metrics(NamedTuple):
+    """Per call: loss and Q averages over its updates, sums over the episodes that ended."""
+
+    critic_loss: jnp.ndarray
+    actor_loss: jnp.ndarray
+    q: jnp.ndarray  # mean Q(s, a) of the sampled transitions, in scaled reward units
+    episodes: jnp.ndarray  # episodes that ended in the call
+    successes: jnp.ndarray  # of which reached the end of the path
+    return_sum: jnp.ndarray  # sum of their returns (unscaled rewards)
+    finite: jnp.ndarray  # () bool: losses and every parameter are finite
+
+
+class Learner(NamedTuple):
+    init: Any  # (key, actor_params) -> State, sharded
+    prefill: Any  # State -> State: collect config.prefill_steps steps, no updates
+    run: Any  # State -> (State, Metrics): one call
+    actor: Actor
+    shardings: Any  # State-shaped pytree of NamedShardings
+
+
+def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = (30, 30)) -> Learner:
+    """The jitted learner for `config` on `env`, its shards spread over `mesh` (axis "shard")."""
+    num_devices = mesh.devices.size
+    if config.shards % num_devices:
+        raise ValueError(f"shards: expected a multiple of the device count ({num_devices}), got {config.shards}")
+    envs_per_shard = config.num_envs // config.shards
+    rows_per_shard = config.batch_size // config.shards
+    num_critics = 2 if config.twin_critics else 1
+    actor, critic = Actor(tuple(hidden)), Critic(tuple(hidden))
+    actor_optimiser, critic_optimiser = optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+    batched = AutoReset(env, envs_per_shard)
+    mu, theta, sigma = (jnp.asarray(p) for p in (config.ou_mu, config.ou_theta, config.ou_sigma))
+
+    def q_values(critic_params, obs, action):  # (critics, rows)
+        return jax.vmap(critic.apply, in_axes=(0, None, None))(critic_params, obs, action)
+
+    # -- collection: one shard, one step ------------------------------------------------------
+
+    def collect(actor_params, shard: Shard, z):
+        noise = ou_update(shard.noise, z, mu, theta, sigma)
+        obs = shard.envs.state.obs
+        action = jnp.clip(actor.apply(actor_params, obs) + noise, -1.0, 1.0)
+        envs = batched.step(shard.envs, action)
+        final = envs.final
+        transitions = replay.Transition(obs, action, final.reward, final.obs, envs.terminated)
+        ret = shard.ret + final.reward
+        done = envs.done
+        stats = (jnp.sum(done), jnp.sum(envs.cause == Cause.PATH_END), jnp.sum(jnp.where(done, ret, 0.0)))
+        shard = shard.replace(envs=envs, noise=jnp.where(done[:, None], 0.0, noise), ret=jnp.where(done, 0.0, ret),
+                              replay=replay.add(shard.replay, transitions))
+        return shard, stats
+
+    # -- one gradient update: every shard samples, gradients are averaged over shards ---------
+
+    def shard_mean(tree):
+        """Mean over this device's shards, then over devices: one all-reduce of one flat vector."""
+        flat, unflatten = ravel_pytree(jax.tree.map(lambda x: jnp.mean(x, 0), tree))
+        return unflatten(jax.lax.pmean(flat, AXIS))
+
+    def critic_objective(critic_params, agent: Agent, batch: replay.Transition, eps):
+        next_action = actor.apply(agent.target_actor, batch.next_obs)
+        if config.target_noise > 0:  # TD3's target policy smoothing
+            clip = config.target_noise_clip
+            next_action = jnp.clip(next_action + jnp.clip(config.target_noise * eps, -clip, clip), -1.0, 1.0)
+        next_q = jnp.min(q_values(agent.target_critic, batch.next_obs, next_action), 0)  # clipped double Q
+        target = td_target(config.reward_scale * batch.reward, batch.terminal, next_q, config.gamma)  # paper Eq. 9
+        q = q_values(critic_params, batch.obs, batch.action)
+        return sum(critic_loss(q[i], target) for i in range(num_critics)), jnp.mean(q[0])  # paper Eq. 8
+
+    def actor_objective(actor_params, critic_params, obs):
+        return actor_loss(q_values(critic_params, obs, actor.apply(actor_params, obs))[0])  # paper Eq. 10
+
+    def update(agent: Agent, shards: Shard, u, eps):
+        """u (L, rows) uniforms picking each shard's rows; eps (L, rows, 2) smoothing normals."""
+        batch = jax.vmap(replay.take)(shards.replay, u)
+        (c_loss, q_mean), c_grads = jax.vmap(
+            jax.value_and_grad(critic_objective, has_aux=True), in_axes=(None, None, 0, 0)
+        )(agent.critic, agent, batch, eps)
+        c_loss, q_mean, c_grads = shard_mean((c_loss, q_mean, c_grads))
+        c_step, critic_opt = critic_optimiser.update(c_grads, agent.critic_opt)
+        critic_params = optax.apply_updates(agent.critic, c_step)
+
+        a_loss, a_grads = jax.vmap(jax.value_and_grad(actor_objective), in_axes=(None, None, 0))(
+            agent.actor, critic_params, batch.obs)
+        a_loss, a_grads = shard_mean((a_loss, a_grads))
+        a_step, actor_opt = actor_optimiser.update(a_grads, agent.actor_opt)
+        # The actor waits for the critic's warm-up, then steps every policy_delay updates (TD3);
+        # the targets follow every policy_delay updates (paper Eq. 7, 11).
+        delayed = agent.updates % config.policy_delay == 0
+        learn = delayed & (agent.updates >= config.critic_warmup)
+        actor_params, actor_opt = jax.tree.map(
+            lambda new, old: jnp.where(learn, new, old),
+            (optax.apply_updates(agent.actor, a_step), actor_opt), (agent.actor, agent.actor_opt))
+        target_actor, target_critic = jax.tree.map(
+            lambda new, old: jnp.where(delayed, new, old),
+            (soft_update(agent.target_actor, actor_params, config.tau),
+             soft_update(agent.target_critic, critic_params, config.tau)),
+            (agent.target_actor, agent.target_critic))
+        agent = Agent(actor_params, critic_params, target_actor, target_critic, actor_opt, critic_opt,
+                      agent.updates + 1)
+        return agent, jnp.stack([c_loss, a_loss, q_mean])
+
+    # -- one call: steps of the env batch, each followed by updates ---------------------------
+
+    def local_call(agent: Agent, shards: Shard, num_steps: int, num_updates: int):
+        """On one device: its L shards, `num_steps` steps of `num_updates` updates each."""
+
+        def draws(key):  # a whole call's random numbers for one shard, in three RNG calls
+            key, key_noise, key_rows, key_smooth = jax.random.split(key, 4)
+            z = jax.random.normal(key_noise, (num_steps, envs_per_shard, 2))
+            u = jax.random.uniform(key_rows, (num_steps, num_updates, rows_per_shard))
+            smoothing = (num_steps, num_updates, rows_per_shard, 2 if config.target_noise > 0 else 0)
+            return key, (z, u, jax.random.normal(key_smooth, smoothing))
+
+        keys, per_shard = jax.vmap(draws)(shards.key)
+        z, u, eps = (jnp.moveaxis(x, 1, 0) for x in per_shard)  # time-major: (T, L, ...)
+
+        def step(carry, xs):
+            agent, shards = carry
+            z, u, eps = xs
+            shards, stats = jax.vmap(collect, in_axes=(None, 0, 0))(agent.actor, shards, z)
+
+            def one(agent, xs):
+                return update(agent, shards, *xs)
+
+            agent, losses = jax.lax.scan(one, agent, (jnp.moveaxis(u, 1, 0), jnp.moveaxis(eps, 1, 0)))
+            return (agent, shards), (losses.mean(0) if num_updates else jnp.zeros(3), stats)
+
+        (agent, shards), (losses, stats) = jax.lax.scan(step, (agent, shards), (z, u, eps))
+        episodes, successes, returns = (jax.lax.psum(jnp.sum(x), AXIS) for x in stats)
+        leaves = jax.tree.leaves((agent.actor, agent.critic))
+        finite = jnp.all(jnp.isfinite(losses)) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+        losses = losses.mean(0)
+        metrics = Metrics(losses[0], losses[1], losses[2], episodes, successes, returns, finite)
+        return agent, shards.replace(key=keys), metrics
+
+    shard_spec, replicated = PartitionSpec(AXIS), PartitionSpec()
+
+    def sharded(num_steps: int, num_updates: int):
+        call = jax.shard_map(lambda a, s: local_call(a, s, num_steps, num_updates), mesh=mesh,
+                             in_specs=(replicated, shard_spec), out_specs=(replicated, shard_spec, replicated),
+                             check_vma=False)
+
+        def run(state: State):
+            agent, shards, metrics = call(state.agent, state.shards)
+            return State(agent, shards, state.env_steps + num_steps * config.num_envs), metrics
+
+        return run
+
+    def init(key: jax.Array, actor_params) -> State:
+        key_critic, key_envs = jax.random.split(key)
+        obs, act = jnp.zeros((1, 6)), jnp.zeros((1, 2))
+        critic_params = jax.vmap(lambda k: critic.init(k, obs, act))(jax.random.split(key_critic, num_critics))
+        agent = Agent(actor_params, critic_params, actor_params, critic_params,
+                      actor_optimiser.init(actor_params), critic_optimiser.init(critic_params),
+                      jnp.zeros((), jnp.int32))
+
+        def one_shard(key):
+            key_reset, key_own = jax.random.split(key)
+            return Shard(batched.reset(key_reset), jnp.zeros((envs_per_shard, 2)), jnp.zeros(envs_per_shard),
+                         replay.init(config.buffer_size // config.shards), key_own)
+
+        shards = jax.vmap(one_shard)(jax.random.split(key_envs, config.shards))
+        return State(agent, shards, jnp.zeros((), jnp.int32))
+
+    template = jax.eval_shape(init, jax.random.PRNGKey(0), actor.init(jax.random.PRNGKey(0), jnp.zeros(6)))
+    shardings = State(
+        agent=jax.tree.map(lambda _: NamedSharding(mesh, replicated), template.agent),
+        shards=jax.tree.map(lambda _: NamedSharding(mesh, shard_spec), template.shards),
+        env_steps=NamedSharding(mesh, replicated),
+    )
+    prefill = jax.jit(sharded(config.prefill_steps, 0), donate_argnums=0, out_shardings=(shardings, None))
+    run = jax.jit(sharded(config.steps_per_call, config.updates_per_step), donate_argnums=0, out_shardings=(shardings, None))
+    init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
+    return Learner(init, lambda s: prefill(s)[0], run, actor, shardings)
