@@ -26,8 +26,8 @@ class DDPGConfig:
 
     num_envs: int = 512
     """Envs stepped in parallel; each step of the batch adds num_envs transitions."""
-    total_env_steps: int = 8_000_000
-    """Length of the run in env-steps (transitions collected)."""
+    total_env_steps: int = 12_000_000
+    """Length of the run: env-steps collected after the prefill, rounded up to whole calls."""
     updates_per_step: int = 4
     """Gradient updates per step of the env batch (per num_envs transitions)."""
     batch_size: int = 256
