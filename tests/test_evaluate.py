@@ -13,10 +13,12 @@ def test_summary_on_hand_made_episodes(env):
     obs[..., 4] = [[1.0, 0.7], [0.9, 2.0], [0.1, 0.1]]  # d_obs
     alive = np.array([[True, True], [True, True], [False, False]])
     detected = np.array([[True, False], [True, True], [False, False]])
-    m = summarize({"obs": obs, "alive": alive, "detected": detected,
+    reward = np.array([[1.0, -2.0], [500.0, -500.0], [7.0, 7.0]])  # the last row is past the episodes' ends
+    m = summarize({"obs": obs, "alive": alive, "detected": detected, "reward": reward,
                    "cause": np.array([Cause.PATH_END, Cause.TOO_FAR]), "length": np.array([2, 2])}, env.params)
     assert m["success_rate"] == 0.5 and m["causes"]["path_end"] == 1 and m["causes"]["too_far"] == 1
     assert m["mean_abs_e_x_px"] == pytest.approx(7.5)
+    assert m["mean_return"] == pytest.approx((501.0 - 502.0) / 2)
     assert m["rms_e_x_px"] == pytest.approx(np.sqrt((100 + 400) / 4))
     assert m["mean_abs_e_d_m"] == pytest.approx((0.5 + 1.0 + 0.0 + 1.5) / 4)
     assert m["in_band_1_3m"] == 0.75 and m["in_band_1.5_2.5m"] == 0.5
