@@ -1,1 +1,2 @@
-"""detector: event simulation, SAE frames and the YOLOv5s detector (issues to come; nothing here yet)."""
+"""detector: the event camera (rendering, DVS pixels, SAE), real recordings (PEDRo, AEDAT4); the
+YOLOv5s detector and its distillation are the next issues."""

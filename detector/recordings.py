@@ -1,0 +1,149 @@
+"""Real event data: PEDRo samples and their labels, checked on reading.
+
+A PEDRo sample is a `.npy` file holding an int64 (N, 4) array with columns t [us, absolute], x,
+y, p (p in {0, 1}), and a label file of the same stem: YOLO text (class cx cy w h, normalised by
+346 x 260) or VOC XML. A file that breaks that layout raises `EventFileError` naming the file.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import xml.etree.ElementTree as ElementTree
+from typing import NamedTuple
+
+import numpy as np
+
+from detector.sae import HEIGHT, WIDTH
+
+
+class EventFileError(ValueError):
+    """An event or label file that cannot be read as the layout says; the message names it."""
+
+
+class Box(NamedTuple):
+    """A labelled box in pixels (x0, y0) top-left, (x1, y1) bottom-right."""
+
+    label: str
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+
+def check_events(events: np.ndarray, source: str, width: int = WIDTH, height: int = HEIGHT) -> np.ndarray:
+    """`events` as an int64 (N, 4) t, x, y, p array, or EventFileError naming `source`."""
+    if not isinstance(events, np.ndarray) or events.ndim != 2 or events.shape[1] != 4:
+        shape = getattr(events, "shape", type(events).__name__)
+        raise EventFileError(f"{source}: expected an (N, 4) array of t, x, y, p; got shape {shape}")
+    if not np.issubdtype(events.dtype, np.integer):
+        raise EventFileError(f"{source}: expected integer events (int64), got dtype {events.dtype}")
+    events = events.astype(np.int64)
+    t, x, y, p = events.T
+    for name, values, high in (("x", x, width), ("y", y, height)):
+        bad = (values < 0) | (values >= high)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise EventFileError(f"{source}: {name} must lie in [0, {high}); event {i} has {name} = {values[i]}")
+    bad = (p != 0) & (p != 1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise EventFileError(f"{source}: p must be 0 or 1; event {i} has p = {p[i]}")
+    if len(t) > 1 and (np.diff(t) < 0).any():
+        i = int(np.argmax(np.diff(t) < 0)) + 1
+        raise EventFileError(f"{source}: events must be sorted by time; event {i} is earlier than event {i - 1}")
+    return events
+
+
+def read_pedro_events(path: str | pathlib.Path) -> np.ndarray:
+    """The int64 (N, 4) events of a PEDRo `.npy` sample (t absolute us, x, y, p)."""
+    path = pathlib.Path(path)
+    try:
+        events = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise EventFileError(f"{path}: not a readable .npy array ({e})") from e
+    return check_events(events, str(path))
+
+
+def read_yolo_labels(path: str | pathlib.Path, width: int = WIDTH, height: int = HEIGHT) -> list[Box]:
+    """Boxes of a YOLO label file: one `class cx cy w h` line per box, normalised by the image."""
+    path = pathlib.Path(path)
+    boxes = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        fields = line.split()
+        try:
+            label, (cx, cy, w, h) = fields[0], (float(v) for v in fields[1:])
+        except ValueError as e:
+            raise EventFileError(f"{path}:{number}: expected 'class cx cy w h', got {line!r}") from e
+        if not all(0.0 <= v <= 1.0 for v in (cx, cy, w, h)):
+            raise EventFileError(f"{path}:{number}: expected values normalised to [0, 1], got {line!r}")
+        boxes.append(Box(label, (cx - w / 2) * width, (cy - h / 2) * height, (cx + w / 2) * width, (cy + h / 2) * height))
+    return boxes
+
+
+def read_voc_labels(path: str | pathlib.Path) -> list[Box]:
+    """Boxes of a VOC XML annotation (`object/name`, `object/bndbox/xmin..ymax`, in pixels)."""
+    path = pathlib.Path(path)
+    try:
+        root = ElementTree.parse(path).getroot()
+        return [Box(obj.findtext("name", "object"), *(float(obj.find("bndbox").findtext(k))
+                                                       for k in ("xmin", "ymin", "xmax", "ymax")))
+                for obj in root.iter("object")]
+    except (ElementTree.ParseError, AttributeError, TypeError, ValueError) as e:
+        raise EventFileError(f"{path}: not a VOC annotation with object/bndbox xmin, ymin, xmax, ymax ({e})") from e
+
+
+def pedro_samples(root: str | pathlib.Path) -> list[tuple[pathlib.Path, pathlib.Path | None]]:
+    """(events .npy, label file or None) for every sample under `root`, sorted by path; a label
+    is the .txt (YOLO) or .xml (VOC) file of the same stem anywhere under `root`."""
+    root = pathlib.Path(root)
+    if not root.is_dir():
+        raise EventFileError(f"{root}: not a directory")
+    labels = {}
+    for suffix in (".xml", ".txt"):  # YOLO text wins when both exist
+        labels.update({p.stem: p for p in root.rglob(f"*{suffix}")})
+    return [(p, labels.get(p.stem)) for p in sorted(root.rglob("*.npy"))]
+
+
+def read_labels(path: pathlib.Path) -> list[Box]:
+    return read_voc_labels(path) if path.suffix == ".xml" else read_yolo_labels(path)
+
+
+def read_aedat4(path: str | pathlib.Path) -> tuple[np.ndarray, tuple[int, int]]:
+    """The events of an AEDAT4 recording's event stream: int64 (N, 4) t [us], x, y, p, and the
+    sensor's (width, height). Read with dv-processing (iniVation's own library for its cameras'
+    format: it reads and writes AEDAT4, so a round trip can be tested)."""
+    import dv_processing as dv
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise EventFileError(f"{path}: no such file")
+    try:
+        recording = dv.io.MonoCameraRecording(str(path))
+        if not recording.isEventStreamAvailable():
+            raise EventFileError(f"{path}: the recording has no event stream")
+        width, height = recording.getEventResolution()
+        batches = []
+        while (batch := recording.getNextEventBatch()) is not None:
+            batches.append(batch.numpy())
+    except RuntimeError as e:
+        raise EventFileError(f"{path}: not a readable AEDAT4 file ({str(e).splitlines()[0]})") from e
+    table = np.concatenate(batches) if batches else np.zeros(0, [("timestamp", "<i8"), ("x", "<i2"),
+                                                                    ("y", "<i2"), ("polarity", "i1")])
+    events = np.stack([table["timestamp"], table["x"], table["y"], table["polarity"]], 1).astype(np.int64)
+    return check_events(events.reshape(-1, 4), str(path), width, height), (int(width), int(height))
+
+
+def write_aedat4(path: str | pathlib.Path, events: np.ndarray, width: int = WIDTH, height: int = HEIGHT,
+                 camera: str = "DAVIS346") -> None:
+    """Writes int64 (N, 4) t [us], x, y, p events as an AEDAT4 event-only recording."""
+    import dv_processing as dv
+
+    events = check_events(np.asarray(events), "write_aedat4: events", width, height)
+    writer = dv.io.MonoCameraWriter(str(path), dv.io.MonoCameraWriter.EventOnlyConfig(camera, (width, height)))
+    store = dv.EventStore()
+    for t, x, y, p in events.tolist():
+        store.push_back(t, x, y, bool(p))
+    writer.writeEvents(store)
+    del writer  # closes the file

@@ -1,0 +1,189 @@
+"""The DAVIS346 view of the scene, rendered in JAX for one camera pose (vmap it for a batch).
+
+The camera is jaxnav's: pinhole (fx, fy, cx, cy) at `mount` metres above the floor, at the robot's
+pose, looking forward. Per image column one ray meets the walls and obstacles (vertical, `wall_height`
+tall, with a procedural texture so that motion makes events); below the horizon the floor (its own
+texture) shows where it is nearer; above the walls a plain ceiling. The pedestrian is an
+articulated figure of capsules (legs, torso, arms, head) whose limbs swing with the gait phase,
+dressed dark against the lighter walls, projected into the image and depth-tested per pixel.
+
+`render` gives intensity in (0, 1], the depth image [m] (x along the optical axis), the
+pedestrian's mask and its tight box.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from flax import struct
+
+from jaxnav import lidar
+
+_FAR = 1e3  # m, depth of the ceiling (nothing there)
+
+
+@struct.dataclass
+class View:
+    """Camera and scene appearance (pytree, so it can be vmapped for domain randomisation)."""
+
+    fx: float = 293.0  # px
+    fy: float = 293.0  # px
+    cx: float = 173.0  # px
+    cy: float = 130.0  # px
+    mount: float = 0.8  # m above the floor
+    wall_height: float = 2.5  # m, walls and obstacles
+    ceiling: float = 0.3  # intensity above the walls
+    wall_mean: float = 0.6  # intensity of walls, +- wall_contrast from the texture
+    wall_contrast: float = 0.25
+    floor_mean: float = 0.45
+    floor_contrast: float = 0.15
+    width: int = struct.field(pytree_node=False, default=346)
+    height: int = struct.field(pytree_node=False, default=260)
+
+
+class Figure(NamedTuple):
+    """The pedestrian's capsules in the world: (L,) arrays per coordinate, L limbs."""
+
+    x0: jnp.ndarray
+    y0: jnp.ndarray
+    z0: jnp.ndarray
+    x1: jnp.ndarray
+    y1: jnp.ndarray
+    z1: jnp.ndarray
+    radius: jnp.ndarray  # m
+    shade: jnp.ndarray  # intensity of the limb's clothing or skin
+
+
+class Frame(NamedTuple):
+    intensity: jnp.ndarray  # (H, W) in (0, 1]
+    depth: jnp.ndarray  # (H, W) m along the optical axis (1e3 where only ceiling)
+    mask: jnp.ndarray  # (H, W) bool, pedestrian pixels
+    box: jnp.ndarray  # (4,) u0, v0, u1, v1 [px] tight box of the mask; all -1 if none is seen
+
+
+# Limbs: (forward, lateral, height) of both ends at rest [m], radius [m], shade; the swing of each
+# end about the hip or shoulder is added by `figure`. Legs and arms swing in opposite phase.
+_HIP, _SHOULDER = 0.92, 1.42
+_LIMBS = (
+    # name          lateral  top z      length  radius  shade  swing (rad amplitude, sign)
+    ("left leg", 0.09, _HIP, 0.90, 0.075, 0.22, 0.40),
+    ("right leg", -0.09, _HIP, 0.90, 0.075, 0.22, -0.40),
+    ("left arm", 0.21, _SHOULDER, 0.62, 0.05, 0.12, -0.35),
+    ("right arm", -0.21, _SHOULDER, 0.62, 0.05, 0.12, 0.35),
+)
+
+
+def figure(xy: jnp.ndarray, heading: jnp.ndarray, gait_phase: jnp.ndarray) -> Figure:
+    """The walking figure at `xy` (2,) [m], facing `heading` [rad], at `gait_phase` [rad]."""
+    fx, fy = jnp.cos(heading), jnp.sin(heading)  # forward
+    lx, ly = -fy, fx  # left
+    rows = []
+    for _, lateral, top, length, radius, shade, amplitude in _LIMBS:
+        angle = amplitude * jnp.sin(gait_phase)
+        reach, drop = length * jnp.sin(angle), length * jnp.cos(angle)
+        bx, by = xy[0] + lateral * lx, xy[1] + lateral * ly
+        rows.append((bx, by, top, bx + reach * fx, by + reach * fy, top - drop, radius, shade))
+    rows.append((xy[0], xy[1], 0.98, xy[0], xy[1], 1.40, 0.17, 0.10))  # torso: dark shirt
+    rows.append((xy[0], xy[1], 1.62, xy[0], xy[1], 1.63, 0.11, 0.85))  # head: skin
+    return Figure(*(jnp.stack([jnp.asarray(r[i], jnp.float32) for r in rows]) for i in range(8)))
+
+
+def _wave(x):
+    """Triangle wave in [-1, 1], period 1: a cheap, sharp-cornered stand-in for a sine."""
+    return 4.0 * jnp.abs(x - jnp.floor(x + 0.5)) - 1.0
+
+
+def _texture(x, y, z):
+    """Procedural wall texture in [-1, 1]: slanted bands crossed by horizontal ones."""
+    return jnp.clip(1.5 * _wave(0.8 * (x + y) + 0.3 * z) * _wave(0.6 * z - 0.35 * (x - y)) * 2.0, -1.0, 1.0)
+
+
+def _floor_texture(x, y):
+    """Floor tiles in [-1, 1], 0.5 m, soft-edged."""
+    return jnp.clip(3.0 * _wave(x) * _wave(y), -1.0, 1.0)
+
+
+def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure) -> Frame:
+    """One frame from the camera at `pose` (3,) = x, y, theta.
+
+    Args:
+      segments: (S, 4) walls x0, y0, x1, y1 [m]; circles: (C, 3) obstacles x, y, r [m].
+      fig: the pedestrian (`figure`).
+    """
+    w, h = view.width, view.height
+    u = jnp.arange(w, dtype=jnp.float32) + 0.5
+    v = jnp.arange(h, dtype=jnp.float32) + 0.5
+    k = -(u - view.cx) / view.fx  # column ray (1, k) in the camera frame: depth = distance along x
+    slope = -(v - view.cy) / view.fy  # row: z = mount + slope * depth
+
+    # Walls and obstacles: nearest hit per column.
+    ax, ay = lidar.to_frame(segments[:, 0], segments[:, 1], pose)
+    bx, by = lidar.to_frame(segments[:, 2], segments[:, 3], pose)
+    ex, ey = bx - ax, by - ay
+    denom = ey[:, None] - k[None, :] * ex[:, None]  # cross((1, k), e)
+    safe = jnp.where(jnp.abs(denom) < 1e-9, 1e-9, denom)
+    t = (ax[:, None] * ey[:, None] - ay[:, None] * ex[:, None]) / safe  # cross(a, e) / cross(d, e)
+    s = (ax[:, None] * k[None, :] - ay[:, None]) / safe  # cross(a, d) / cross(d, e)
+    hit = (t > 1e-3) & (s >= 0) & (s <= 1) & (jnp.abs(denom) >= 1e-9)
+    depth_col = jnp.min(jnp.where(hit, t, _FAR), 0, initial=_FAR)
+    ox, oy = lidar.to_frame(circles[:, 0], circles[:, 1], pose)
+    a = 1.0 + k * k
+    b = ox[:, None] + k[None, :] * oy[:, None]
+    c = (ox * ox + oy * oy - circles[:, 2] ** 2)[:, None]
+    disc = b * b - a[None, :] * c
+    tc = (b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a[None, :]
+    depth_col = jnp.minimum(depth_col, jnp.min(jnp.where((disc >= 0) & (tc > 1e-3), tc, _FAR), 0, initial=_FAR))
+
+    # World point of each column's hit, for the texture.
+    cos, sin = jnp.cos(pose[2]), jnp.sin(pose[2])
+    hx = pose[0] + depth_col * (cos - k * sin)
+    hy = pose[1] + depth_col * (sin + k * cos)
+    z_wall = view.mount + slope[:, None] * depth_col[None, :]  # (H, W)
+    wall = view.wall_mean + view.wall_contrast * _texture(hx[None, :], hy[None, :], z_wall)
+
+    floor_depth = jnp.where(slope < 0, view.mount / jnp.maximum(-slope, 1e-6), _FAR)[:, None]  # (H, 1)
+    fxw = pose[0] + floor_depth * (cos - k[None, :] * sin)
+    fyw = pose[1] + floor_depth * (sin + k[None, :] * cos)
+    floor = view.floor_mean + view.floor_contrast * _floor_texture(fxw, fyw)
+
+    on_floor = floor_depth < depth_col[None, :]
+    on_wall = ~on_floor & (z_wall <= view.wall_height) & (depth_col[None, :] < _FAR)
+    scene = jnp.where(on_floor, floor, jnp.where(on_wall, wall, view.ceiling))
+    scene_depth = jnp.where(on_floor, floor_depth, jnp.where(on_wall, depth_col[None, :], _FAR))
+
+    # The pedestrian: capsules projected to the image, nearest limb per pixel. The limbs are
+    # unrolled in Python so that XLA fuses them into one pass over the pixels.
+    px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
+    px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
+    front = (px0 > 0.2) & (px1 > 0.2)
+    d0, d1 = jnp.maximum(px0, 0.2), jnp.maximum(px1, 0.2)
+    u0 = view.cx - view.fx * py0 / d0
+    u1 = view.cx - view.fx * py1 / d1
+    v0 = view.cy - view.fy * (fig.z0 - view.mount) / d0
+    v1 = view.cy - view.fy * (fig.z1 - view.mount) / d1
+    du, dv = u1 - u0, v1 - v0
+    inv_length2 = 1.0 / jnp.maximum(du * du + dv * dv, 1e-6)
+    radius_px = view.fx * fig.radius / (0.5 * (d0 + d1))  # per limb, at its middle's depth
+    radius2 = jnp.where(front, radius_px * radius_px, -1.0)
+    uu, vv = u[None, :], v[:, None]
+    nearest = jnp.full((h, w), 2 * _FAR)
+    shade = jnp.zeros((h, w))
+    for i in range(fig.radius.shape[0]):
+        q = jnp.clip(((uu - u0[i]) * du[i] + (vv - v0[i]) * dv[i]) * inv_length2[i], 0.0, 1.0)
+        gu = uu - u0[i] - q * du[i]
+        gv = vv - v0[i] - q * dv[i]
+        limb_depth = d0[i] + q * (d1[i] - d0[i])
+        closer = (gu * gu + gv * gv <= radius2[i]) & (limb_depth < nearest)
+        nearest = jnp.where(closer, limb_depth, nearest)
+        shade = jnp.where(closer, fig.shade[i], shade)
+    mask = nearest < scene_depth
+
+    intensity = jnp.clip(jnp.where(mask, shade, scene), 0.02, 1.0)
+    depth = jnp.where(mask, nearest, scene_depth)
+    cols, rows = jnp.any(mask, 0), jnp.any(mask, 1)
+    seen = jnp.any(cols)
+    iu, iv = jnp.arange(w), jnp.arange(h)
+    box = jnp.stack([jnp.min(jnp.where(cols, iu, w)), jnp.min(jnp.where(rows, iv, h)),
+                     jnp.max(jnp.where(cols, iu + 1, 0)), jnp.max(jnp.where(rows, iv + 1, 0))]).astype(jnp.float32)
+    return Frame(intensity, depth, mask, jnp.where(seen, box, -1.0))

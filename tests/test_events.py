@@ -1,0 +1,173 @@
+"""The event camera: rendering, the DVS pixel model, its two SAE paths, AEDAT4 and the CLI."""
+
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from detector import dvs, events, recordings, render, sae
+
+H, W = 12, 40
+
+
+def _edge(position):
+    """Bright (0.8) left of column `position`, dark (0.2) right of it."""
+    x = jnp.arange(W)[None, :] + 0.5
+    return jnp.broadcast_to(jnp.where(x < position, 0.8, 0.2), (H, W)).astype(jnp.float32)
+
+
+def _run(params, frames, key=0, every_event=True):
+    """frames: a list of (H, W) intensities, the first seen at power-on at t = 0, then 2.5 ms apart."""
+    pixels = dvs.power_on(params, jax.random.PRNGKey(key), frames[0], 0.0)
+    times = 2500.0 * jnp.arange(1, len(frames))
+    return dvs.simulate(params, pixels, jnp.stack(frames[1:]), times, jax.random.PRNGKey(key + 1), every_event)
+
+
+def _listed(dense, capacity=20_000):
+    e = dvs.events_of(dense, capacity)
+    n = int(e.valid.sum())
+    assert n == int(e.count)
+    return tuple(np.asarray(a[:n]) for a in (e.t, e.x, e.y, e.p))
+
+
+def test_still_scene_gives_no_events_except_noise():
+    still = [_edge(20.0)] * 5
+    _, dense = _run(dvs.PRESETS["clean"], still)
+    assert int(dvs.events_of(dense, 100).count) == 0
+    assert float(jnp.max(dvs.sae_of(dense, 0.0, 10_000.0))) == 0.0
+    # The noisy preset fires at about its shot-noise rate: 5 Hz x 100k pixels x 1 s.
+    params = dvs.PRESETS["noisy"]
+    h, w = 260, 346
+    frames = jnp.full((40, h, w), 0.5)
+    pixels = dvs.power_on(params, jax.random.PRNGKey(0), frames[0], 0.0)
+    counts = 0
+    for i in range(10):  # 10 windows of 100 ms
+        pixels, dense = dvs.simulate(params, pixels, frames, 100_000.0 * i + 2500.0 * jnp.arange(1, 41),
+                                     jax.random.PRNGKey(i), True)
+        counts += int(dvs.events_of(dense, 20_000).count)
+    expected = params.shot_rate_hz * h * w * 1.0
+    assert 0.9 * expected < counts < 1.2 * expected  # leak adds a little on top
+
+
+def test_moving_edge_fires_on_where_it_brightens_and_off_where_it_darkens():
+    params = dvs.DVSParams(sigma_c=0.0)
+    forward = [_edge(10.0 + 2 * i) for i in range(5)]  # the bright side grows right: 2 px per sub-frame
+    _, dense = _run(params, forward)
+    t, x, y, p = _listed(dense)
+    assert set(p) == {1} and set(x) == set(range(10, 18)) and set(y) == set(range(H))
+    assert np.all(np.diff(t) >= 0) and t.min() > 0 and t.max() <= 10_000
+    # Each pixel's first event comes while the edge passes it: column 10 + 2i + (0 or 1) in interval i.
+    first = {c: t[x == c].min() for c in set(x)}
+    for c, t_first in first.items():
+        assert 2500 * ((c - 10) // 2) < t_first <= 2500 * ((c - 10) // 2 + 1)
+    # log(0.81 / 0.21) / 0.2 = 6.7: six crossings per pixel, 370 us apart; 1 ms refractory keeps 2.
+    assert all(np.sum(x == c) == 2 * H for c in set(x))
+    backward = forward[::-1]
+    _, dense = _run(params, backward)
+    t, x, y, p = _listed(dense)
+    assert set(p) == {0} and set(x) == set(range(10, 18))
+
+
+def test_refractory_period_and_threshold_set_the_event_count():
+    jump = [jnp.full((H, W), 0.2), jnp.full((H, W), 0.8)]  # +1.35 in log intensity in one interval
+    for refractory, expected in ((0.0, 6), (1000.0, 2), (3000.0, 1)):
+        _, dense = _run(dvs.DVSParams(sigma_c=0.0, refractory_us=refractory, max_per_interval=8), jump)
+        assert int(dvs.events_of(dense, 10_000).count) == expected * H * W, refractory
+
+
+def test_dense_sae_equals_the_sae_of_the_listed_events():
+    rng = np.random.default_rng(0)
+    frames = [jnp.asarray(rng.uniform(0.1, 0.9, (H, W)), jnp.float32)]
+    for _ in range(4):
+        frames.append(jnp.clip(frames[-1] * jnp.asarray(rng.uniform(0.6, 1.5, (H, W)), jnp.float32), 0.02, 1.0))
+    params = dvs.PRESETS["noisy"].replace(shot_rate_hz=2000.0)
+    _, dense = _run(params, frames)
+    _, latest_only = _run(params, frames, every_event=False)
+    fast = np.asarray(dvs.sae_of(dense, 0.0, 10_000.0))
+    np.testing.assert_array_equal(fast, np.asarray(dvs.sae_of(latest_only, 0.0, 10_000.0)))
+    t, x, y, p = _listed(dense)
+    assert len(t) > 100
+    slow = np.asarray(sae.fixed_time(sae.pad(t, x, y, p), 10_000, 10_000, width=W, height=H))
+    np.testing.assert_allclose(fast, slow, atol=255 / 10_000 + 1e-3)  # listed times are rounded to 1 us
+
+
+def test_render_sees_a_wall_ahead_at_its_distance_and_the_floor_below():
+    view = render.View()
+    wall = jnp.array([[3.0, -10.0, 3.0, 10.0]])  # 3 m ahead, across the whole view
+    nobody = render.figure(jnp.array([-50.0, 0.0]), 0.0, 0.0)
+    frame = render.render(view, wall, jnp.zeros((0, 3)), jnp.zeros(3), nobody)
+    depth = np.asarray(frame.depth)
+    np.testing.assert_allclose(depth[100, :], 3.0, rtol=1e-5)  # above the horizon: the wall
+    v = 250  # below the horizon, the floor at mount * fy / (v + 0.5 - cy) when nearer than the wall
+    np.testing.assert_allclose(depth[v, 173], 0.8 * 293.0 / (v + 0.5 - 130.0), rtol=1e-4)
+    assert not frame.mask.any() and np.all(np.asarray(frame.box) == -1)
+    assert float(frame.intensity.min()) > 0.0 and float(frame.intensity.max()) <= 1.0
+
+
+def test_render_box_matches_the_cylinder_that_jaxnav_detects(env):
+    """The figure's tight box and the jaxnav camera's box (a 0.25 m cylinder, 1.75 m tall) agree
+    to a few pixels in width and centre, for a pedestrian 2.5 m ahead."""
+    from jaxnav import camera, lidar
+
+    params = env.params
+    view = events.Camera(env).view
+    pose = jnp.array([2.0, 6.0, 0.0])
+    ped_xy = jnp.array([4.5, 6.1])
+    frame = render.render(view, jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose, render.figure(ped_xy, 0.0, 0.0))
+    local = lidar.local_obstacles(params.world, pose, ped_xy, params.ped_radius)
+    target = camera.observe_target(params, local, jnp.zeros(2), jnp.zeros(2))
+    u0, v0, u1, v1 = np.asarray(frame.box)
+    assert abs(0.5 * (u0 + u1) - float(target.x_box)) < 3.0
+    assert abs((u1 - u0) - float(target.box[2] - target.box[0])) < 0.35 * float(target.box[2] - target.box[0])
+    assert v1 > 200 and v0 < 60  # feet low in the image, head high
+    assert np.asarray(frame.mask)[int(v0):int(v1), int(u0):int(u1)].mean() > 0.3
+
+
+def test_aedat4_round_trip(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 2000
+    ev = np.stack([np.sort(rng.integers(0, 50_000, n)) + 1_700_000_000_000_000, rng.integers(0, 346, n),
+                   rng.integers(0, 260, n), rng.integers(0, 2, n)], 1).astype(np.int64)
+    path = tmp_path / "rec.aedat4"
+    recordings.write_aedat4(path, ev)
+    back, size = recordings.read_aedat4(path)
+    assert size == (346, 260)
+    np.testing.assert_array_equal(back, ev)
+    frames = events.windows_of(back, *size)
+    assert frames.shape == (5, 2, 260, 346) and frames.max() <= 255.0
+
+
+def test_broken_aedat4_files_are_reported_by_name(tmp_path):
+    junk = tmp_path / "junk.aedat4"
+    junk.write_bytes(b"garbage" * 20)
+    with pytest.raises(recordings.EventFileError, match="junk.aedat4: not a readable AEDAT4 file"):
+        recordings.read_aedat4(junk)
+    with pytest.raises(recordings.EventFileError, match="missing.aedat4: no such file"):
+        recordings.read_aedat4(tmp_path / "missing.aedat4")
+
+
+def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
+    out = tmp_path / "demo"
+    run = subprocess.run([sys.executable, "-m", "detector.events", "--out", str(out), "--seconds", "0.1"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "10 windows of 10 ms" in run.stdout
+    assert len(list(out.glob("sae_*.png"))) == 10 and (out / "sae.mp4").stat().st_size > 0
+    demo_events = recordings.check_events(np.load(out / "events.npy"), "events.npy")
+    assert len(demo_events) > 0
+
+    recordings.write_aedat4(tmp_path / "rec.aedat4", demo_events)
+    run = subprocess.run([sys.executable, "-m", "detector.events", "--aedat4", str(tmp_path / "rec.aedat4"),
+                          "--out", str(tmp_path / "real")], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert len(list((tmp_path / "real").glob("sae_*.png"))) >= 9
+
+    bad = tmp_path / "pedro"
+    bad.mkdir()
+    np.save(bad / "s1.npy", np.zeros((3, 5), np.int64))
+    run = subprocess.run([sys.executable, "-m", "detector.events", "--pedro", str(bad), "--out", str(tmp_path / "p")],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode != 0 and "s1.npy: expected an (N, 4) array" in run.stderr
