@@ -83,8 +83,8 @@ class Camera:
         self.params, self.subframes, self.window_us = dvs_params, subframes, window_us
         world = p.world
         self._segments, self._circles = jnp.asarray(world.segments), jnp.asarray(world.circles)
-        self._frame = jax.jit(jax.vmap(lambda pose, s: self.frame(pose, s, world, p)))
-        self._window = jax.jit(self.window)
+        self._frames = jax.vmap(lambda pose, s: self.frame(pose, s, world, p))
+        self._step = jax.jit(self._window_and_list, static_argnums=5)
         self._power_on = jax.jit(lambda key, pose, s, t: dvs.power_on(
             self.params, key, self.frame(pose, s, world, p).intensity, t))
 
@@ -98,25 +98,32 @@ class Camera:
         pixels, dense = dvs.simulate(self.params, pixels, intensities, times_us, key, every_event)
         return pixels, dense, dvs.sae_of(dense, times_us[-1] - self.window_us, float(self.window_us))
 
-    def run(self, drive: Drive, key: jax.Array, num_windows: int, event_capacity: int = 200_000):
-        """SAE frames (W, 2, H, W), boxes (W, 4) and the events of `num_windows` windows."""
+    def run(self, drive: Drive, key: jax.Array, num_windows: int, event_capacity: int = 1 << 14):
+        """SAE frames (W, 2, H, W), boxes (W, 4) and the events of `num_windows` windows (at most
+        `event_capacity` per window are listed, a warning says when more were made; the SAE sees
+        them all)."""
         sub = self.window_us / self.subframes
         key_on, key = jax.random.split(key)
         pose0, s0 = scene_at(drive, np.zeros(1))
         pixels = self._power_on(key_on, pose0[0], s0[0], 0.0)
         frames, boxes, events = [], [], []
-        for w in range(num_windows):
+        for w in range(num_windows):  # host loop: gathers each window's outputs
             times = (w * self.window_us + sub * np.arange(1, self.subframes + 1)).astype(np.float32)
             pose, s = scene_at(drive, times)
-            rendered = self._frame(pose, s)
             key, key_w = jax.random.split(key)
-            pixels, dense, image = self._window(pixels, rendered.intensity, jnp.asarray(times), key_w)
-            listed = dvs.events_of(dense, event_capacity)
+            pixels, image, box, listed = self._step(pixels, pose, s, times, key_w, event_capacity)
             n = int(listed.valid.sum())
+            if int(listed.count) > n:
+                print(f"window {w}: {int(listed.count)} events, {n} listed (event_capacity)", file=sys.stderr)
             events.append(np.stack([np.asarray(a[:n]) for a in (listed.t, listed.x, listed.y, listed.p)], 1))
             frames.append(np.asarray(image))
-            boxes.append(np.asarray(rendered.box[-1]))
+            boxes.append(np.asarray(box))
         return np.stack(frames), np.stack(boxes), np.concatenate(events).astype(np.int64)
+
+    def _window_and_list(self, pixels, pose, s, times, key, capacity: int):
+        rendered = self._frames(pose, s)
+        pixels, dense, image = self.window(pixels, rendered.intensity, times, key)
+        return pixels, image, rendered.box[-1], dvs.events_of(dense, capacity)
 
 
 def composite_png(image: np.ndarray, box=None) -> np.ndarray:
