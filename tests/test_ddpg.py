@@ -53,22 +53,12 @@ def test_cli_parses_every_field_and_rejects_bad_values(capsys):
     assert "batch_size: expected a multiple of shards" in capsys.readouterr().err
 
 
-def test_every_config_field_is_a_flag():
-    import argparse
-
-    parser_flags = set()
-    original = argparse.ArgumentParser.add_argument
-
-    def spy(self, *args, **kwargs):
-        parser_flags.update(a for a in args if a.startswith("--"))
-        return original(self, *args, **kwargs)
-
-    argparse.ArgumentParser.add_argument = spy
-    try:
-        ddpg.parse_config([])
-    finally:
-        argparse.ArgumentParser.add_argument = original
-    assert {"--" + f.name.replace("_", "-") for f in dataclasses.fields(DDPGConfig)} <= parser_flags
+def test_every_config_field_is_a_flag(capsys):
+    with pytest.raises(SystemExit):
+        ddpg.parse_config(["--help"])
+    text = capsys.readouterr().out
+    for field in dataclasses.fields(DDPGConfig):
+        assert "--" + field.name.replace("_", "-") in text, field.name
 
 
 def test_learning_on_an_easy_setting(env):
