@@ -7,7 +7,6 @@ with the shared evaluation and writes an orbax checkpoint, `network.json` and `m
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -20,6 +19,7 @@ import optax
 
 from jaxnav.env import make_env
 from jaxnav.reward import Cause
+from train import flags
 from train.checkpoint import save_actor
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
@@ -152,20 +152,7 @@ def train(config: BCConfig, log=print) -> dict:
 
 
 def parse_config(argv=None) -> BCConfig:
-    parser = argparse.ArgumentParser(prog="python -m train.bc", description=__doc__.splitlines()[0])
-    for field in dataclasses.fields(BCConfig):
-        default = field.default
-        flag = "--" + field.name.replace("_", "-")
-        if isinstance(default, tuple):
-            parser.add_argument(flag, type=int, nargs="+", default=list(default))
-        else:
-            parser.add_argument(flag, type=type(default), default=default)
-    args = vars(parser.parse_args(argv))
-    args["hidden"] = tuple(args["hidden"])
-    try:
-        return BCConfig(**args)
-    except ValueError as e:
-        parser.error(str(e))
+    return flags.parse(BCConfig, argv, "python -m train.bc", __doc__.splitlines()[0])
 
 
 if __name__ == "__main__":
