@@ -9,7 +9,6 @@ evaluation episodes.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import pathlib
@@ -19,13 +18,15 @@ import time
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
-from jax.sharding import Mesh
 
+from jaxnav import parallel
 from jaxnav.env import make_env
+from jaxnav.scenario import ScenarioError
+from train import flags
 from train.checkpoint import CheckpointError, load_actor, save_actor
 from train.config import DDPGConfig
 from train.evaluate import evaluate
-from train.learner import AXIS, make_learner
+from train.learner import make_learner
 from train.networks import Actor
 from train.pd import make_pd_policy
 
@@ -36,13 +37,6 @@ TRAINING_EVAL_SEED = 1  # periodic evaluations; the final comparison uses seed 0
 
 class RunError(RuntimeError):
     """A run directory that cannot be started or resumed as asked; the message names it."""
-
-
-def device_mesh(shards: int) -> Mesh:
-    """The most devices (of `jax.devices()`) that divide `shards` evenly, as a one-axis mesh."""
-    devices = jax.devices()
-    n = max(d for d in range(1, len(devices) + 1) if shards % d == 0)
-    return Mesh(devices[:n], (AXIS,))
 
 
 def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
@@ -129,21 +123,18 @@ def train(config: DDPGConfig, log=print) -> dict:
     actor_params, actor_source = initial_actor(config, out, log)
     (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
 
-    mesh = device_mesh(config.shards)
+    mesh = parallel.env_mesh(config.shards)  # the most devices that divide the shards
     learner = make_learner(config, env, mesh, HIDDEN)
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
     pd_reference = _brief(evaluate(env, make_pd_policy(), config.eval_episodes, TRAINING_EVAL_SEED))
 
-    state = learner.init(jax.random.PRNGKey(config.seed), actor_params)
     if config.resume:
         step = manager.latest_step()
-        abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), state,
-                                learner.shardings)
         try:
             restored = manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract), host=ocp.args.JsonRestore()))
+                state=ocp.args.StandardRestore(learner.abstract), host=ocp.args.JsonRestore()))
         except Exception as e:  # orbax raises several kinds for missing or damaged files
             raise CheckpointError(f"{out / 'checkpoints' / str(step)}: cannot restore the run "
                                   f"({type(e).__name__}: {e})") from e
@@ -152,7 +143,7 @@ def train(config: DDPGConfig, log=print) -> dict:
         metrics_file.write_text("".join(line + "\n" for line in lines))
         log(f"resumed {out} at call {host['call']} of {config.num_calls} ({int(state.env_steps):,} env-steps)")
     else:
-        state = learner.prefill(state)
+        state = learner.prefill(learner.init(jax.random.PRNGKey(config.seed), actor_params))
         host = {"call": 0, "metrics_lines": 0, "elapsed_s": 0.0, "best": None, "beat_pd": None}
         metrics_file.write_text("")
         _save(manager, state, host)
@@ -258,31 +249,14 @@ def _final_report(config: DDPGConfig, env, out: pathlib.Path, host: dict, actor_
 
 def parse_config(argv=None) -> DDPGConfig:
     """`DDPGConfig` from command-line flags; a bad value exits with the field's name."""
-    parser = argparse.ArgumentParser(prog="python -m train.ddpg", description=__doc__.splitlines()[0])
-    for field in dataclasses.fields(DDPGConfig):
-        flag = "--" + field.name.replace("_", "-")
-        default = field.default
-        if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
-        elif isinstance(default, tuple):
-            parser.add_argument(flag, type=float, nargs=len(default), default=list(default), metavar=("DV", "DW"))
-        else:
-            parser.add_argument(flag, type=type(default), default=default)
-    args = vars(parser.parse_args(argv))
-    for field in dataclasses.fields(DDPGConfig):
-        if isinstance(field.default, tuple):
-            args[field.name] = tuple(args[field.name])
-    try:
-        return DDPGConfig(**args)
-    except ValueError as e:
-        parser.error(str(e))
+    return flags.parse(DDPGConfig, argv, "python -m train.ddpg", __doc__.splitlines()[0])
 
 
 def main(argv=None) -> None:
     config = parse_config(argv)
     try:
         train(config)
-    except (RunError, CheckpointError, FloatingPointError) as e:
+    except (RunError, CheckpointError, ScenarioError, FloatingPointError) as e:
         sys.exit(f"error: {e}")
 
 

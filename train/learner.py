@@ -27,7 +27,7 @@ from train.losses import actor_loss, critic_loss, soft_update, td_target
 from train.networks import Actor, Critic
 from train.noise import ou_update
 
-AXIS = "shard"
+AXIS = "env"  # the mesh axis of jaxnav.parallel.env_mesh: shards are blocks of envs
 
 
 @struct.dataclass
@@ -78,11 +78,12 @@ class Learner(NamedTuple):
     prefill: Any  # State -> State: collect config.prefill_steps steps, no updates
     run: Any  # State -> (State, Metrics): one call
     actor: Actor
-    shardings: Any  # State-shaped pytree of NamedShardings
+    abstract: Any  # State of ShapeDtypeStructs with their shardings: a restore target
 
 
 def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = (30, 30)) -> Learner:
-    """The jitted learner for `config` on `env`, its shards spread over `mesh` (axis "shard")."""
+    """The jitted learner for `config` on `env`, its shards spread over `mesh` (axis "env", as
+    `jaxnav.parallel.env_mesh(config.shards)` makes it)."""
     num_devices = mesh.devices.size
     if config.shards % num_devices:
         raise ValueError(f"shards: expected a multiple of the device count ({num_devices}), got {config.shards}")
@@ -235,4 +236,5 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
     prefill = jax.jit(sharded(config.prefill_steps, 0), donate_argnums=0, out_shardings=(shardings, None))
     run = jax.jit(sharded(config.steps_per_call, config.updates_per_step), donate_argnums=0, out_shardings=(shardings, None))
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
-    return Learner(init, lambda s: prefill(s)[0], run, actor, shardings)
+    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template, shardings)
+    return Learner(init, lambda s: prefill(s)[0], run, actor, abstract)
