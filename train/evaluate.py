@@ -47,15 +47,14 @@ def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: i
       detected (T, N), reward (T, N), cause (N,), length (N,) steps.
     """
     max_steps = max_steps or int(round(env.params.time_limit / env.params.dt))
-    if params is None:
+    if params is None:  # a closure made for this call: nothing to keep
         run = _runner(env, lambda _, obs, key: policy(obs, key), num_episodes, max_steps)
     else:
-        run = _runner(env, policy, num_episodes, max_steps)
+        run = _kept_runner(env, policy, num_episodes, max_steps)
     obs, alive, detected, reward, cause, length = (np.asarray(x) for x in run(params, key))
     return {"obs": obs, "alive": alive, "detected": detected, "reward": reward, "cause": cause, "length": length}
 
 
-@functools.lru_cache(maxsize=8)
 def _runner(env: FollowEnv, policy, num_episodes: int, max_steps: int):
     vpolicy = jax.vmap(policy, in_axes=(None, 0, 0))
 
@@ -80,6 +79,9 @@ def _runner(env: FollowEnv, policy, num_episodes: int, max_steps: int):
         return obs, alive, detected, reward, final.pipeline_state.cause, final.pipeline_state.steps
 
     return run
+
+
+_kept_runner = functools.lru_cache(maxsize=8)(_runner)
 
 
 def summarize(episodes: dict, params) -> dict:
