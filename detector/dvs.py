@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from detector import sae
+
 NO_EVENT = -1.0  # time offset of an empty slot
 
 
@@ -68,17 +70,6 @@ class Dense(NamedTuple):
     last_off: jnp.ndarray  # (H, W) the same for OFF
     dt: jnp.ndarray | None  # (S, K + 1, H, W) us after t0, NO_EVENT for an empty slot
     on: jnp.ndarray | None  # (S, K + 1, H, W) bool
-
-
-class Events(NamedTuple):
-    """Events sorted by time, padded: `valid` marks the real ones (count of them: `count`)."""
-
-    t: jnp.ndarray  # (N,) int32 us
-    x: jnp.ndarray  # (N,) int32
-    y: jnp.ndarray  # (N,) int32
-    p: jnp.ndarray  # (N,) int32, 1 ON, 0 OFF
-    valid: jnp.ndarray  # (N,) bool
-    count: jnp.ndarray  # () int32, events in the window (may exceed N: the rest are dropped)
 
 
 def log_intensity(params: DVSParams, intensity: jnp.ndarray) -> jnp.ndarray:
@@ -178,8 +169,9 @@ def sae_of(dense: Dense, t_init, window_us) -> jnp.ndarray:
     return jnp.stack([channel(dense.last_off), channel(dense.last_on)])
 
 
-def events_of(dense: Dense, capacity: int) -> Events:
-    """The window's events as a list sorted by time (at most `capacity`; see `Events.count`)."""
+def events_of(dense: Dense, capacity: int) -> tuple[sae.Events, jnp.ndarray]:
+    """The window's events as a list sorted by time, padded to `capacity` (`valid` marks the real
+    ones), and the number of events the window made (more than `capacity`: the rest are dropped)."""
     s, k, h, w = dense.dt.shape
     flat_t = dense.dt.reshape(-1)
     valid = flat_t >= 0
@@ -193,5 +185,6 @@ def events_of(dense: Dense, capacity: int) -> Events:
     pixel = index % (h * w)
     t_us = jnp.where(present, jnp.round(t + dense.t0), 0).astype(jnp.int32)
     p = dense.on.reshape(-1)[index].astype(jnp.int32)
-    return Events(t_us, (pixel % w).astype(jnp.int32), (pixel // w).astype(jnp.int32),
-                  jnp.where(present, p, 0), present, count)
+    events = sae.Events(t_us, (pixel % w).astype(jnp.int32), (pixel // w).astype(jnp.int32),
+                        jnp.where(present, p, 0), present)
+    return events, count

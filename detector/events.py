@@ -111,10 +111,10 @@ class Camera:
             times = (w * self.window_us + sub * np.arange(1, self.subframes + 1)).astype(np.float32)
             pose, s = scene_at(drive, times)
             key, key_w = jax.random.split(key)
-            pixels, image, box, listed = self._step(pixels, pose, s, times, key_w, event_capacity)
+            pixels, image, box, (listed, count) = self._step(pixels, pose, s, times, key_w, event_capacity)
             n = int(listed.valid.sum())
-            if int(listed.count) > n:
-                print(f"window {w}: {int(listed.count)} events, {n} listed (event_capacity)", file=sys.stderr)
+            if int(count) > n:
+                print(f"window {w}: {int(count)} events, {n} listed (event_capacity)", file=sys.stderr)
             events.append(np.stack([np.asarray(a[:n]) for a in (listed.t, listed.x, listed.y, listed.p)], 1))
             frames.append(np.asarray(image))
             boxes.append(np.asarray(box))

@@ -27,16 +27,16 @@ def _run(params, frames, key=0, every_event=True):
 
 
 def _listed(dense, capacity=20_000):
-    e = dvs.events_of(dense, capacity)
+    e, count = dvs.events_of(dense, capacity)
     n = int(e.valid.sum())
-    assert n == int(e.count)
+    assert n == int(count)
     return tuple(np.asarray(a[:n]) for a in (e.t, e.x, e.y, e.p))
 
 
 def test_still_scene_gives_no_events_except_noise():
     still = [_edge(20.0)] * 5
     _, dense = _run(dvs.PRESETS["clean"], still)
-    assert int(dvs.events_of(dense, 100).count) == 0
+    assert int(dvs.events_of(dense, 100)[1]) == 0
     assert float(jnp.max(dvs.sae_of(dense, 0.0, 10_000.0))) == 0.0
     # The noisy preset fires at about its shot-noise rate: 5 Hz x 100k pixels x 1 s.
     params = dvs.PRESETS["noisy"]
@@ -47,7 +47,7 @@ def test_still_scene_gives_no_events_except_noise():
     for i in range(10):  # 10 windows of 100 ms
         pixels, dense = dvs.simulate(params, pixels, frames, 100_000.0 * i + 2500.0 * jnp.arange(1, 41),
                                      jax.random.PRNGKey(i), True)
-        counts += int(dvs.events_of(dense, 20_000).count)
+        counts += int(dvs.events_of(dense, 20_000)[1])
     expected = params.shot_rate_hz * h * w * 1.0
     assert 0.9 * expected < counts < 1.2 * expected  # leak adds a little on top
 
@@ -75,7 +75,7 @@ def test_refractory_period_and_threshold_set_the_event_count():
     jump = [jnp.full((H, W), 0.2), jnp.full((H, W), 0.8)]  # +1.35 in log intensity in one interval
     for refractory, expected in ((0.0, 6), (1000.0, 2), (3000.0, 1)):
         _, dense = _run(dvs.DVSParams(sigma_c=0.0, refractory_us=refractory, max_per_interval=8), jump)
-        assert int(dvs.events_of(dense, 10_000).count) == expected * H * W, refractory
+        assert int(dvs.events_of(dense, 10_000)[1]) == expected * H * W, refractory
 
 
 def test_dense_sae_equals_the_sae_of_the_listed_events():
