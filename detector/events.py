@@ -81,15 +81,15 @@ class Camera:
         self.view = render.View(fx=p.cam_fx, fy=p.cam_fy, cx=p.cam_cx, cy=p.cam_cy, mount=p.cam_mount,
                                 width=int(p.cam_width), height=int(p.cam_height))
         self.params, self.subframes, self.window_us = dvs_params, subframes, window_us
-        world = p.world
-        self._segments, self._circles = jnp.asarray(world.segments), jnp.asarray(world.circles)
-        self._frames = jax.vmap(lambda pose, s: self.frame(pose, s, world, p))
+        self._env_params = p
+        self._segments, self._circles = jnp.asarray(p.world.segments), jnp.asarray(p.world.circles)
         self._step = jax.jit(self._window_and_list, static_argnums=5)
-        self._power_on = jax.jit(lambda key, pose, s, t: dvs.power_on(
-            self.params, key, self.frame(pose, s, world, p).intensity, t))
+        self._power_on = jax.jit(lambda key, pose, s, t: dvs.power_on(self.params, key, self.frame(pose, s).intensity, t))
 
-    def frame(self, pose, s, world, params) -> render.Frame:
-        ped = pedestrian.locate(world, s, params.ped_speed, params.ped_stride)
+    def frame(self, pose, s) -> render.Frame:
+        """The view from robot `pose` (3,) with the pedestrian at arc length `s` [m]."""
+        p = self._env_params
+        ped = pedestrian.locate(p.world, s, p.ped_speed, p.ped_stride)
         return render.render(self.view, self._segments, self._circles, pose,
                              render.figure(ped.xy, ped.heading, ped.gait_phase))
 
@@ -121,7 +121,7 @@ class Camera:
         return np.stack(frames), np.stack(boxes), np.concatenate(events).astype(np.int64)
 
     def _window_and_list(self, pixels, pose, s, times, key, capacity: int):
-        rendered = self._frames(pose, s)
+        rendered = jax.vmap(self.frame)(pose, s)
         pixels, dense, image = self.window(pixels, rendered.intensity, times, key)
         return pixels, image, rendered.box[-1], dvs.events_of(dense, capacity)
 
@@ -189,7 +189,7 @@ def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
     for b in (1, batch):
         poses = jnp.tile(jnp.asarray(pose)[None], (b, 1, 1))
         ss = jnp.tile(jnp.asarray(s)[None], (b, 1))
-        render_b = jax.jit(jax.vmap(jax.vmap(lambda p, x: camera.frame(p, x, env.params.world, env.params).intensity)))
+        render_b = jax.jit(jax.vmap(jax.vmap(lambda p, x: camera.frame(p, x).intensity)))
         pixels = jax.vmap(lambda k: dvs.power_on(camera.params, k, jnp.full((h, w), 0.5), 0.0))(
             jax.random.split(jax.random.PRNGKey(1), b))
         events_b = jax.jit(jax.vmap(lambda px, img, k: camera.window(px, img, jnp.asarray(times), k, False)[2]))
