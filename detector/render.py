@@ -117,23 +117,16 @@ def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.nd
     k = -(u - view.cx) / view.fx  # column ray (1, k) in the camera frame: depth = distance along x
     slope = -(v - view.cy) / view.fy  # row: z = mount + slope * depth
 
-    # Walls and obstacles: nearest hit per column.
+    # Walls and obstacles: nearest hit per column (jaxnav.lidar's ray casts, rays against all).
+    norm = jnp.sqrt(1.0 + k * k)
+    ux, uy = (1.0 / norm)[None, :], (k / norm)[None, :]
     ax, ay = lidar.to_frame(segments[:, 0], segments[:, 1], pose)
     bx, by = lidar.to_frame(segments[:, 2], segments[:, 3], pose)
-    ex, ey = bx - ax, by - ay
-    denom = ey[:, None] - k[None, :] * ex[:, None]  # cross((1, k), e)
-    safe = jnp.where(jnp.abs(denom) < 1e-9, 1e-9, denom)
-    t = (ax[:, None] * ey[:, None] - ay[:, None] * ex[:, None]) / safe  # cross(a, e) / cross(d, e)
-    s = (ax[:, None] * k[None, :] - ay[:, None]) / safe  # cross(a, d) / cross(d, e)
-    hit = (t > 1e-3) & (s >= 0) & (s <= 1) & (jnp.abs(denom) >= 1e-9)
-    depth_col = jnp.min(jnp.where(hit, t, _FAR), 0, initial=_FAR)
     ox, oy = lidar.to_frame(circles[:, 0], circles[:, 1], pose)
-    a = 1.0 + k * k
-    b = ox[:, None] + k[None, :] * oy[:, None]
-    c = (ox * ox + oy * oy - circles[:, 2] ** 2)[:, None]
-    disc = b * b - a[None, :] * c
-    tc = (b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a[None, :]
-    depth_col = jnp.minimum(depth_col, jnp.min(jnp.where((disc >= 0) & (tc > 1e-3), tc, _FAR), 0, initial=_FAR))
+    walls = lidar.ray_segments(ux, uy, ax[:, None], ay[:, None], bx[:, None], by[:, None])
+    pillars = lidar.ray_circles(ux, uy, ox[:, None], oy[:, None], circles[:, 2:3])
+    distance = jnp.minimum(jnp.min(walls, 0, initial=jnp.inf), jnp.min(pillars, 0, initial=jnp.inf))
+    depth_col = jnp.minimum(distance / norm, _FAR)  # along the optical axis
 
     # World point of each column's hit, for the texture.
     cos, sin = jnp.cos(pose[2]), jnp.sin(pose[2])

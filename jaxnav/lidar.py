@@ -82,8 +82,9 @@ def beam_directions(fov: float, num_beams: int) -> jnp.ndarray:
     return jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
 
 
-def _ray_circle(ux, uy, cx, cy, r):
-    """Distance along unit rays (ux, uy) from the origin to circles' near sides (inf: none)."""
+def ray_circles(ux, uy, cx, cy, r):
+    """Distance along unit rays (ux, uy) from the origin to circles' near sides (inf: none);
+    the arguments broadcast (rays against circles)."""
     proj = ux * cx + uy * cy
     outside = cx * cx + cy * cy - r * r
     disc = proj * proj - outside
@@ -107,17 +108,18 @@ def scan(local: Local, beams: jnp.ndarray) -> jnp.ndarray:
         inv = jnp.maximum(inv, jnp.where(hit, ux * mx + uy * my, 0.0))
     r = jnp.where(inv > 0, 1.0 / jnp.maximum(inv, _TINY), jnp.inf)
     for cx, cy, cr in zip(local.cx, local.cy, local.cr):
-        r = jnp.minimum(r, _ray_circle(ux, uy, cx, cy, cr))
+        r = jnp.minimum(r, ray_circles(ux, uy, cx, cy, cr))
     return r
 
 
-def _ray_segments(dx, dy, local: Local) -> jnp.ndarray:
-    """Distances (K,) along the unit ray (dx, dy) from the origin to the segments."""
-    ex, ey = local.bx - local.ax, local.by - local.ay
+def ray_segments(dx, dy, ax, ay, bx, by) -> jnp.ndarray:
+    """Distances along unit rays (dx, dy) from the origin to segments a->b (inf: none); the
+    arguments broadcast (rays against segments)."""
+    ex, ey = bx - ax, by - ay
     den = dx * ey - dy * ex
     sign = jnp.where(den < 0, -1.0, 1.0)
-    s_num = (local.ax * ey - local.ay * ex) * sign  # s = s_num / |den|, t = t_num / |den|
-    t_num = (local.ax * dy - local.ay * dx) * sign
+    s_num = (ax * ey - ay * ex) * sign  # s = s_num / |den|, t = t_num / |den|
+    t_num = (ax * dy - ay * dx) * sign
     size = jnp.abs(den)
     ok = (size > _TINY) & (s_num >= 0) & (t_num >= 0) & (t_num <= size)
     return jnp.where(ok, s_num / jnp.where(ok, size, 1.0), jnp.inf)
@@ -162,14 +164,14 @@ def nearest(local: Local, fov) -> Nearest:
     for x, y in ((local.ax, local.ay), (local.bx, local.by)):
         d, seen = in_view(x, y)
         seg = pick(seg, d, x, y, seen)
-    seg = from_edges(seg, lambda dx, dy: _ray_segments(dx, dy, local))
+    seg = from_edges(seg, lambda dx, dy: ray_segments(dx, dy, local.ax, local.ay, local.bx, local.by))
 
     cx, cy, cr = local.cx, local.cy, local.cr
     centre, seen = in_view(cx, cy)
     surface = centre - cr
     # A circle's nearest point has its centre's bearing.
     circ = (jnp.where(seen & (surface > 0), surface, jnp.inf), cx, cy)
-    circ = from_edges(circ, lambda dx, dy: _ray_circle(dx, dy, cx, cy, cr))
+    circ = from_edges(circ, lambda dx, dy: ray_circles(dx, dy, cx, cy, cr))
 
     dist, px, py = (jnp.concatenate([a, b]) for a, b in zip(seg, circ))
     i = jnp.argmin(dist)
