@@ -78,7 +78,7 @@ class Camera:
         if subframes < 1:
             raise ValueError(f"subframes: expected a positive integer, got {subframes}")
         p = env.params
-        self.view = render.View(fx=p.cam_fx, fy=p.cam_fy, cx=p.cam_cx, cy=p.cam_cy, mount=p.cam_mount,
+        self.view = render.View(fx=p.cam_fx, fy=p.cam_fy, cx=p.cam_cx, cy=p.cam_cy, mount=p.cam_mount, near=p.cam_near,
                                 width=int(p.cam_width), height=int(p.cam_height))
         self.params, self.subframes, self.window_us = dvs_params, subframes, window_us
         self._env_params = p

@@ -32,6 +32,7 @@ class View:
     cx: float = 173.0  # px
     cy: float = 130.0  # px
     mount: float = 0.8  # m above the floor
+    near: float = 0.2  # m, nothing closer is imaged
     wall_height: float = 2.5  # m, walls and obstacles
     ceiling: float = 0.3  # intensity above the walls
     wall_mean: float = 0.6  # intensity of walls, +- wall_contrast from the texture
@@ -96,7 +97,7 @@ def _wave(x):
 
 def _texture(x, y, z):
     """Procedural wall texture in [-1, 1]: slanted bands crossed by horizontal ones."""
-    return jnp.clip(1.5 * _wave(0.8 * (x + y) + 0.3 * z) * _wave(0.6 * z - 0.35 * (x - y)) * 2.0, -1.0, 1.0)
+    return jnp.clip(3.0 * _wave(0.8 * (x + y) + 0.3 * z) * _wave(0.6 * z - 0.35 * (x - y)), -1.0, 1.0)
 
 
 def _floor_texture(x, y):
@@ -149,8 +150,8 @@ def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.nd
     # unrolled in Python so that XLA fuses them into one pass over the pixels.
     px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
     px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
-    front = (px0 > 0.2) & (px1 > 0.2)
-    d0, d1 = jnp.maximum(px0, 0.2), jnp.maximum(px1, 0.2)
+    front = (px0 > view.near) & (px1 > view.near)
+    d0, d1 = jnp.maximum(px0, view.near), jnp.maximum(px1, view.near)
     u0 = view.cx - view.fx * py0 / d0
     u1 = view.cx - view.fx * py1 / d1
     v0 = view.cy - view.fy * (fig.z0 - view.mount) / d0
