@@ -135,13 +135,12 @@ def simulate(params: DVSParams, pixels: Pixels, intensities: jnp.ndarray, times_
         shot_t = pixels.t + jnp.where(shot_on, 2 * v, 2 * v - 1) * span
         shot_ok = shot & (shot_t - last >= params.refractory_us)
         last = jnp.where(shot_ok, jnp.maximum(last, shot_t), last)
-        if every_event:
-            times = jnp.concatenate([times, jnp.where(shot_ok, shot_t - t0, NO_EVENT)[None]])
-            polarity = jnp.concatenate([polarity, shot_on[None]])
-        regular = jnp.where(survivors > 0, t_cross[0] - t0, NO_EVENT)
-        latest_on = jnp.maximum(latest_on, jnp.where(on, regular, NO_EVENT))
-        latest_off = jnp.maximum(latest_off, jnp.where(on, NO_EVENT, regular))
         shot_rel = jnp.where(shot_ok, shot_t - t0, NO_EVENT)
+        latest_on = jnp.maximum(latest_on, jnp.where(on, times[0], NO_EVENT))  # slot 0: the latest crossing
+        latest_off = jnp.maximum(latest_off, jnp.where(on, NO_EVENT, times[0]))
+        if every_event:
+            times = jnp.concatenate([times, shot_rel[None]])
+            polarity = jnp.concatenate([polarity, shot_on[None]])
         latest_on = jnp.maximum(latest_on, jnp.where(shot_on, shot_rel, NO_EVENT))
         latest_off = jnp.maximum(latest_off, jnp.where(shot_on, NO_EVENT, shot_rel))
         new_ref = ref + n * step
