@@ -43,17 +43,13 @@ class BCConfig:
     eval_episodes: int = 1000  # episodes of the shared evaluation of the trained actor
 
     def __post_init__(self):
-        positive = ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes")
-        for name in positive:
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-        if not (0.0 < self.val_fraction < 1.0):
-            raise ValueError(f"val_fraction: expected a number in (0, 1), got {self.val_fraction!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate: expected a positive number, got {self.learning_rate!r}")
-        if not self.hidden or any(h < 1 for h in self.hidden):
-            raise ValueError(f"hidden: expected positive layer widths, got {self.hidden!r}")
+        for name in ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes"):
+            flags.integer(name, getattr(self, name), 1)
+        fraction, rate = self.val_fraction, self.learning_rate
+        flags.require("val_fraction", fraction, flags.finite(fraction) and 0.0 < fraction < 1.0, "a number in (0, 1)")
+        flags.require("learning_rate", rate, flags.finite(rate) and rate > 0, "a positive number")
+        flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
+                      "positive layer widths")
 
 
 def expert_data(env, teacher, key: jax.Array, num_episodes: int):

@@ -7,7 +7,8 @@ three switches of the same learner: `--twin-critics --target-noise 0.2 --policy-
 from __future__ import annotations
 
 import dataclasses
-import math
+
+from train.flags import finite, integer, require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -93,37 +94,31 @@ class DDPGConfig:
                     "policy_delay", "shards", "steps_per_call", "eval_every", "eval_episodes",
                     "checkpoint_every")
         for name in positive:
-            _require(name, getattr(self, name), isinstance(getattr(self, name), int)
-                     and not isinstance(getattr(self, name), bool) and getattr(self, name) >= 1,
-                     "a positive integer")
-        _require("learning_starts", self.learning_starts,
-                 isinstance(self.learning_starts, int) and self.learning_starts >= 0, "a non-negative integer")
-        _require("final_episodes", self.final_episodes,
-                 isinstance(self.final_episodes, int) and self.final_episodes >= 0, "a non-negative integer")
-        _require("critic_warmup", self.critic_warmup,
-                 isinstance(self.critic_warmup, int) and self.critic_warmup >= 0, "a non-negative integer")
+            integer(name, getattr(self, name), 1)
+        for name in ("learning_starts", "final_episodes", "critic_warmup"):
+            integer(name, getattr(self, name), 0)
         for name in ("actor_lr", "critic_lr", "reward_scale"):
-            _require(name, getattr(self, name), _finite(getattr(self, name)) and getattr(self, name) > 0,
+            require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) > 0,
                      "a positive number")
-        _require("gamma", self.gamma, _finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
-        _require("tau", self.tau, _finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
+        require("gamma", self.gamma, finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
+        require("tau", self.tau, finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
         for name in ("target_noise", "target_noise_clip"):
-            _require(name, getattr(self, name), _finite(getattr(self, name)) and getattr(self, name) >= 0,
+            require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) >= 0,
                      "a non-negative number")
         for name in ("ou_mu", "ou_theta", "ou_sigma"):
             value = getattr(self, name)
-            _require(name, value, isinstance(value, tuple) and len(value) == 2 and all(map(_finite, value)),
+            require(name, value, isinstance(value, tuple) and len(value) == 2 and all(map(finite, value)),
                      "two finite numbers (dv, dw)")
-        _require("ou_theta", self.ou_theta, all(0 <= t <= 1 for t in self.ou_theta), "values in [0, 1]")
-        _require("ou_sigma", self.ou_sigma, all(s >= 0 for s in self.ou_sigma), "non-negative values")
+        require("ou_theta", self.ou_theta, all(0 <= t <= 1 for t in self.ou_theta), "values in [0, 1]")
+        require("ou_sigma", self.ou_sigma, all(s >= 0 for s in self.ou_sigma), "non-negative values")
         for name in ("num_envs", "batch_size", "buffer_size"):
-            _require(name, getattr(self, name), getattr(self, name) % self.shards == 0,
+            require(name, getattr(self, name), getattr(self, name) % self.shards == 0,
                      f"a multiple of shards ({self.shards})")
-        _require("buffer_size", self.buffer_size, self.buffer_size >= self.num_envs,
+        require("buffer_size", self.buffer_size, self.buffer_size >= self.num_envs,
                  f"at least num_envs ({self.num_envs})")
-        _require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
+        require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
-        _require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
+        require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
                  "'bc', 'random' or a checkpoint directory")
 
     @property
@@ -143,12 +138,3 @@ class DDPGConfig:
     def every(self, env_steps: int) -> int:
         """An interval in env-steps as a number of calls (at least one)."""
         return max(1, -(-env_steps // self.env_steps_per_call))
-
-
-def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _require(name: str, value, ok: bool, expected: str) -> None:
-    if not ok:
-        raise ValueError(f"{name}: expected {expected}, got {value!r}")

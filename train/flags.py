@@ -1,9 +1,11 @@
-"""Command-line flags from a frozen config dataclass: every field a flag of the same name."""
+"""Config dataclasses on the command line (every field a flag of the same name) and the checks
+that their __post_init__ methods share."""
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 
 
 def parse(cls, argv, prog: str, description: str):
@@ -28,3 +30,20 @@ def parse(cls, argv, prog: str, description: str):
         return cls(**args)
     except ValueError as e:
         parser.error(str(e))
+
+
+def require(name: str, value, ok: bool, expected: str) -> None:
+    """Raises ValueError('name: expected ..., got value') unless ok: a config's field check."""
+    if not ok:
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+
+
+def integer(name: str, value, minimum: int) -> None:
+    """An int (not a bool) of at least `minimum` (1: positive, 0: non-negative)."""
+    kind = {1: "a positive integer", 0: "a non-negative integer"}.get(minimum, f"an integer >= {minimum}")
+    require(name, value, isinstance(value, int) and not isinstance(value, bool) and value >= minimum, kind)
+
+
+def finite(x) -> bool:
+    """A finite int or float (not a bool)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
