@@ -236,6 +236,8 @@ def main(argv=None) -> None:
     if args.subframes < 1:
         parser.error(f"--subframes: expected a positive integer, got {args.subframes}")
     out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out: expected a directory, got the file {out}")
     try:
         if args.aedat4:
             events, (width, height) = recordings.read_aedat4(args.aedat4)
