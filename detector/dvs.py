@@ -6,7 +6,8 @@ fixed at power-on) is an event, time-stamped where the line crosses it, and move
 one threshold. An event within `refractory_us` of the pixel's previous one is dropped (the
 reference still moves). At most `max_per_interval` events per pixel and sub-frame interval are
 kept, the latest ones: with sub-frames 2.5 ms apart and a 1 ms refractory period no more than 3
-can pass anyway. Noise, as in v2e: shot noise (events of random polarity at `shot_rate_hz` per
+can pass anyway; with longer intervals more can, and `Dense.dropped` counts those left out
+(`slots_needed` says how many an interval length needs). Noise, as in v2e: shot noise (events of random polarity at `shot_rate_hz` per
 pixel) and leak (the reference drifts down at `leak_rate_hz` thresholds per second, so idle pixels
 fire ON now and then).
 
@@ -70,6 +71,15 @@ class Dense(NamedTuple):
     last_off: jnp.ndarray  # (H, W) the same for OFF
     dt: jnp.ndarray | None  # (S, K + 1, H, W) us after t0, NO_EVENT for an empty slot
     on: jnp.ndarray | None  # (S, K + 1, H, W) bool
+    dropped: jnp.ndarray  # () int32, events beyond the max_per_interval kept per pixel and interval
+
+
+def slots_needed(params: DVSParams, interval_us: float) -> int:
+    """The most events one pixel can pass in a sub-frame interval of `interval_us` (refractory
+    period apart): more than `max_per_interval` and some are dropped."""
+    if params.refractory_us <= 0:
+        return 1 << 30
+    return int(interval_us // params.refractory_us) + 1
 
 
 def log_intensity(params: DVSParams, intensity: jnp.ndarray) -> jnp.ndarray:
@@ -98,7 +108,7 @@ def simulate(params: DVSParams, pixels: Pixels, intensities: jnp.ndarray, times_
     slot = jnp.arange(k, dtype=jnp.float32)[:, None, None]  # 0 = the latest crossing
 
     def interval(carry, xs):
-        pixels, latest_on, latest_off = carry
+        pixels, latest_on, latest_off, dropped = carry
         intensity, t1, u = xs
         log1 = log_intensity(params, intensity)
         span = t1 - pixels.t
@@ -123,6 +133,7 @@ def simulate(params: DVSParams, pixels: Pixels, intensities: jnp.ndarray, times_
         survivors = jnp.where(i0 <= n, jnp.floor((n - i0) / m) + 1, 0.0)
         i = i0[None] + (survivors[None] - 1 - slot) * m[None]
         exists = slot < survivors[None]
+        dropped = dropped + jnp.sum(jnp.maximum(survivors - k, 0.0)).astype(jnp.int32)
         t_cross = pixels.t + jnp.clip(frac0[None] + i * frac_step[None], 0.0, 1.0) * span
         times = jnp.where(exists, t_cross - t0, NO_EVENT)
         last = jnp.where(survivors > 0, t_cross[0], pixels.last_event)
@@ -145,17 +156,17 @@ def simulate(params: DVSParams, pixels: Pixels, intensities: jnp.ndarray, times_
         latest_off = jnp.maximum(latest_off, jnp.where(shot_on, NO_EVENT, shot_rel))
         new_ref = ref + n * step
         out = (times, polarity) if every_event else None
-        return (Pixels(new_ref, pixels.c_on, pixels.c_off, last, log1, t1), latest_on, latest_off), out
+        return (Pixels(new_ref, pixels.c_on, pixels.c_off, last, log1, t1), latest_on, latest_off, dropped), out
 
     if params.shot_rate_hz > 0:
         u = jax.random.uniform(key, intensities.shape)
     else:
         u = jnp.ones(intensities.shape)
     none = jnp.full(intensities.shape[1:], NO_EVENT)
-    (pixels, latest_on, latest_off), out = jax.lax.scan(
-        interval, (pixels, none, none), (intensities, times_us.astype(jnp.float32), u))
+    (pixels, latest_on, latest_off, dropped), out = jax.lax.scan(
+        interval, (pixels, none, none, jnp.zeros((), jnp.int32)), (intensities, times_us.astype(jnp.float32), u))
     dt, on = out if every_event else (None, None)
-    return pixels, Dense(t0, latest_on, latest_off, dt, on)
+    return pixels, Dense(t0, latest_on, latest_off, dt, on, dropped)
 
 
 def sae_of(dense: Dense, t_init, window_us) -> jnp.ndarray:

@@ -1,8 +1,8 @@
-"""Events and SAE frames: simulated from the paper scenario, or read from real recordings.
+"""Events and SAE frames: simulated from a scenario, or read from real recordings.
 
-`python -m detector.events --out runs/events_demo` drives the PD follower through a few seconds
-of the paper scenario, renders the DAVIS346 view at `--subframes` sub-frames per 10 ms window
-(`detector.render`), turns them into events (`detector.dvs`, preset `--preset clean|noisy`) and
+`python -m detector.events --out runs/events_demo` drives the PD expert through a few seconds
+of a scenario (`--scenario`, the paper map by default), renders the DAVIS346 view at
+`--subframes` sub-frames per 10 ms window (`detector.render`), turns them into events (`detector.dvs`, preset `--preset clean|noisy`) and
 writes each window's SAE (paper Eq. 1, composite 0.5 ON + 0.5 OFF) as a PNG with the pedestrian's
 tight box, an MP4 of them, and the events as a PEDRo-layout `events.npy`.
 `python -m detector.events --aedat4 FILE` or `--pedro DIR` turns real recordings into SAE frames
@@ -24,6 +24,9 @@ import numpy as np
 
 from detector import dvs, recordings, render, sae
 from jaxnav import pedestrian
+from jaxnav.policies import make_pd_policy
+from jaxnav.rollout import episodes
+from jaxnav.scenario import ScenarioError
 
 WINDOW_US = sae.WINDOW_US
 
@@ -37,25 +40,12 @@ class Drive(NamedTuple):
 
 
 def drive(env, policy, key: jax.Array, num_steps: int) -> Drive:
-    """Runs `policy` (obs, key) -> action for `num_steps` steps of one episode (it may end early;
-    the last state is then held)."""
-
-    @jax.jit
-    def run(key):
-        state = env.reset(key)
-
-        def one(state, key):
-            new = env.step(state, policy(state.obs, key))
-            running = state.pipeline_state.cause == 0
-            new = jax.tree.map(lambda n, o: jnp.where(running, n, o), new, state)
-            return new, (new.pipeline_state.pose, new.pipeline_state.ped_s)
-
-        _, (pose, ped_s) = jax.lax.scan(one, state, jax.random.split(key, num_steps))
-        sim = state.pipeline_state
-        return jnp.concatenate([sim.pose[None], pose]), jnp.concatenate([sim.ped_s[None], ped_s])
-
-    pose, ped_s = run(key)
-    return Drive(np.asarray(pose), np.asarray(ped_s), float(env.params.dt))
+    """Runs `policy` (obs, key) -> action for `num_steps` steps of one episode
+    (`jaxnav.rollout.episodes`; if it ends early, the last state is held)."""
+    run = episodes(env, policy, key, 1, num_steps)
+    pose = np.concatenate([np.asarray(run.start_pose), np.asarray(run.pose[:, 0])])
+    ped_s = np.concatenate([np.asarray(run.start_ped_s), np.asarray(run.ped_s[:, 0])])
+    return Drive(pose, ped_s, float(env.params.dt))
 
 
 def scene_at(drive: Drive, times_us: np.ndarray):
@@ -74,12 +64,11 @@ class Camera:
     """The event camera on the robot in `env`'s world: renders sub-frames and makes events."""
 
     def __init__(self, env, dvs_params: dvs.DVSParams = dvs.PRESETS["clean"], subframes: int = 4,
-                 window_us: int = WINDOW_US):
+                 window_us: int = WINDOW_US, view: render.View = render.View()):
         if subframes < 1:
             raise ValueError(f"subframes: expected a positive integer, got {subframes}")
         p = env.params
-        self.view = render.View(fx=p.cam_fx, fy=p.cam_fy, cx=p.cam_cx, cy=p.cam_cy, mount=p.cam_mount, near=p.cam_near,
-                                width=int(p.cam_width), height=int(p.cam_height))
+        self.view, self.size = view, render.image_size(p)
         self.params, self.subframes, self.window_us = dvs_params, subframes, window_us
         self._env_params = p
         self._segments, self._circles = jnp.asarray(p.world.segments), jnp.asarray(p.world.circles)
@@ -90,7 +79,7 @@ class Camera:
         """The view from robot `pose` (3,) with the pedestrian at arc length `s` [m]."""
         p = self._env_params
         ped = pedestrian.locate(p.world, s, p.ped_speed, p.ped_stride)
-        return render.render(self.view, self._segments, self._circles, pose,
+        return render.render(p, self.view, self._segments, self._circles, pose,
                              render.figure(ped.xy, ped.heading, ped.gait_phase))
 
     def window(self, pixels: dvs.Pixels, intensities, times_us, key, every_event: bool = True):
@@ -98,32 +87,49 @@ class Camera:
         pixels, dense = dvs.simulate(self.params, pixels, intensities, times_us, key, every_event)
         return pixels, dense, dvs.sae_of(dense, times_us[-1] - self.window_us, float(self.window_us))
 
-    def run(self, drive: Drive, key: jax.Array, num_windows: int, event_capacity: int = 1 << 14):
-        """SAE frames (W, 2, H, W), boxes (W, 4) and the events of `num_windows` windows (at most
-        `event_capacity` per window are listed, a warning says when more were made; the SAE sees
-        them all)."""
+    def run(self, drive: Drive, key: jax.Array, num_windows: int, event_capacity: int = 1 << 14, log=None):
+        """SAE frames (W, 2, H, W), boxes (W, 4), the events of `num_windows` windows and how many
+        events were made but not listed.
+
+        At most `event_capacity` events per window are listed; and with sub-frames further apart
+        than `max_per_interval` refractory periods a pixel can fire more events per interval than
+        it keeps (`dvs.slots_needed`). The SAE sees every pixel's latest event either way. `log`
+        (default: stderr) is told once per run when any were dropped.
+        """
         sub = self.window_us / self.subframes
         key_on, key = jax.random.split(key)
         pose0, s0 = scene_at(drive, np.zeros(1))
         pixels = self._power_on(key_on, pose0[0], s0[0], 0.0)
         frames, boxes, events = [], [], []
+        over_capacity = over_slots = 0
         for w in range(num_windows):  # host loop: gathers each window's outputs
             times = (w * self.window_us + sub * np.arange(1, self.subframes + 1)).astype(np.float32)
             pose, s = scene_at(drive, times)
             key, key_w = jax.random.split(key)
-            pixels, image, box, (listed, count) = self._step(pixels, pose, s, times, key_w, event_capacity)
+            pixels, image, box, (listed, count), slots_dropped = self._step(pixels, pose, s, times, key_w,
+                                                                            event_capacity)
             n = int(listed.valid.sum())
-            if int(count) > n:
-                print(f"window {w}: {int(count)} events, {n} listed (event_capacity)", file=sys.stderr)
+            over_capacity += int(count) - n
+            over_slots += int(slots_dropped)
             events.append(np.stack([np.asarray(a[:n]) for a in (listed.t, listed.x, listed.y, listed.p)], 1))
             frames.append(np.asarray(image))
             boxes.append(np.asarray(box))
-        return np.stack(frames), np.stack(boxes), np.concatenate(events).astype(np.int64)
+        log = log or (lambda line: print(line, file=sys.stderr))
+        if over_slots:
+            log(f"warning: {over_slots} events dropped: {self.subframes} sub-frames per window leave "
+                f"{sub:g} us between sub-frames, where a pixel can fire "
+                f"{dvs.slots_needed(self.params, sub)} events but keeps {self.params.max_per_interval}; "
+                f"use more sub-frames (4 keep all)")
+        if over_capacity:
+            log(f"warning: {over_capacity} events made but not listed (more than event_capacity "
+                f"{event_capacity} in a window)")
+        dropped = {"slots": over_slots, "capacity": over_capacity}
+        return np.stack(frames), np.stack(boxes), np.concatenate(events).astype(np.int64), dropped
 
     def _window_and_list(self, pixels, pose, s, times, key, capacity: int):
         rendered = jax.vmap(self.frame)(pose, s)
         pixels, dense, image = self.window(pixels, rendered.intensity, times, key)
-        return pixels, image, rendered.box[-1], dvs.events_of(dense, capacity)
+        return pixels, image, rendered.box[-1], dvs.events_of(dense, capacity), dense.dropped
 
 
 def composite_png(image: np.ndarray, box=None) -> np.ndarray:
@@ -181,8 +187,8 @@ def last_window(events: np.ndarray, width: int, height: int, window_us: int = WI
 def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
     """ms per window: rendering its sub-frames, events plus SAE from them, both; batch 1 and vmapped."""
     camera = Camera(env)
-    h, w = camera.view.height, camera.view.width
-    drive_ = drive(env, _pd(), jax.random.PRNGKey(0), 20)
+    w, h = camera.size
+    drive_ = drive(env, make_pd_policy(env.params), jax.random.key(0), 20)
     times = (camera.window_us / camera.subframes * np.arange(1, camera.subframes + 1)).astype(np.float32)
     pose, s = scene_at(drive_, times + 500_000)
     results = {}
@@ -191,9 +197,9 @@ def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
         ss = jnp.tile(jnp.asarray(s)[None], (b, 1))
         render_b = jax.jit(jax.vmap(jax.vmap(lambda p, x: camera.frame(p, x).intensity)))
         pixels = jax.vmap(lambda k: dvs.power_on(camera.params, k, jnp.full((h, w), 0.5), 0.0))(
-            jax.random.split(jax.random.PRNGKey(1), b))
+            jax.random.split(jax.random.key(1), b))
         events_b = jax.jit(jax.vmap(lambda px, img, k: camera.window(px, img, jnp.asarray(times), k, False)[2]))
-        keys = jax.random.split(jax.random.PRNGKey(2), b)
+        keys = jax.random.split(jax.random.key(2), b)
         images = jax.block_until_ready(render_b(poses, ss))
         jax.block_until_ready(events_b(pixels, images, keys))
         t0 = time.perf_counter()
@@ -213,12 +219,6 @@ def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
     return results
 
 
-def _pd():
-    from train.pd import make_pd_policy
-
-    return make_pd_policy()
-
-
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m detector.events", description=__doc__.splitlines()[0])
     source = parser.add_mutually_exclusive_group()
@@ -226,10 +226,12 @@ def main(argv=None) -> None:
     source.add_argument("--pedro", help="a PEDRo directory (events .npy, labels .txt or .xml)")
     source.add_argument("--bench", action="store_true", help="time rendering, events and SAE per window")
     parser.add_argument("--out", default="runs/events_demo", help="output directory")
-    parser.add_argument("--seconds", type=float, default=3.0, help="simulated seconds")
-    parser.add_argument("--preset", choices=sorted(dvs.PRESETS), default="clean")
-    parser.add_argument("--subframes", type=int, default=4, help="rendered sub-frames per 10 ms window")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scenario", default="paper", help="built-in scenario name or scenario JSON path")
+    parser.add_argument("--seconds", type=float, default=3.0, help="simulated seconds (default: 3)")
+    parser.add_argument("--preset", choices=sorted(dvs.PRESETS), default="clean", help="DVS pixel preset")
+    parser.add_argument("--subframes", type=int, default=4,
+                        help="rendered sub-frames per 10 ms window (default: 4; fewer drop events, with a warning)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the drive and the pixels (default: 0)")
     args = parser.parse_args(argv)
     if not args.seconds > 0:
         parser.error(f"--seconds: expected a positive number, got {args.seconds}")
@@ -265,7 +267,10 @@ def main(argv=None) -> None:
 
     from jaxnav.env import make_env
 
-    env = make_env("paper")
+    try:
+        env = make_env(args.scenario)
+    except ScenarioError as e:
+        parser.error(f"--scenario: {e}")
     if args.bench:
         bench(env)
         return
@@ -273,15 +278,17 @@ def main(argv=None) -> None:
     windows = int(round(args.seconds * 1e6 / WINDOW_US))
     steps = int(np.ceil(args.seconds / env.params.dt)) + 1
     camera = Camera(env, dvs.PRESETS[args.preset], args.subframes)
-    key_drive, key_events = jax.random.split(jax.random.PRNGKey(args.seed))
-    images, boxes, events = camera.run(drive(env, _pd(), key_drive, steps), key_events, windows)
+    key_drive, key_events = jax.random.split(jax.random.key(args.seed))
+    images, boxes, events, dropped = camera.run(drive(env, make_pd_policy(env.params), key_drive, steps), key_events,
+                                                windows)
     video = write_frames(out, images, boxes, 1e6 / WINDOW_US)
     np.save(out / "events.npy", events)
     (out / "boxes.json").write_text(json.dumps(boxes.tolist()) + "\n")
     rate = len(events) / args.seconds
+    lost = sum(dropped.values())
     print(f"{windows} windows of {WINDOW_US / 1000:g} ms, {len(events)} events ({rate / 1e6:.2f} Mev/s, preset "
-          f"{args.preset}) -> {out}: sae_*.png, {video.name}, events.npy, boxes.json "
-          f"({time.perf_counter() - t0:.1f} s)")
+          f"{args.preset}{f', {lost} dropped' if lost else ''}) -> {out}: sae_*.png, {video.name}, events.npy, "
+          f"boxes.json ({time.perf_counter() - t0:.1f} s)")
 
 
 if __name__ == "__main__":

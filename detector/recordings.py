@@ -95,15 +95,31 @@ def read_voc_labels(path: str | pathlib.Path) -> list[Box]:
 
 
 def pedro_samples(root: str | pathlib.Path) -> list[tuple[pathlib.Path, pathlib.Path | None]]:
-    """(events .npy, label file or None) for every sample under `root`, sorted by path; a label
-    is the .txt (YOLO) or .xml (VOC) file of the same stem anywhere under `root`."""
+    """(events .npy, label file or None) for every sample under `root`, sorted by path.
+
+    The label of `numpy/<split>/<stem>.npy` is, first found: `yolo/<split>/<stem>.txt`,
+    `xml/<split>/<stem>.xml` (the PEDRo release's layout), a .txt or .xml of the same stem beside
+    the .npy, or one of the same stem anywhere under `root` (YOLO text before VOC XML).
+    """
     root = pathlib.Path(root)
     if not root.is_dir():
         raise EventFileError(f"{root}: not a directory")
-    labels = {}
+    anywhere = {}
     for suffix in (".xml", ".txt"):  # YOLO text wins when both exist
-        labels.update({p.stem: p for p in root.rglob(f"*{suffix}")})
-    return [(p, labels.get(p.stem)) for p in sorted(root.rglob("*.npy"))]
+        anywhere.update({p.stem: p for p in root.rglob(f"*{suffix}")})
+
+    def label(path: pathlib.Path) -> pathlib.Path | None:
+        parts = path.relative_to(root).parts
+        candidates = []
+        if "numpy" in parts:
+            i = parts.index("numpy")
+            split = pathlib.Path(*parts[i + 1:-1]) if len(parts) > i + 2 else pathlib.Path()
+            base = root.joinpath(*parts[:i])
+            candidates += [base / "yolo" / split / f"{path.stem}.txt", base / "xml" / split / f"{path.stem}.xml"]
+        candidates += [path.with_suffix(".txt"), path.with_suffix(".xml")]
+        return next((c for c in candidates if c.is_file()), anywhere.get(path.stem))
+
+    return [(p, label(p)) for p in sorted(root.rglob("*.npy"))]
 
 
 def read_labels(path: pathlib.Path) -> list[Box]:

@@ -1,7 +1,8 @@
 """The DAVIS346 view of the scene, rendered in JAX for one camera pose (vmap it for a batch).
 
-The camera is jaxnav's: pinhole (fx, fy, cx, cy) at `mount` metres above the floor, at the robot's
-pose, looking forward. Per image column one ray meets the walls and obstacles (vertical, `wall_height`
+The camera is jaxnav's, read from the env's `Params` (cam_fx, cam_fy, cam_cx, cam_cy, cam_mount,
+cam_near, cam_width, cam_height): a pinhole at cam_mount metres above the floor, at the robot's
+pose, looking forward; `View` holds only how the scene looks. Per image column one ray meets the walls and obstacles (vertical, `wall_height`
 tall, with a procedural texture so that motion makes events); below the horizon the floor (its own
 texture) shows where it is nearer; above the walls a plain ceiling. The pedestrian is an
 articulated figure of capsules (legs, torso, arms, head) whose limbs swing with the gait phase,
@@ -25,22 +26,14 @@ _FAR = 1e3  # m, depth of the ceiling (nothing there)
 
 @struct.dataclass
 class View:
-    """Camera and scene appearance (pytree, so it can be vmapped for domain randomisation)."""
+    """Scene appearance (pytree, so it can be vmapped for domain randomisation)."""
 
-    fx: float = 293.0  # px
-    fy: float = 293.0  # px
-    cx: float = 173.0  # px
-    cy: float = 130.0  # px
-    mount: float = 0.8  # m above the floor
-    near: float = 0.2  # m, nothing closer is imaged
     wall_height: float = 2.5  # m, walls and obstacles
     ceiling: float = 0.3  # intensity above the walls
     wall_mean: float = 0.6  # intensity of walls, +- wall_contrast from the texture
     wall_contrast: float = 0.25
     floor_mean: float = 0.45
     floor_contrast: float = 0.15
-    width: int = struct.field(pytree_node=False, default=346)
-    height: int = struct.field(pytree_node=False, default=260)
 
 
 class Figure(NamedTuple):
@@ -105,18 +98,28 @@ def _floor_texture(x, y):
     return jnp.clip(3.0 * _wave(x) * _wave(y), -1.0, 1.0)
 
 
-def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure) -> Frame:
+def image_size(params) -> tuple[int, int]:
+    """(width, height) [px] of the env's camera, as Python ints (they fix array shapes)."""
+    return int(params.cam_width), int(params.cam_height)
+
+
+def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure) -> Frame:
     """One frame from the camera at `pose` (3,) = x, y, theta.
 
     Args:
+      params: the env's `Params` (the camera's intrinsics, mount and image size; the size must be
+        concrete, not traced).
+      view: the scene's appearance.
       segments: (S, 4) walls x0, y0, x1, y1 [m]; circles: (C, 3) obstacles x, y, r [m].
       fig: the pedestrian (`figure`).
     """
-    w, h = view.width, view.height
+    w, h = image_size(params)
+    fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
+    mount, near = params.cam_mount, params.cam_near
     u = jnp.arange(w, dtype=jnp.float32) + 0.5
     v = jnp.arange(h, dtype=jnp.float32) + 0.5
-    k = -(u - view.cx) / view.fx  # column ray (1, k) in the camera frame: depth = distance along x
-    slope = -(v - view.cy) / view.fy  # row: z = mount + slope * depth
+    k = -(u - cx) / fx  # column ray (1, k) in the camera frame: depth = distance along x
+    slope = -(v - cy) / fy  # row: z = mount + slope * depth
 
     # Walls and obstacles: nearest hit per column (jaxnav.lidar's ray casts, rays against all).
     norm = jnp.sqrt(1.0 + k * k)
@@ -133,10 +136,10 @@ def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.nd
     cos, sin = jnp.cos(pose[2]), jnp.sin(pose[2])
     hx = pose[0] + depth_col * (cos - k * sin)
     hy = pose[1] + depth_col * (sin + k * cos)
-    z_wall = view.mount + slope[:, None] * depth_col[None, :]  # (H, W)
+    z_wall = mount + slope[:, None] * depth_col[None, :]  # (H, W)
     wall = view.wall_mean + view.wall_contrast * _texture(hx[None, :], hy[None, :], z_wall)
 
-    floor_depth = jnp.where(slope < 0, view.mount / jnp.maximum(-slope, 1e-6), _FAR)[:, None]  # (H, 1)
+    floor_depth = jnp.where(slope < 0, mount / jnp.maximum(-slope, 1e-6), _FAR)[:, None]  # (H, 1)
     fxw = pose[0] + floor_depth * (cos - k[None, :] * sin)
     fyw = pose[1] + floor_depth * (sin + k[None, :] * cos)
     floor = view.floor_mean + view.floor_contrast * _floor_texture(fxw, fyw)
@@ -150,15 +153,15 @@ def render(view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.nd
     # unrolled in Python so that XLA fuses them into one pass over the pixels.
     px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
     px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
-    front = (px0 > view.near) & (px1 > view.near)
-    d0, d1 = jnp.maximum(px0, view.near), jnp.maximum(px1, view.near)
-    u0 = view.cx - view.fx * py0 / d0
-    u1 = view.cx - view.fx * py1 / d1
-    v0 = view.cy - view.fy * (fig.z0 - view.mount) / d0
-    v1 = view.cy - view.fy * (fig.z1 - view.mount) / d1
+    front = (px0 > near) & (px1 > near)
+    d0, d1 = jnp.maximum(px0, near), jnp.maximum(px1, near)
+    u0 = cx - fx * py0 / d0
+    u1 = cx - fx * py1 / d1
+    v0 = cy - fy * (fig.z0 - mount) / d0
+    v1 = cy - fy * (fig.z1 - mount) / d1
     du, dv = u1 - u0, v1 - v0
     inv_length2 = 1.0 / jnp.maximum(du * du + dv * dv, 1e-6)
-    radius_px = view.fx * fig.radius / (0.5 * (d0 + d1))  # per limb, at its middle's depth
+    radius_px = fx * fig.radius / (0.5 * (d0 + d1))  # per limb, at its middle's depth
     radius2 = jnp.where(front, radius_px * radius_px, -1.0)
     uu, vv = u[None, :], v[:, None]
     nearest = jnp.full((h, w), 2 * _FAR)

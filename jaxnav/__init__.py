@@ -1,18 +1,19 @@
 """jaxnav: a batched JAX world for event-camera human-following robots.
 
-Entry points: `make_env`, `rollout`, `plot` (matplotlib, imported on use), `python -m jaxnav.bench`.
+Entry points: `make_env`, `rollout` and `episodes`, `plot` (matplotlib, imported on use),
+`python -m jaxnav.bench`.
 """
 
 from jaxnav.detection import Detection, GaussianDetector
 from jaxnav.env import OBS_NAMES, EnvConfig, FollowEnv, Params, make_env
 from jaxnav.reward import Cause
-from jaxnav.rollout import Trajectory, rollout
+from jaxnav.rollout import Episodes, Trajectory, episodes, rollout
 from jaxnav.scenario import Scenario, ScenarioError, StartRegion, load_scenario, save_scenario
 from jaxnav.wrappers import AutoReset
 
 __all__ = [
-    "AutoReset", "Cause", "Detection", "EnvConfig", "FollowEnv", "GaussianDetector", "OBS_NAMES",
-    "Params", "Scenario", "ScenarioError", "StartRegion", "Trajectory", "load_scenario",
+    "AutoReset", "Cause", "Detection", "EnvConfig", "Episodes", "FollowEnv", "GaussianDetector", "OBS_NAMES",
+    "Params", "Scenario", "ScenarioError", "StartRegion", "Trajectory", "episodes", "load_scenario",
     "make_env", "rollout", "save_scenario",
 ]
 

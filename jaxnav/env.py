@@ -24,8 +24,7 @@ from jaxnav.scenario import Scenario, World, build_world, load_scenario
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
     from brax.envs import base as brax_base
 
-OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")
-OBS_UNITS = ("m/s", "rad/s", "px", "m", "m", "rad")
+OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s, px, m, m, rad
 
 
 @struct.dataclass
@@ -227,7 +226,8 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
     r, cause = reward.evaluate(
-        params, sensed.obs[2], sensed.obs[3], sensed.obs[4], sensed.clearance, lost_steps, steps, ped.at_end
+        params, sensed.obs[2], sensed.obs[3], sensed.detected, sensed.obs[4], sensed.clearance, lost_steps, steps,
+        ped.at_end,
     )
     sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, steps, cause, key)
     return _state(sim, sensed, r, state.info, state.metrics)

@@ -14,12 +14,17 @@ import jax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 
-def use_cpu_cores(count: int | None = None) -> None:
-    """Ask XLA for `count` (default: all cores) CPU devices. Call before jax first runs anything."""
-    count = count or os.cpu_count() or 1
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={count}".strip()
+def use_cpu_cores(count: int | None = None) -> bool:
+    """Ask jax for `count` (default: all cores) CPU devices, through its config (the environment
+    and so subprocesses are left alone). It takes effect only before jax first runs anything, and
+    not where XLA_FLAGS already sets a device count; returns whether it did."""
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return False
+    try:
+        jax.config.update("jax_num_cpu_devices", count or os.cpu_count() or 1)
+    except RuntimeError:  # jax has started: its device count is fixed
+        return False
+    return True
 
 
 def env_mesh(num_envs: int, max_devices: int | None = None) -> Mesh:

@@ -17,17 +17,18 @@ class Cause(enum.IntEnum):
     TIME_LIMIT = 6  # truncation at `time_limit`: not a terminal state, learners bootstrap
 
 
-def tracking_reward(params, x_box, d_ped) -> jnp.ndarray:
+def tracking_reward(params, x_box, d_ped, detected) -> jnp.ndarray:
     """r_eq = -k_dist e_d^2 - k_x / (1 + alpha e_d^2) e_x^2 (paper Eq. 6), or +r_success when
-    |e_x| < success_px and |e_d| < success_m (paper Eq. 5, first case)."""
+    |e_x| < success_px and |e_d| < success_m (paper Eq. 5, first case) on a step where the
+    pedestrian is detected: held (stale) values never earn it (SPEC: Observation, reward)."""
     e_x = x_box - params.x_target
     e_d = d_ped - params.d_target
     r_eq = -params.k_dist * e_d**2 - params.k_x / (1 + params.alpha * e_d**2) * e_x**2
-    centred = (jnp.abs(e_x) < params.success_px) & (jnp.abs(e_d) < params.success_m)
+    centred = detected & (jnp.abs(e_x) < params.success_px) & (jnp.abs(e_d) < params.success_m)
     return jnp.where(centred, params.r_success, r_eq)
 
 
-def evaluate(params, x_box, d_ped, d_obs, clearance, lost_steps, steps, at_end):
+def evaluate(params, x_box, d_ped, detected, d_obs, clearance, lost_steps, steps, at_end):
     """Reward and termination cause of one step, from what the robot observes.
 
     The paper's cases overlap only when the robot is centred and at 2 m while an obstacle is
@@ -36,6 +37,7 @@ def evaluate(params, x_box, d_ped, d_obs, clearance, lost_steps, steps, at_end):
     Args:
       params: env `Params`.
       x_box: () px, observed (held) box centre; d_ped: () m, observed (held) distance.
+      detected: () bool, the pedestrian was detected at this step (x_box and d_ped are fresh).
       d_obs: () m, LIDAR's closest return; clearance: () m, closest obstacle in any direction.
       lost_steps: () steps since the last detection; steps: () steps since the episode began.
       at_end: () bool, the pedestrian reached the end of its path.
@@ -56,6 +58,6 @@ def evaluate(params, x_box, d_ped, d_obs, clearance, lost_steps, steps, at_end):
     reward = jnp.where(
         collision | too_far | too_close,
         params.r_fail,
-        jnp.where(lost, params.r_lost, tracking_reward(params, x_box, d_ped)),
+        jnp.where(lost, params.r_lost, tracking_reward(params, x_box, d_ped, detected)),
     )
     return reward, cause

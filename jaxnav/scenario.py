@@ -59,27 +59,12 @@ class Scenario:
 
 
 def paper_scenario() -> Scenario:
-    """The built-in `paper` map: 21 x 12 m, two inner blocks, a figure-eight (paper Sec. 4.2)."""
-    w, h = 21.0, 12.0
-    c = (10.5, 6.0)  # where the figure-eight crosses itself
-    right = [(12.5, 10.5), (19.5, 10.5), (19.5, 1.5), (12.5, 1.5)]
-    left = [(8.5, 10.5), (1.5, 10.5), (1.5, 1.5), (8.5, 1.5)]
-    return Scenario(
-        name="paper",
-        size=(w, h),
-        walls=((0.0, 0.0, w, 0.0), (w, 0.0, w, h), (w, h, 0.0, h), (0.0, h, 0.0, 0.0)),
-        boxes=(
-            (3.5, 3.5, 7.5, 8.5),  # inner blocks; corridors of 3.5 m around, 6 m between
-            (13.5, 3.5, 17.5, 8.5),
-            (0.0, 5.25, 0.5, 6.75),  # cabinets against the walls, beside the path
-            (20.5, 5.25, 21.0, 6.75),
-            (4.75, 0.0, 6.25, 0.5),
-            (14.75, 11.5, 16.25, 12.0),
-        ),
-        circles=((10.5, 9.6, 0.3), (10.5, 2.4, 0.3)),  # pillars between the crossing arms
-        # One figure-eight from the crossing, then on to the top corridor: about 70 m.
-        path=(c, *right, c, *left, c, (12.5, 10.5), (15.5, 10.5)),
-    )
+    """The built-in `paper` map (paper Sec. 4.2), `scenarios/paper.json`: 21 x 12 m with outer
+    walls, two inner 4 x 5 m blocks that the figure-eight loops around (corridors of 3.5 m around
+    them, 6 m between), four cabinets against the walls and two pillars beside the path; the
+    pedestrian walks one figure-eight from the crossing at (10.5, 6), then on to the top corridor:
+    about 70 m."""
+    return load_scenario(SCENARIO_DIR / "paper.json")
 
 
 BUILTIN = {"paper": paper_scenario}

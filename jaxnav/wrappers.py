@@ -1,4 +1,7 @@
-"""Batching and auto-reset: the one place where the single-episode env is vmapped.
+"""Batching: the one place where the single-episode env is vmapped.
+
+`AutoReset` runs episodes back to back (training, `jaxnav.rollout`); `OneEpisode` runs one
+episode per env and freezes it when it ends (evaluation, `jaxnav.rollout.episodes`).
 
 brax's AutoResetWrapper restores the first state it cached, so every env would replay one start
 for the whole run. `AutoReset` instead resets a finished episode from a pool of fresh random
@@ -96,3 +99,25 @@ class AutoReset:
         key_pool, key = jax.random.split(batch.key)
         pool = jax.vmap(self.env.reset)(jax.random.split(key_pool, self.pool_size))
         return Batch(restarted, state, pool, key)
+
+
+class OneEpisode:
+    """A batch of `num_envs` episodes that run once: a finished episode stays frozen at its last
+    state (its cause, reward and observation repeat), so a fixed number of steps covers all."""
+
+    def __init__(self, env, num_envs: int):
+        if not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs: expected a positive integer, got {num_envs!r}")
+        self.env = env
+        self.num_envs = num_envs
+
+    def reset(self, key: jax.Array):
+        """brax States (num_envs, ...) of fresh episodes, one per key of `split(key, num_envs)`."""
+        return jax.vmap(self.env.reset)(jax.random.split(key, self.num_envs))
+
+    def step(self, state, action: jnp.ndarray):
+        """Steps the running episodes with `action` (num_envs, 2); ended ones keep their state."""
+        running = state.pipeline_state.cause == Cause.RUNNING
+        new = jax.vmap(self.env.step)(state, action)
+        return jax.tree.map(lambda n, o: jnp.where(running.reshape(running.shape + (1,) * (n.ndim - 1)), n, o),
+                            new, state)

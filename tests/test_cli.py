@@ -1,18 +1,23 @@
 import json
+import os
 
 import pytest
 
 from jaxnav import bench, plot
 
 
-def test_bench_prints_and_writes_json(tmp_path, capsys):
+def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path, capsys):
     path = tmp_path / "bench.json"
-    bench.main(["--batch", "2", "--env-steps", "100", "--repeats", "1", "--json", str(path)])
+    environment = dict(os.environ)
+    bench.main(["--batch", "2", "4", "--cases", "policy-obs", "--env-steps", "100", "--repeats", "1",
+                "--json", str(path)])
+    assert dict(os.environ) == environment  # no XLA_FLAGS for later subprocesses
     out = capsys.readouterr().out
-    assert "best policy-obs:" in out and "best full-scan:" in out
     results = json.loads(path.read_text())["results"]
-    assert {r["case"] for r in results} == {"policy-obs", "full-scan"}
-    assert all(r["steps_per_s"] > 0 and r["num_envs"] == 2 for r in results)
+    cases = [(r["case"], r["num_envs"], r["num_steps"]) for r in results]
+    assert cases == [("policy-obs", 2, 50), ("policy-obs", 4, 50)]
+    best = max(results, key=lambda r: r["steps_per_s"])
+    assert f"best policy-obs: {best['steps_per_s']:,} env-steps/s at {best['num_envs']} envs" in out
 
 
 def test_plot_writes_a_png(tmp_path):

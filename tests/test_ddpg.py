@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import pathlib
 import subprocess
 import sys
 
@@ -61,35 +62,74 @@ def test_every_config_field_is_a_flag(capsys):
         assert "--" + field.name.replace("_", "-") in text, field.name
 
 
-def test_learning_on_an_easy_setting(env):
-    """From a random actor, a short run learns to follow: the random actor never finishes an
-    episode of the paper scenario; after 400k env-steps most episodes succeed."""
+def _learner(env, config):
     from jax.sharding import Mesh
 
-    from train.evaluate import evaluate
     from train.learner import AXIS, make_learner
 
+    return make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
+
+
+@pytest.mark.parametrize("td3, calls", [(False, 8), (True, 12)], ids=["ddpg", "td3"])
+def test_learning_on_an_easy_setting(env, td3, calls):
+    """From a random actor, a short run learns to follow: the random actor never finishes an
+    episode of the paper scenario; after 400k env-steps (8 calls) most episodes succeed. TD3 is
+    the same run with its three switches on; its delayed actor learns later (all 64 episodes
+    succeed from 10 calls on in our runs, none at 8), so it gets 12."""
+    from train.evaluate import evaluate
+
+    switches = dict(twin_critics=True, target_noise=0.2, policy_delay=2) if td3 else {}
     config = DDPGConfig(init_actor="random", num_envs=256, steps_per_call=200, updates_per_step=4, batch_size=256,
                         buffer_size=200_000, learning_starts=5000, critic_warmup=500, actor_lr=1e-3, critic_lr=1e-3,
-                        tau=0.005, ou_sigma=(0.05, 0.1))
-    learner = make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
-    params = learner.actor.init(jax.random.PRNGKey(3), jnp.zeros(6))
+                        tau=0.005, ou_sigma=(0.05, 0.1), **switches)
+    learner = _learner(env, config)
+    params = learner.actor.init(jax.random.key(3), jnp.zeros(6))
     policy = lambda p, obs, key: learner.actor.apply(p, obs)  # noqa: E731
-    before = evaluate(env, policy, 64, seed=1, params=params)
-    state = learner.prefill(learner.init(jax.random.PRNGKey(0), params))
-    for _ in range(8):
+    before = evaluate(env, policy, 64, purpose="selection", params=params)
+    state = learner.prefill(learner.init(jax.random.key(0), params))
+    for _ in range(calls):
         state, metrics = learner.run(state)
         assert bool(metrics.finite)
-    after = evaluate(env, policy, 64, seed=1, params=state.agent.actor)
+    after = evaluate(env, policy, 64, purpose="selection", params=state.agent.actor)
     assert before["success_rate"] == 0.0
     assert after["success_rate"] >= 0.5, after["success_rate"]
     assert after["mean_return"] > before["mean_return"]
 
 
-def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path):
-    whole = _tiny(tmp_path, "whole")
-    ddpg.train(whole, log=lambda line: None)
+def test_td3_updates_the_actor_and_the_targets_every_policy_delay_updates_after_the_warmup(env):
+    config = DDPGConfig(**{**TINY, "steps_per_call": 1, "updates_per_step": 1, "critic_warmup": 2}, twin_critics=True,
+                        target_noise=0.2, policy_delay=2)
+    learner = _learner(env, config)
+    state = learner.prefill(learner.init(jax.random.key(0), learner.actor.init(jax.random.key(1), jnp.zeros(6))))
+    assert jax.tree.leaves(state.agent.critic)[0].shape[0] == 2  # twin critics, stacked
 
+    def changed(a, b):
+        return any(not np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+    seen = []
+    for _ in range(6):
+        before = jax.device_get(state.agent)
+        state, _ = learner.run(state)
+        after = jax.device_get(state.agent)
+        assert changed(before.critic, after.critic)  # the critics learn on every update
+        seen.append((changed(before.actor, after.actor), changed(before.target_actor, after.target_actor),
+                     changed(before.target_critic, after.target_critic)))
+    # Updates 0..5: targets on the even ones; the actor on the even ones from update 2 (warm-up).
+    # At update 0 the target actor moves towards an actor equal to it: no expectation there.
+    seen[0] = (seen[0][0], None, seen[0][2])
+    assert seen == [(False, None, True), (False, False, False), (True, True, True), (False, False, False),
+                    (True, True, True), (False, False, False)]
+
+
+@pytest.fixture(scope="module")
+def whole(tmp_path_factory):
+    """The directory of a TINY run that nothing interrupted."""
+    config = _tiny(tmp_path_factory.mktemp("runs"), "whole")
+    ddpg.train(config, log=lambda line: None)
+    return pathlib.Path(config.out)
+
+
+def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     cut = _tiny(tmp_path, "cut")
 
     progress = []
@@ -110,24 +150,22 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path):
     ddpg.train(dataclasses.replace(cut, resume=True), log=lines.append)
     assert lines[0].startswith("resumed") and "call 2 of 3" in lines[0]
 
-    for a, b in zip(_params(tmp_path / "whole" / "final_actor"), _params(tmp_path / "cut" / "final_actor")):
+    for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "cut" / "final_actor")):
         np.testing.assert_array_equal(a, b)
-    rows = lambda name: [json.loads(x) for x in (tmp_path / name / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
+    rows = lambda path: [json.loads(x) for x in (path / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
     keys = ("env_steps", "critic_loss", "actor_loss", "q", "episodes", "train_mean_return", "eval")
-    assert [[r.get(k) for k in keys] for r in rows("whole")] == [[r.get(k) for k in keys] for r in rows("cut")]
+    assert [[r.get(k) for k in keys] for r in rows(whole)] == [[r.get(k) for k in keys] for r in rows(tmp_path / "cut")]
 
 
-def test_two_devices_give_the_one_device_result(tmp_path):
-    one = _tiny(tmp_path, "one", total_env_steps=320)
-    ddpg.train(one, log=lambda line: None)
+def test_two_devices_give_the_one_device_result(tmp_path, whole):
     assert len(jax.devices()) == 1
-    two = dataclasses.replace(one, out=str(tmp_path / "two"))
+    two = _tiny(tmp_path, "two")
     code = (f"import jax; from train import ddpg; from train.config import DDPGConfig; "
             f"assert len(jax.devices()) == 2; "
             f"ddpg.train(DDPGConfig(**{dataclasses.asdict(two)!r}), log=lambda line: None)")
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
-    for a, b in zip(_params(tmp_path / "one" / "final_actor"), _params(tmp_path / "two" / "final_actor")):
+    for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "two" / "final_actor")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
@@ -141,3 +179,19 @@ def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
 def test_missing_init_actor_is_reported_by_path(tmp_path):
     with pytest.raises(ddpg.CheckpointError, match="init_actor: .*nowhere.*not a checkpoint"):
         ddpg.train(_tiny(tmp_path, "x", init_actor=str(tmp_path / "nowhere")), log=lambda line: None)
+
+
+@pytest.mark.slow
+def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
+    """The paper's Table 1 settings (every default but the length): from the BC actor, 8 calls
+    (2M env-steps) keep every loss finite, and the last actor's selection evaluation succeeds at
+    least as often as the BC actor it started from."""
+    from train.evaluate import evaluate
+
+    config = DDPGConfig(out=str(tmp_path / "default"), total_env_steps=2_048_000, eval_every=2_048_000,
+                        final_episodes=0)
+    ddpg.train(config, log=lambda line: None)
+    rows = [json.loads(x) for x in (tmp_path / "default" / "metrics.jsonl").read_text().splitlines()]
+    assert len(rows) == 8 and all(np.isfinite([r["critic_loss"], r["actor_loss"], r["q"]]).all() for r in rows)
+    bc = evaluate(env, load_actor(tmp_path / "default" / "bc")[0], config.eval_episodes, purpose="selection")
+    assert rows[-1]["eval"]["success_rate"] >= bc["success_rate"], (rows[-1]["eval"], bc)

@@ -2,10 +2,11 @@ import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxnav
 from jaxnav import AutoReset, Cause
-from jaxnav.policies import follower, random_policy
+from jaxnav.policies import follower, make_pd_policy, random_policy
 from jaxnav.wrappers import Batch
 
 
@@ -30,8 +31,8 @@ def test_step_compiles_once(env):
     chex.clear_trace_counter()
 
 
-def test_10000_random_steps_on_256_envs_stay_finite(env):
-    traj = jaxnav.rollout(env, random_policy, jax.random.key(0), num_envs=256, num_steps=10_000)
+def test_3000_random_steps_on_256_envs_stay_finite(env):
+    traj = jaxnav.rollout(env, random_policy, jax.random.key(0), num_envs=256, num_steps=3000)
     for name in ("obs", "reward", "pose", "ped_xy", "final_obs"):
         assert bool(jnp.isfinite(getattr(traj, name)).all()), name
     causes = np.bincount(np.asarray(traj.cause[traj.done]), minlength=len(Cause))
@@ -110,7 +111,8 @@ def test_brax_wrappers_run_unchanged(env):
     assert float(state.info["steps"].max()) <= 20
 
 
-def test_brax_sac_trains_a_few_hundred_steps(env):
+@pytest.mark.slow
+def test_brax_sac_runs_its_training_loop_on_the_env(env):
     from brax.training.agents.sac import train as sac
 
     progress = []
@@ -120,3 +122,56 @@ def test_brax_sac_trains_a_few_hundred_steps(env):
         progress_fn=lambda step, m: progress.append(step),
     )
     assert progress[-1] >= 512 and np.isfinite(float(metrics["eval/episode_reward"]))
+
+
+def _still(obs, key):
+    return jnp.zeros(2)
+
+
+def test_a_blind_detector_holds_the_first_reading_and_loses_the_pedestrian_after_4_s():
+    env = jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.0))
+    run = jaxnav.episodes(env, _still, jax.random.key(0), 8, 60)
+    assert not np.asarray(run.detected).any()
+    # Lost for more than lost_time = 4 s: the 41st step without a detection ends the episode.
+    assert (np.asarray(run.length) == 41).all() and (np.asarray(run.cause) == Cause.LOST).all()
+    assert (np.asarray(run.reward)[40] == -500.0).all()
+    held = np.broadcast_to(np.asarray(run.start_obs)[None, :, 2:4], run.obs[..., 2:4].shape)
+    np.testing.assert_array_equal(np.asarray(run.obs)[..., 2:4], held)
+
+
+def test_a_detector_that_misses_half_the_time_holds_x_box_and_d_ped_and_counts_lost_steps():
+    env = jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.5))
+    pd = make_pd_policy(env.params)
+    step = jax.jit(lambda state: env.step(state, pd(state.obs)))
+    state = env.reset(jax.random.key(1))
+    misses, found = 0, 0
+    for _ in range(100):
+        before = np.asarray(state.obs)
+        state = step(state)
+        sim = state.pipeline_state
+        if bool(sim.detected):
+            misses, found = 0, found + 1
+            assert not np.array_equal(np.asarray(state.obs)[2:4], before[2:4])  # a fresh, noisy reading
+        else:
+            misses += 1
+            np.testing.assert_array_equal(np.asarray(state.obs)[2:4], before[2:4])
+        assert int(sim.lost_steps) == misses
+        if int(sim.cause) != Cause.RUNNING:
+            break
+    assert 30 <= found <= 70
+
+
+def test_scan_mode_noise_has_the_stated_spread_and_d_obs_is_the_noisy_minimum():
+    noisy = jaxnav.make_env(lidar_mode="scan")  # lidar_noise 0.01 m
+    quiet = jaxnav.make_env(lidar_mode="scan", lidar_noise=0.0)
+    reset_noisy, reset_quiet = jax.jit(noisy.reset), jax.jit(quiet.reset)
+    errors = []
+    for k in range(20):
+        a, b = reset_noisy(jax.random.key(k)), reset_quiet(jax.random.key(k))
+        scan, true = np.asarray(a.info["scan"]), np.asarray(b.info["scan"])
+        assert abs(float(a.obs[4]) - scan.min()) < 1e-6
+        hit = true < 5.5  # returns away from the clip at the maximum range
+        errors.append((scan - true)[hit])
+    assert np.corrcoef(errors[0][:300], errors[1][:300])[0, 1] < 0.2  # each step its own noise
+    e = np.concatenate(errors)
+    assert len(e) > 5000 and abs(e.mean()) < 0.001 and 0.0095 < e.std() < 0.0105

@@ -1,9 +1,14 @@
+import re
+import types
+
+import jax
 import numpy as np
 import pytest
 
 from jaxnav.reward import Cause
-from train.evaluate import evaluate, format_report, summarize
-from train.pd import make_pd_policy
+from jaxnav.policies import make_pd_policy
+from train import seeds
+from train.evaluate import PAPER_TABLE2, evaluate, format_report, run_episodes, summarize
 
 
 def test_summary_on_hand_made_episodes(env):
@@ -14,8 +19,9 @@ def test_summary_on_hand_made_episodes(env):
     alive = np.array([[True, True], [True, True], [False, False]])
     detected = np.array([[True, False], [True, True], [False, False]])
     reward = np.array([[1.0, -2.0], [500.0, -500.0], [7.0, 7.0]])  # the last row is past the episodes' ends
-    m = summarize({"obs": obs, "alive": alive, "detected": detected, "reward": reward,
-                   "cause": np.array([Cause.PATH_END, Cause.TOO_FAR]), "length": np.array([2, 2])}, env.params)
+    episodes = types.SimpleNamespace(obs=obs, alive=alive, detected=detected, reward=reward,
+                                     cause=np.array([Cause.PATH_END, Cause.TOO_FAR]), length=np.array([2, 2]))
+    m = summarize(episodes, env.params)
     assert m["success_rate"] == 0.5 and m["causes"]["path_end"] == 1 and m["causes"]["too_far"] == 1
     assert m["mean_abs_e_x_px"] == pytest.approx(7.5)
     assert m["mean_return"] == pytest.approx((501.0 - 502.0) / 2)
@@ -25,13 +31,56 @@ def test_summary_on_hand_made_episodes(env):
     assert m["lost_s_per_episode"] == pytest.approx(0.05)
     assert m["min_obstacle_m"] == pytest.approx(0.7) and m["mean_min_obstacle_m"] == pytest.approx(0.8)
     assert m["table2"]["d_ped"]["max"] == 3.5 and m["table2"]["x_box"]["median"] == 173.0
+    assert m["table2"]["x_box"]["std"] == pytest.approx(np.std([183.0, 153.0, 173.0, 173.0]))
 
 
-def test_evaluate_the_pd_on_the_paper_map(env):
-    m = evaluate(env, make_pd_policy(), num_episodes=32, seed=0)
-    assert m["episodes"] == 32 and sum(m["causes"].values()) == 32
-    assert m["success_rate"] > 0.9
-    stats = m["table2"]["x_box"]
-    assert stats["min"] <= stats["median"] <= stats["max"]
-    assert m == evaluate(env, make_pd_policy(), num_episodes=32, seed=0)  # seeded
-    assert "paper  mean" in format_report(m, "PD", "PD")
+def test_the_pd_on_the_paper_map_follows_the_path_to_its_end(env):
+    """Independent checks: a successful episode lasts as long as the pedestrian needs to walk the
+    rest of its path from its start, at 0.7 m/s; the report prints the metrics and the paper's
+    row as they are."""
+    pd = make_pd_policy(env.params)
+    episodes = run_episodes(env, pd, seeds.stream(0, "evaluation"), 32)
+    m = summarize(episodes, env.params)
+    assert m == evaluate(env, pd, num_episodes=32, seed=0)  # the same episodes: seeded
+    assert m["success_rate"] > 0.9 and m["episodes"] == sum(m["causes"].values()) == 32
+    ok = episodes.cause == Cause.PATH_END
+    remaining = env.params.world.path_length - episodes.start_ped_s[ok]
+    np.testing.assert_allclose(episodes.length[ok] * 0.1, remaining / 0.7, atol=0.1 + 1e-3)
+    report = format_report(m, "PD", "PD")
+    paper_mean = [float(x) for x in re.search(r"paper  mean\s+(.*)", report).group(1).split()]
+    assert paper_mean == [PAPER_TABLE2["PD"][c][0] for c in ("v_r", "w_r", "x_box", "d_ped")]
+    ours = float(re.search(r"mean_abs_e_x_px\s+(\S+)", report).group(1))
+    assert ours == pytest.approx(m["mean_abs_e_x_px"], abs=1e-4)
+
+
+def test_each_purpose_draws_its_own_episodes(env):
+    """The evaluation's starts are never the tuning, selection, expert or training starts, for any
+    seed a command uses by default (0) or a user might pick (1)."""
+    from jax.sharding import Mesh
+
+    from train.config import DDPGConfig
+    from train.learner import AXIS, make_learner
+
+    def poses(array):
+        return {tuple(p) for p in np.round(np.asarray(array), 5)}
+
+    learner = make_learner(DDPGConfig(buffer_size=1024, learning_starts=0), env, Mesh(jax.devices()[:1], (AXIS,)))
+    actor = learner.actor.init(jax.random.key(0), np.zeros(6))
+    sets = {}
+    for seed in (0, 1):
+        for purpose in seeds.PURPOSES:
+            key = seeds.stream(seed, purpose)
+            if purpose == "training":  # the learner's 512 envs at their first step
+                first = learner.init(key, actor).shards.envs.state.pipeline_state
+                sets[purpose, seed] = poses(first.pose.reshape(-1, 3))
+            else:  # run_episodes' starts
+                sets[purpose, seed] = poses(jax.vmap(env.reset)(jax.random.split(jax.random.split(key)[0], 1000))
+                                            .pipeline_state.pose)
+    for (purpose, seed), starts in sets.items():
+        assert len(starts) == (512 if purpose == "training" else 1000)
+        if purpose != "evaluation":
+            for s in (0, 1):
+                assert not starts & sets["evaluation", s], (purpose, seed, s)
+    assert sets["evaluation", 0] != sets["evaluation", 1]
+    with pytest.raises(ValueError, match="purpose: expected one of"):
+        seeds.stream(0, "testing")

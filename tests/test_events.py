@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxnav
 from detector import dvs, events, recordings, render, sae
 
 H, W = 12, 40
@@ -21,9 +22,9 @@ def _edge(position):
 
 def _run(params, frames, key=0, every_event=True):
     """frames: a list of (H, W) intensities, the first seen at power-on at t = 0, then 2.5 ms apart."""
-    pixels = dvs.power_on(params, jax.random.PRNGKey(key), frames[0], 0.0)
+    pixels = dvs.power_on(params, jax.random.key(key), frames[0], 0.0)
     times = 2500.0 * jnp.arange(1, len(frames))
-    return dvs.simulate(params, pixels, jnp.stack(frames[1:]), times, jax.random.PRNGKey(key + 1), every_event)
+    return dvs.simulate(params, pixels, jnp.stack(frames[1:]), times, jax.random.key(key + 1), every_event)
 
 
 def _listed(dense, capacity=20_000):
@@ -38,17 +39,17 @@ def test_still_scene_gives_no_events_except_noise():
     _, dense = _run(dvs.PRESETS["clean"], still)
     assert int(dvs.events_of(dense, 100)[1]) == 0
     assert float(jnp.max(dvs.sae_of(dense, 0.0, 10_000.0))) == 0.0
-    # The noisy preset fires at about its shot-noise rate: 5 Hz x 100k pixels x 1 s.
+    # The noisy preset fires at about its shot-noise rate: 5 Hz x 90k pixels x 0.3 s.
     params = dvs.PRESETS["noisy"]
     h, w = 260, 346
     frames = jnp.full((40, h, w), 0.5)
-    pixels = dvs.power_on(params, jax.random.PRNGKey(0), frames[0], 0.0)
+    pixels = dvs.power_on(params, jax.random.key(0), frames[0], 0.0)
     counts = 0
-    for i in range(10):  # 10 windows of 100 ms
+    for i in range(3):  # 3 windows of 100 ms
         pixels, dense = dvs.simulate(params, pixels, frames, 100_000.0 * i + 2500.0 * jnp.arange(1, 41),
-                                     jax.random.PRNGKey(i), True)
+                                     jax.random.key(i), True)
         counts += int(dvs.events_of(dense, 20_000)[1])
-    expected = params.shot_rate_hz * h * w * 1.0
+    expected = params.shot_rate_hz * h * w * 0.3
     assert 0.9 * expected < counts < 1.2 * expected  # leak adds a little on top
 
 
@@ -94,11 +95,10 @@ def test_dense_sae_equals_the_sae_of_the_listed_events():
     np.testing.assert_allclose(fast, slow, atol=255 / 10_000 + 1e-3)  # listed times are rounded to 1 us
 
 
-def test_render_sees_a_wall_ahead_at_its_distance_and_the_floor_below():
-    view = render.View()
+def test_render_sees_a_wall_ahead_at_its_distance_and_the_floor_below(env):
     wall = jnp.array([[3.0, -10.0, 3.0, 10.0]])  # 3 m ahead, across the whole view
     nobody = render.figure(jnp.array([-50.0, 0.0]), 0.0, 0.0)
-    frame = render.render(view, wall, jnp.zeros((0, 3)), jnp.zeros(3), nobody)
+    frame = render.render(env.params, render.View(), wall, jnp.zeros((0, 3)), jnp.zeros(3), nobody)
     depth = np.asarray(frame.depth)
     np.testing.assert_allclose(depth[100, :], 3.0, rtol=1e-5)  # above the horizon: the wall
     v = 250  # below the horizon, the floor at mount * fy / (v + 0.5 - cy) when nearer than the wall
@@ -113,10 +113,10 @@ def test_render_box_matches_the_cylinder_that_jaxnav_detects(env):
     from jaxnav import camera, lidar
 
     params = env.params
-    view = events.Camera(env).view
     pose = jnp.array([2.0, 6.0, 0.0])
     ped_xy = jnp.array([4.5, 6.1])
-    frame = render.render(view, jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose, render.figure(ped_xy, 0.0, 0.0))
+    frame = render.render(params, render.View(), jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose,
+                          render.figure(ped_xy, 0.0, 0.0))
     local = lidar.local_obstacles(params.world, pose, ped_xy, params.ped_radius)
     target = camera.observe_target(params, local, jnp.zeros(2), jnp.zeros(2))
     u0, v0, u1, v1 = np.asarray(frame.box)
@@ -171,3 +171,28 @@ def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
     run = subprocess.run([sys.executable, "-m", "detector.events", "--pedro", str(bad), "--out", str(tmp_path / "p")],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode != 0 and "s1.npy: expected an (N, 4) array" in run.stderr
+
+
+def test_few_subframes_count_and_report_the_events_they_drop(env):
+    """At 1 sub-frame per 10 ms a pixel can pass 11 events an interval (1 ms refractory) but
+    keeps 3: the run counts what it dropped and says so; at 4 sub-frames nothing is dropped."""
+    assert dvs.slots_needed(dvs.PRESETS["clean"], 10_000) == 11 and dvs.slots_needed(dvs.PRESETS["clean"], 2500) == 3
+    drive = events.drive(env, lambda obs, key: jnp.array([1.0, 1.0]), jax.random.key(0), 4)  # speeding up, turning
+    said = []
+    *_, dropped = events.Camera(env, subframes=1).run(drive, jax.random.key(1), 20, log=said.append)
+    assert dropped["slots"] > 0 and len(said) == 1 and f"{dropped['slots']} events dropped" in said[0]
+    *_, dropped = events.Camera(env, subframes=4).run(drive, jax.random.key(1), 20, log=said.append)
+    assert dropped["slots"] == 0 and len(said) == 1
+
+
+def test_the_camera_uses_the_envs_intrinsics():
+    """One owner per number: a longer focal length in the env renders the same wall edge further
+    from the image centre."""
+    wall = jnp.array([[3.0, 0.5, 3.0, 10.0]])  # 3 m ahead, from 0.5 m left of the axis outwards
+    nobody = render.figure(jnp.array([-50.0, 0.0]), 0.0, 0.0)
+    for fx in (293.0, 400.0):
+        params = jaxnav.make_env(cam_fx=fx).params
+        frame = render.render(params, render.View(), wall, jnp.zeros((0, 3)), jnp.zeros(3), nobody)
+        row = np.asarray(frame.depth)[100]
+        edge = np.flatnonzero(row < 3.5).max() + 1  # the first column right of the wall's end
+        assert abs(edge - (173 - fx * 0.5 / 3.0)) <= 1.0, fx

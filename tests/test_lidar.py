@@ -153,13 +153,20 @@ def test_policy_path_d_obs_is_the_scan_minimum_within_beam_resolution(seed):
             assert scan.min() - d <= 2 * d * spacing + 1e-4, f"{scenario.name} pose {pose}"
 
 
-def test_env_d_obs_and_theta_obs_come_from_the_nearest_return(quiet_env):
-    state = quiet_env.reset(jax.random.key(3))
-    sim = state.pipeline_state
-    local = lidar.local_obstacles(quiet_env.params.world, sim.pose, sim.ped_xy, PED_R)
-    near = lidar.nearest(local, FOV)
-    assert abs(float(state.obs[4]) - min(float(near.distance), 5.6)) < 1e-5
-    assert abs(float(state.obs[5]) - float(near.bearing)) < 1e-5
+def test_env_d_obs_and_theta_obs_are_the_closest_return_of_a_dense_reference_scan(quiet_env):
+    """The env's observation against the float64 reference cast with 48,001 beams over the
+    240 deg view (0.005 deg apart), from the env's own start poses."""
+    scenario = paper_scenario()
+    angles = np.linspace(-FOV / 2, FOV / 2, 48_001)
+    reset = jax.jit(quiet_env.reset)
+    for k in range(12):
+        state = reset(jax.random.key(k))
+        pose, ped = np.asarray(state.pipeline_state.pose, np.float64), np.asarray(state.pipeline_state.ped_xy)
+        ref = reference_scan(all_segments(scenario), list(scenario.circles) + [(ped[0], ped[1], PED_R)], pose, angles)
+        i = int(np.argmin(ref))
+        assert abs(float(state.obs[4]) - min(ref[i], 5.6)) < 1e-4, k
+        if ref[i] < 5.6:
+            assert abs(float(state.obs[5]) - angles[i]) < 0.01, k
 
 
 def test_scan_mode_reports_every_beam_and_its_minimum():

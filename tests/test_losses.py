@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from train.losses import actor_loss, critic_loss, soft_update, td_target
+from train.losses import actor_loss, clipped_double_q, critic_loss, schedule, smoothed, soft_update, td_target
 from train.networks import Actor, Critic
 
 
@@ -48,3 +48,21 @@ def test_critic_shape_matches_table_1():
     assert critic.apply(params, jnp.zeros((4, 6)), jnp.zeros((4, 2))).shape == (4,)
     kernels = [leaf.shape for leaf in jax.tree.leaves(params) if leaf.ndim == 2]
     assert kernels == [(8, 30), (30, 30), (30, 1)]
+
+
+def test_td3_target_takes_the_smaller_critic_and_smoothing_is_clipped():
+    next_qs = jnp.array([[10.0, -3.0, 7.0], [8.0, 2.0, 7.5]])  # two target critics, three rows
+    np.testing.assert_array_equal(clipped_double_q(next_qs), [8.0, -3.0, 7.0])
+    y = td_target(jnp.array([1.0, 1.0, 1.0]), jnp.array([False, False, True]), clipped_double_q(next_qs), 0.9)
+    np.testing.assert_allclose(y, [1.0 + 7.2, 1.0 - 2.7, 1.0], rtol=1e-6)
+    np.testing.assert_array_equal(clipped_double_q(next_qs[:1]), next_qs[0])  # one critic: DDPG
+    action, eps = jnp.array([[0.0, 0.9], [0.5, -0.95]]), jnp.array([[10.0, 0.1], [-0.5, -10.0]])
+    np.testing.assert_allclose(smoothed(action, eps, noise=0.2, clip=0.5), [[0.5, 0.92], [0.4, -1.0]], rtol=1e-6)
+
+
+def test_schedule_delays_the_actor_and_the_targets():
+    learn, targets = (np.asarray(x) for x in schedule(jnp.arange(8), policy_delay=2, critic_warmup=3))
+    assert targets.tolist() == [True, False, True, False, True, False, True, False]
+    assert learn.tolist() == [False, False, False, False, True, False, True, False]
+    learn, targets = (np.asarray(x) for x in schedule(jnp.arange(4), policy_delay=1, critic_warmup=0))
+    assert learn.all() and targets.all()  # DDPG

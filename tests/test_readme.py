@@ -1,11 +1,18 @@
-"""The README's Python snippets run, in order, and print what the README says they print."""
+"""The README's Python snippets run, in order, and print what the README shows, figure by figure:
+the words exactly, each number within 5 % (or 0.01 absolute, for numbers near 0), since float
+results and episode counts move a little with the XLA version and the machine."""
 
 import contextlib
 import io
+import math
 import pathlib
 import re
 
+import pytest
+
 README = pathlib.Path(__file__).resolve().parents[1] / "README.md"
+NUMBER = re.compile(r"[-+]?\d+(?:,\d{3})*(?:\.\d+)?(?:e[-+]?\d+)?")
+RTOL, ATOL = 0.05, 0.01
 
 
 def blocks():
@@ -15,13 +22,37 @@ def blocks():
     return [(m.group(1), m.group(2)) for m in pattern.finditer(text)]
 
 
+def split(text: str) -> tuple[list[str], list[float]]:
+    """The words between the numbers (white space folded), and the numbers."""
+    words = [" ".join(part.split()) for part in NUMBER.split(text)]
+    return words, [float(n.replace(",", "")) for n in NUMBER.findall(text)]
+
+
+def agree(expected: str, got: str) -> None:
+    words, numbers = split(expected)
+    got_words, got_numbers = split(got)
+    assert got_words == words, f"printed\n{got}\nexpected\n{expected}"
+    for want, have in zip(numbers, got_numbers):
+        assert math.isclose(have, want, rel_tol=RTOL, abs_tol=ATOL), f"{have} where the README shows {want}:\n{got}"
+
+
+def test_agree_compares_words_exactly_and_numbers_within_the_tolerance():
+    agree("x_box = 183.308\n  PATH_END: 331 episodes", "x_box = 183.9  \n PATH_END: 340 episodes")
+    with pytest.raises(AssertionError):
+        agree("PATH_END: 331 episodes", "LOST: 331 episodes")
+    with pytest.raises(AssertionError):
+        agree("d_ped = 1.292", "d_ped = 1.400")
+    with pytest.raises(AssertionError):
+        agree("(1200, 256, 6)", "(1200, 256)")
+
+
 def test_readme_snippets_run_and_print_what_it_shows():
     found = blocks()
-    assert len(found) >= 2
+    assert len(found) >= 3
     namespace: dict = {}
     for code, expected in found:
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             exec(compile(code, str(README), "exec"), namespace)
         if expected is not None:
-            assert out.getvalue().strip() == expected.strip(), code
+            agree(expected, out.getvalue())

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from train import replay
-from train.noise import ou_stationary_std, ou_step
+from train.noise import ou_update
 
 
 def _rows(start, n):
@@ -45,13 +45,14 @@ def test_ou_noise_statistics():
 
     def run(theta, sigma):
         def one(x, key):
-            x = ou_step(x, key, 0.0, theta, sigma)
+            x = ou_update(x, jax.random.normal(key, x.shape), 0.0, theta, sigma)
             return x, x
         return jax.lax.scan(one, jnp.zeros(4000), keys)[1]  # (3000 steps, 4000 chains)
 
     x = np.asarray(run(0.2, 0.3))  # the paper's dw process
     assert abs(x[-1].mean()) < 0.03
-    assert abs(x[-1].std() - float(ou_stationary_std(0.2, 0.3))) < 0.02  # 0.5 for these values
+    # Stationary variance of x' = (1 - theta) x + sigma z: sigma^2 / (1 - (1 - theta)^2) = 0.25.
+    assert abs(x[-1].std() - 0.5) < 0.02
     lag1 = np.corrcoef(x[-2], x[-1])[0, 1]
     assert abs(lag1 - 0.8) < 0.03  # 1 - theta
     walk = np.asarray(run(0.0, 0.2))  # the paper's dv process: a random walk

@@ -10,14 +10,23 @@ def params():
     return jaxnav.make_env().params
 
 
-def _eval(params, x_box=173.0, d_ped=2.0, d_obs=2.0, clearance=2.0, lost_steps=0, steps=10, at_end=False):
-    r, cause = evaluate(params, jnp.float32(x_box), jnp.float32(d_ped), jnp.float32(d_obs),
+def _eval(params, x_box=173.0, d_ped=2.0, detected=True, d_obs=2.0, clearance=2.0, lost_steps=0, steps=10,
+          at_end=False):
+    r, cause = evaluate(params, jnp.float32(x_box), jnp.float32(d_ped), jnp.bool_(detected), jnp.float32(d_obs),
                         jnp.float32(clearance), jnp.int32(lost_steps), jnp.int32(steps), jnp.bool_(at_end))
     return float(r), Cause(int(cause))
 
 
 def test_centred_at_2_m_pays_500(params):
     assert _eval(params, x_box=173.5, d_ped=2.05) == (500.0, Cause.RUNNING)
+
+
+def test_held_values_never_pay_500(params):
+    """Centred on values held from an earlier detection: the tracking term of those values (0
+    here), not +500 (SPEC: the +500 needs a detection this step)."""
+    assert _eval(params, x_box=173.0, d_ped=2.0, detected=False, lost_steps=3) == (0.0, Cause.RUNNING)
+    r, _ = _eval(params, x_box=173.5, d_ped=2.05, detected=False, lost_steps=1)
+    assert abs(r - (-10.0 * 0.05**2 - 1e-3 / (1 + 4.0 * 0.05**2) * 0.25)) < 1e-5
 
 
 def test_tracking_term_is_the_paper_formula(params):

@@ -61,35 +61,72 @@ def test_pad_rejects_absolute_times():
         sae.pad(np.array([1_600_000_000_000_000]), [0], [0], [1])
 
 
-def _write_sample(directory, stem, events):
-    directory.mkdir(parents=True, exist_ok=True)
-    np.save(directory / f"{stem}.npy", events)
+VOC = """<annotation>
+\t<folder>train</folder>
+\t<filename>{stem}.png</filename>
+\t<source>
+\t\t<database>Unknown</database>
+\t</source>
+\t<size>
+\t\t<width>346</width>
+\t\t<height>260</height>
+\t\t<depth>3</depth>
+\t</size>
+\t<segmented>0</segmented>
+\t<object>
+\t\t<name>person</name>
+\t\t<pose>Unspecified</pose>
+\t\t<truncated>0</truncated>
+\t\t<difficult>0</difficult>
+\t\t<bndbox>
+\t\t\t<xmin>{x0}</xmin>
+\t\t\t<ymin>{y0}</ymin>
+\t\t\t<xmax>{x1}</xmax>
+\t\t\t<ymax>{y1}</ymax>
+\t\t</bndbox>
+\t</object>
+</annotation>
+"""
 
 
-def test_pedro_reader_on_a_sample_in_that_layout(tmp_path):
-    rng = np.random.default_rng(0)
-    t0 = 1_650_000_000_000_000  # absolute microseconds, as PEDRo stores them
-    t, x, y, p = np.sort(rng.integers(0, 10_000, 500)) + t0, rng.integers(0, 346, 500), rng.integers(0, 260, 500), rng.integers(0, 2, 500)
-    _write_sample(tmp_path / "numpy" / "train", "frame_0001", np.stack([t, x, y, p], 1).astype(np.int64))
-    (tmp_path / "yolo" / "train").mkdir(parents=True)
-    (tmp_path / "yolo" / "train" / "frame_0001.txt").write_text("0 0.5 0.5 0.2 0.4\n")
-    _write_sample(tmp_path / "numpy" / "train", "frame_0002", np.stack([t, x, y, p], 1).astype(np.int64))
-    (tmp_path / "xml").mkdir()
-    (tmp_path / "xml" / "frame_0002.xml").write_text(
-        "<annotation><object><name>person</name><bndbox><xmin>10</xmin><ymin>20</ymin>"
-        "<xmax>110</xmax><ymax>220</ymax></bndbox></object></annotation>")
+def _write_pedro(root, split, stem, events, box):
+    """A sample as the PEDRo release lays it out: numpy/<split>/<stem>.npy (int64 t [us, absolute],
+    x, y, p), xml/<split>/<stem>.xml (VOC, as labelImg writes it) and yolo/<split>/<stem>.txt."""
+    for folder in ("numpy", "xml", "yolo"):
+        (root / folder / split).mkdir(parents=True, exist_ok=True)
+    np.save(root / "numpy" / split / f"{stem}.npy", events)
+    x0, y0, x1, y1 = box
+    (root / "xml" / split / f"{stem}.xml").write_text(VOC.format(stem=stem, x0=x0, y0=y0, x1=x1, y1=y1))
+    cx, cy, w, h = (x0 + x1) / 2 / 346, (y0 + y1) / 2 / 260, (x1 - x0) / 346, (y1 - y0) / 260
+    (root / "yolo" / split / f"{stem}.txt").write_text(f"0 {cx:.6f} {cy:.6f} {w:.6f} {h:.6f}\n")
+
+
+def test_pedro_reader_on_samples_in_the_release_layout(tmp_path):
+    from detector.events import last_window
+
+    t0 = 1_650_000_000_000_000  # absolute microseconds
+    # The last event is at t0 + 30 ms; the last 10 ms window starts at t0 + 20 ms.
+    events = np.array([[t0, 5, 5, 1], [t0 + 21_000, 10, 20, 1], [t0 + 25_000, 10, 20, 0],
+                       [t0 + 27_500, 40, 30, 1], [t0 + 30_000, 100, 200, 0]], np.int64)
+    _write_pedro(tmp_path, "train", "frame_0001", events, (10, 20, 110, 220))
+    _write_pedro(tmp_path, "val", "frame_0001", events, (200, 40, 260, 250))  # the same name in another split
 
     samples = recordings.pedro_samples(tmp_path)
-    assert [(s.name, lab.name) for s, lab in samples] == [("frame_0001.npy", "frame_0001.txt"),
-                                                          ("frame_0002.npy", "frame_0002.xml")]
-    events = recordings.read_pedro_events(samples[0][0])
-    assert events.dtype == np.int64 and events.shape == (500, 4)
+    assert [(s.relative_to(tmp_path).as_posix(), lab.relative_to(tmp_path).as_posix()) for s, lab in samples] == [
+        ("numpy/train/frame_0001.npy", "yolo/train/frame_0001.txt"),
+        ("numpy/val/frame_0001.npy", "yolo/val/frame_0001.txt")]
+    read = recordings.read_pedro_events(samples[0][0])
+    np.testing.assert_array_equal(read, events)
     (box,) = recordings.read_labels(samples[0][1])
-    assert box == recordings.Box("0", 0.4 * 346, 0.3 * 260, 0.6 * 346, 0.7 * 260)
-    assert recordings.read_labels(samples[1][1]) == [recordings.Box("person", 10, 20, 110, 220)]
-    rel = events[:, 0] - events[0, 0]
-    image = np.asarray(sae.fixed_time_jit(sae.pad(rel, *events[:, 1:].T), int(rel[-1])))
-    assert image.shape == (2, 260, 346) and image.max() <= 255.0 and (image > 0).any()
+    assert box.label == "0" and np.allclose(box[1:], (10, 20, 110, 220), atol=1e-3)
+    assert recordings.read_voc_labels(tmp_path / "xml" / "val" / "frame_0001.xml") == [
+        recordings.Box("person", 200, 40, 260, 250)]
+    (box,) = recordings.read_labels(samples[1][1])
+    assert np.allclose(box[1:], (200, 40, 260, 250), atol=1e-3)
+    image = last_window(read, 346, 260)  # (2, H, W): OFF, ON; 255 (t - t_init) / 10 ms
+    assert image[1, 20, 10] == pytest.approx(255 * 0.1) and image[0, 20, 10] == pytest.approx(255 * 0.5)
+    assert image[1, 30, 40] == pytest.approx(255 * 0.75) and image[0, 200, 100] == pytest.approx(255.0)
+    assert image[1, 5, 5] == 0.0 and np.count_nonzero(image) == 4  # the first event is 30 ms old
 
 
 @pytest.mark.parametrize("events, match", [

@@ -13,8 +13,11 @@ def test_json_round_trip(tmp_path):
     assert load_scenario(tmp_path / "s.json") == scenario
 
 
-def test_shipped_paper_json_is_the_builtin_scenario():
-    assert load_scenario(SCENARIO_DIR / "paper.json") == paper_scenario()
+def test_the_builtin_paper_map_is_its_shipped_json_file():
+    data = json.loads((SCENARIO_DIR / "paper.json").read_text())
+    scenario = load_scenario("paper")
+    assert scenario == paper_scenario() and scenario.size == (21.0, 12.0) == tuple(data["size"])
+    assert len(scenario.boxes) == 6 and len(scenario.circles) == 2 and scenario.path[0] == (10.5, 6.0)
 
 
 def test_paper_path_is_a_smooth_figure_eight_of_about_70_m():

@@ -1,1 +1,2 @@
-"""train: the PD expert, behaviour cloning and DDPG/TD3 (issues to come; nothing here yet)."""
+"""train: the PD tuner, behaviour cloning, DDPG/TD3 and the shared evaluation (the PD expert
+itself is `jaxnav.policies`)."""

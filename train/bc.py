@@ -18,29 +18,43 @@ import numpy as np
 import optax
 
 from jaxnav.env import make_env
+from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
-from train import flags
+from jaxnav.scenario import ScenarioError
+from train import flags, seeds
 from train.checkpoint import save_actor
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
-from train.pd import make_pd_policy
 
 
 @dataclasses.dataclass(frozen=True)
 class BCConfig:
-    """Settings of `python -m train.bc` (each is a flag of the same name)."""
+    """Settings of `python -m train.bc` (each is a flag of the same name, `_` written `-`)."""
 
-    out: str = "runs/bc"  # directory for the checkpoint and metrics
-    scenario: str = "paper"  # built-in name or scenario JSON
-    expert_episodes: int = 1000  # PD episodes from random starts; the successful ones are kept
-    seed: int = 0  # expert episodes, split, init and batches; evaluation uses seed 0 episodes
-    hidden: tuple[int, ...] = (30, 30)  # actor hidden layers (paper: 30, 30)
-    learning_rate: float = 1e-3  # Adam
+    out: str = "runs/bc"
+    """Run directory: the actor's orbax checkpoint, network.json and metrics.json."""
+    scenario: str = "paper"
+    """Built-in scenario name or scenario JSON path."""
+    pd_gains: str = ""
+    """The expert's gains: a JSON file of python -m train.pd ('' for the built-in gains)."""
+    expert_episodes: int = 1000
+    """PD episodes from random starts (the expert stream); the successful ones are the data."""
+    seed: int = 0
+    """Seeds the expert episodes, the train/validation split, the init and the batches."""
+    hidden: tuple[int, ...] = (30, 30)
+    """Actor hidden layer widths (paper: 30, 30)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate."""
     batch_size: int = 256
+    """Transitions per gradient step."""
     max_epochs: int = 100
-    patience: int = 8  # stop after this many epochs without a better validation loss
-    val_fraction: float = 0.1  # of the kept episodes, held out for validation
-    eval_episodes: int = 1000  # episodes of the shared evaluation of the trained actor
+    """Passes over the training transitions at most."""
+    patience: int = 8
+    """Stop after this many epochs without a better validation loss."""
+    val_fraction: float = 0.1
+    """Fraction of the kept episodes held out for validation (split by episode)."""
+    eval_episodes: int = 1000
+    """Episodes of the shared evaluation of the trained actor (evaluation stream, seed 0)."""
 
     def __post_init__(self):
         for name in ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes"):
@@ -50,14 +64,15 @@ class BCConfig:
         flags.require("learning_rate", rate, flags.finite(rate) and rate > 0, "a positive number")
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
+        flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
 
 
 def expert_data(env, teacher, key: jax.Array, num_episodes: int):
     """The teacher's successful episodes: (obs (S, 6), actions (S, 2), episode id (S,)), stats."""
     episodes = run_episodes(env, teacher, key, num_episodes)
-    keep = episodes["cause"] == Cause.PATH_END
-    alive = episodes["alive"] & keep[None, :]
-    obs = episodes["obs"][alive]
+    keep = episodes.cause == Cause.PATH_END
+    alive = episodes.alive & keep[None, :]
+    obs = episodes.obs[alive]
     episode = np.broadcast_to(np.arange(num_episodes)[None, :], alive.shape)[alive]
     actions = np.asarray(jax.jit(jax.vmap(lambda o: teacher(o, None)))(obs))
     return obs, actions, episode, {"episodes": num_episodes, "kept": int(keep.sum()), "steps": int(len(obs))}
@@ -68,7 +83,9 @@ def fit(obs, actions, episode, config: BCConfig, log=print):
 
     Returns: (best params, history: list of dicts per epoch).
     """
-    rng = np.random.default_rng(config.seed)
+    # The expert stream's episodes are seeded by the stream itself; split, init and batches by fold_in 1.
+    key_split, key_init, key = jax.random.split(jax.random.fold_in(seeds.stream(config.seed, "expert"), 1), 3)
+    rng = np.random.default_rng(np.asarray(jax.random.key_data(key_split)))
     ids = np.unique(episode)
     val_ids = rng.choice(ids, size=max(1, int(round(config.val_fraction * len(ids)))), replace=False)
     is_val = np.isin(episode, val_ids)
@@ -77,7 +94,6 @@ def fit(obs, actions, episode, config: BCConfig, log=print):
     x_train, y_train = jnp.asarray(obs[~is_val]), jnp.asarray(actions[~is_val])
     x_val, y_val = jnp.asarray(obs[is_val]), jnp.asarray(actions[is_val])
     actor = Actor(tuple(config.hidden))
-    key_init, key = jax.random.split(jax.random.key(config.seed))
     params = actor.init(key_init, x_train[:1])
     optimiser = optax.adam(config.learning_rate)
     opt_state = optimiser.init(params)
@@ -124,11 +140,14 @@ def train(config: BCConfig, log=print) -> dict:
     """Expert data, fit, evaluation, checkpoint: the whole of `python -m train.bc`."""
     t_start = time.perf_counter()
     env = make_env(config.scenario)
-    teacher = make_pd_policy()
-    obs, actions, episode, stats = expert_data(env, teacher, jax.random.key(config.seed + 1), config.expert_episodes)
+    gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
+    teacher = make_pd_policy(env.params, gains)
+    obs, actions, episode, stats = expert_data(env, teacher, seeds.stream(config.seed, "expert"),
+                                               config.expert_episodes)
     log(f"expert: kept {stats['kept']} of {stats['episodes']} PD episodes ({stats['steps']} steps)")
     if stats["kept"] < 2:
-        raise RuntimeError("train.bc: fewer than 2 successful expert episodes; nothing to learn from")
+        raise RuntimeError(f"train.bc: {stats['kept']} of {stats['episodes']} expert episodes succeeded with the PD "
+                           f"gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn from")
     t_data = time.perf_counter() - t_start
     params, history = fit(obs, actions, episode, config, log)
     t_fit = time.perf_counter() - t_start - t_data
@@ -151,5 +170,13 @@ def parse_config(argv=None) -> BCConfig:
     return flags.parse(BCConfig, argv, "python -m train.bc", __doc__.splitlines()[0])
 
 
+def main(argv=None) -> None:
+    config = parse_config(argv)
+    try:
+        train(config)
+    except (ScenarioError, ValueError, RuntimeError) as e:
+        sys.exit(f"error: {e}")
+
+
 if __name__ == "__main__":
-    train(parse_config(sys.argv[1:]))
+    main(sys.argv[1:])

@@ -19,11 +19,16 @@ class DDPGConfig:
     """Run directory: checkpoints, metrics.jsonl, the trained actor, the BC actor if trained here."""
     scenario: str = "paper"
     """Built-in scenario name or scenario JSON path."""
+    pd_gains: str = ""
+    """The PD expert's gains (BC's teacher and the reference): a JSON file of python -m train.pd,
+    '' for the built-in gains."""
     init_actor: str = "bc"
     """'bc' (behaviour cloning with train.bc's defaults into OUT/bc, reused if already there), a
     checkpoint directory, or 'random' (the paper's alternative: no warm start)."""
     seed: int = 0
-    """Seeds everything of the run: network init, envs, noise, replay sampling."""
+    """Seeds the run's streams (train.seeds): training (network init, envs, noise, replay
+    sampling), selection (periodic evaluations); the final comparison uses the evaluation stream
+    of seed 0."""
 
     num_envs: int = 512
     """Envs stepped in parallel; each step of the batch adds num_envs transitions."""
@@ -80,11 +85,11 @@ class DDPGConfig:
     eval_every: int = 1_000_000
     """Env-steps between evaluations (rounded up to whole calls); the best actor is kept."""
     eval_episodes: int = 200
-    """Episodes per periodic evaluation (seed 1: not the final report's episodes)."""
+    """Episodes per periodic evaluation (the selection stream: not the final report's episodes)."""
     checkpoint_every: int = 1_000_000
     """Env-steps between checkpoints of the whole run (rounded up to whole calls)."""
     final_episodes: int = 1000
-    """Episodes (seed 0) of the final comparison of the kept actor with the PD and BC actors
+    """Episodes (evaluation stream, seed 0) of the final comparison of the kept actor with the PD and BC actors
     (0 skips it)."""
     resume: bool = False
     """Continue the run in OUT from its last checkpoint (the config must match)."""

@@ -21,18 +21,17 @@ import orbax.checkpoint as ocp
 
 from jaxnav import parallel
 from jaxnav.env import make_env
+from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
-from train import flags
+from train import flags, seeds
 from train.checkpoint import CheckpointError, load_actor, save_actor
 from train.config import DDPGConfig
 from train.evaluate import evaluate
 from train.learner import make_learner
 from train.networks import Actor
-from train.pd import make_pd_policy
 
 HIDDEN = (30, 30)
 _ACTOR = Actor(HIDDEN)
-TRAINING_EVAL_SEED = 1  # periodic evaluations; the final comparison uses seed 0 (train.evaluate)
 
 
 class RunError(RuntimeError):
@@ -42,14 +41,16 @@ class RunError(RuntimeError):
 def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
     """The actor params the run starts from (paper: the BC actor), and where they came from."""
     if config.init_actor == "random":
-        return _ACTOR.init(jax.random.PRNGKey(config.seed + 7), jnp.zeros(6)), "random"
+        key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
+        return _ACTOR.init(key, jnp.zeros(6)), "random"
     path = out / "bc" if config.init_actor == "bc" else pathlib.Path(config.init_actor)
     if config.init_actor == "bc" and not (path / "network.json").is_file():
         from train.bc import BCConfig
         from train.bc import train as train_bc
 
         log(f"init_actor: no BC actor in {path}; training one (python -m train.bc --out {path})")
-        train_bc(BCConfig(out=str(path), scenario=config.scenario, seed=config.seed), log=log)
+        train_bc(BCConfig(out=str(path), scenario=config.scenario, pd_gains=config.pd_gains, seed=config.seed),
+                 log=log)
     try:
         _, params, settings = load_actor(path)
     except CheckpointError as e:
@@ -119,6 +120,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     out = pathlib.Path(config.out).resolve()
     _check_run_dir(config, out)
     env = make_env(config.scenario)
+    pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
     (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
@@ -128,7 +130,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    pd_reference = _brief(evaluate(env, make_pd_policy(), config.eval_episodes, TRAINING_EVAL_SEED))
+    pd_reference = _brief(evaluate(env, pd, config.eval_episodes, config.seed, purpose="selection"))
 
     if config.resume:
         step = manager.latest_step()
@@ -143,14 +145,14 @@ def train(config: DDPGConfig, log=print) -> dict:
         metrics_file.write_text("".join(line + "\n" for line in lines))
         log(f"resumed {out} at call {host['call']} of {config.num_calls} ({int(state.env_steps):,} env-steps)")
     else:
-        state = learner.prefill(learner.init(jax.random.PRNGKey(config.seed), actor_params))
+        state = learner.prefill(learner.init(seeds.stream(config.seed, "training"), actor_params))
         host = {"call": 0, "metrics_lines": 0, "elapsed_s": 0.0, "best": None, "beat_pd": None}
         metrics_file.write_text("")
         _save(manager, state, host)
         log(f"train.ddpg: {config.num_envs} envs in {config.shards} shards on {mesh.devices.size} device(s) "
             f"({jax.devices()[0].platform}), actor from {actor_source}; "
             f"prefilled {int(state.env_steps):,} transitions")
-    log(f"PD on the {config.eval_episodes} evaluation episodes (seed {TRAINING_EVAL_SEED}): "
+    log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): "
         f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
         f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
         f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
@@ -185,7 +187,8 @@ def train(config: DDPGConfig, log=print) -> dict:
                 f"critic {row['critic_loss']:.4f}  Q {row['q']:7.2f}  "
                 f"episodes {row['episodes']:4d} success {row['train_success_rate'] or 0:.0%}  {elapsed:5.0f} s")
         if call % eval_calls == 0 or call == config.num_calls:
-            ev = _brief(evaluate(env, _apply_actor, config.eval_episodes, TRAINING_EVAL_SEED, params=state.agent.actor))
+            ev = _brief(evaluate(env, _apply_actor, config.eval_episodes, config.seed, purpose="selection",
+                                 params=state.agent.actor))
             row["eval"] = ev
             line += (f"  | eval success {ev['success_rate']:.1%} return {ev['mean_return']:.0f} "
                      f"|e_x| {ev['mean_abs_e_x_px']:.2f} px "
@@ -207,7 +210,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager.close()
     save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
                {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
-    return _final_report(config, env, out, host, actor_source, log)
+    return _final_report(config, env, pd, out, host, actor_source, log)
 
 
 def _save(manager, state, host) -> None:
@@ -216,7 +219,7 @@ def _save(manager, state, host) -> None:
     manager.wait_until_finished()
 
 
-def _final_report(config: DDPGConfig, env, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
+def _final_report(config: DDPGConfig, env, pd, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
     """The kept actor beside the PD and the initial (BC) actor on the final evaluation episodes."""
     report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
               "training_s": round(host["elapsed_s"], 1)}
@@ -224,12 +227,12 @@ def _final_report(config: DDPGConfig, env, out: pathlib.Path, host: dict, actor_
         (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         return report
     policy, _, _ = load_actor(out / "actor")
-    controllers = {"PD": make_pd_policy()}
+    controllers = {"PD": pd}
     if actor_source != "random":
         controllers["BC" if config.init_actor == "bc" else "initial actor"] = load_actor(actor_source)[0]
     controllers["DDPG" if not config.twin_critics else "TD3"] = policy
     results = {name: evaluate(env, p, config.final_episodes, seed=0) for name, p in controllers.items()}
-    log(f"final comparison, {config.final_episodes} episodes (seed 0):")
+    log(f"final comparison, {config.final_episodes} evaluation episodes (seed 0):")
     log(f"  {'controller':<14}{'success':>9}{'return':>10}{'mean |e_x| px':>15}{'mean |e_d| m':>14}"
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
     for name, r in results.items():
@@ -256,7 +259,7 @@ def main(argv=None) -> None:
     config = parse_config(argv)
     try:
         train(config)
-    except (RunError, CheckpointError, ScenarioError, FloatingPointError) as e:
+    except (RunError, CheckpointError, ScenarioError, FloatingPointError, ValueError) as e:
         sys.exit(f"error: {e}")
 
 

@@ -8,19 +8,19 @@ detector's x_box, the depth camera's d_ped), as in the paper.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import time
-from typing import Callable
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxnav.env import FollowEnv, make_env
+from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
+from jaxnav.rollout import Episodes, Policy, episodes
+from jaxnav.scenario import ScenarioError
+from train import seeds
 
-Policy = Callable[[jnp.ndarray, jax.Array], jnp.ndarray]
 
 # Paper Table 2 (SPEC.md): mean, median, std, min, max of v_r, w_r, x_box, d_ped.
 PAPER_TABLE2 = {
@@ -35,65 +35,27 @@ STATS = ("mean", "median", "std", "min", "max")
 
 
 def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: int, max_steps: int | None = None,
-                 params=None):
-    """One episode per env from seeded random starts, stepped until all end.
+                 params=None) -> Episodes:
+    """One episode per env from the starts `key` seeds, stepped until all end (at most
+    `max_steps`, by default the env's time limit): `jaxnav.rollout.episodes` as NumPy arrays.
 
     Args:
-      policy: (obs (6,), key) -> action (2,); or, with `params`, (params, obs, key) -> action, and
-        then the compiled run is kept for the next call with the same env, policy and sizes (a
-        trainer evaluating its actor every so often compiles once).
-    Returns:
-      dict of NumPy arrays: obs (T, N, 6), alive (T, N) bool (the step belongs to the episode),
-      detected (T, N), reward (T, N), cause (N,), length (N,) steps.
+      policy: (obs (6,), key) -> action (2,); or, with `params`, (params, obs, key) -> action.
     """
     max_steps = max_steps or int(round(env.params.time_limit / env.params.dt))
-    if params is None:  # a closure made for this call: nothing to keep
-        run = _runner(env, lambda _, obs, key: policy(obs, key), num_episodes, max_steps)
-    else:
-        run = _kept_runner(env, policy, num_episodes, max_steps)
-    obs, alive, detected, reward, cause, length = (np.asarray(x) for x in run(params, key))
-    return {"obs": obs, "alive": alive, "detected": detected, "reward": reward, "cause": cause, "length": length}
+    return Episodes(*(np.asarray(x) for x in episodes(env, policy, key, num_episodes, max_steps, params)))
 
 
-def _runner(env: FollowEnv, policy, num_episodes: int, max_steps: int):
-    vpolicy = jax.vmap(policy, in_axes=(None, 0, 0))
-
-    @jax.jit
-    def run(params, key):
-        key_reset, key_act = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(key_reset, num_episodes))
-
-        def one(carry, key):
-            state, alive = carry
-            action = vpolicy(params, state.obs, jax.random.split(key, num_episodes))
-            new = jax.vmap(env.step)(state, action)
-            # Ended episodes stay frozen at their last state.
-            new = jax.tree.map(lambda n, o: jnp.where(alive.reshape(alive.shape + (1,) * (n.ndim - 1)), n, o), new, state)
-            sim = new.pipeline_state
-            out = (new.obs, alive, sim.detected, new.reward)
-            return (new, alive & (sim.cause == Cause.RUNNING)), out
-
-        (final, _), (obs, alive, detected, reward) = jax.lax.scan(
-            one, (state, jnp.ones(num_episodes, bool)), jax.random.split(key_act, max_steps)
-        )
-        return obs, alive, detected, reward, final.pipeline_state.cause, final.pipeline_state.steps
-
-    return run
-
-
-_kept_runner = functools.lru_cache(maxsize=8)(_runner)
-
-
-def summarize(episodes: dict, params) -> dict:
+def summarize(episodes: Episodes, params) -> dict:
     """Success, causes, return (paper Eq. 5-6), errors, bands, lost time, obstacle distance and
-    Table 2 statistics."""
-    obs, alive = episodes["obs"], episodes["alive"]
+    Table 2 statistics of `episodes` (its obs, alive, detected, reward, cause and length)."""
+    obs, alive = episodes.obs, episodes.alive
     steps = obs[alive]  # (S, 6) every step of every episode
     e_x = np.abs(steps[:, 2] - params.x_target)
     e_d = np.abs(steps[:, 3] - params.d_target)
     d = steps[:, 3]
-    cause = episodes["cause"]
-    lost = (~episodes["detected"] & alive).sum(0) * params.dt
+    cause = episodes.cause
+    lost = (~episodes.detected & alive).sum(0) * params.dt
     min_obs = np.where(alive, obs[..., 4], np.inf).min(0)
     table = {
         name: dict(zip(STATS, (float(f(steps[:, i])) for f in (np.mean, np.median, np.std, np.min, np.max))))
@@ -103,8 +65,8 @@ def summarize(episodes: dict, params) -> dict:
         "episodes": int(len(cause)),
         "success_rate": float(np.mean(cause == Cause.PATH_END)),
         "causes": {c.name.lower(): int(np.sum(cause == c)) for c in Cause if c != Cause.RUNNING},
-        "episode_length_s": float(episodes["length"].mean() * params.dt),
-        "mean_return": float(np.where(alive, episodes["reward"], 0.0).sum(0).mean()),
+        "episode_length_s": float(episodes.length.mean() * params.dt),
+        "mean_return": float(np.where(alive, episodes.reward, 0.0).sum(0).mean()),
         "mean_abs_e_x_px": float(e_x.mean()),
         "rms_e_x_px": float(np.sqrt(np.mean(e_x**2))),
         "mean_abs_e_d_m": float(e_d.mean()),
@@ -118,12 +80,14 @@ def summarize(episodes: dict, params) -> dict:
     }
 
 
-def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0, params=None) -> dict:
-    """`num_episodes` seeded episodes of `policy` on `env`, summarised (see `summarize`); with
-    `params`, policy is (params, obs, key) -> action (see `run_episodes`)."""
-    if num_episodes < 1:
-        raise ValueError(f"num_episodes: expected a positive number, got {num_episodes}")
-    return summarize(run_episodes(env, policy, jax.random.key(seed), num_episodes, params=params), env.params)
+def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0, purpose: str = "evaluation",
+             params=None) -> dict:
+    """`num_episodes` episodes of `policy` on `env` from the starts of `purpose`'s stream for
+    `seed` (`train.seeds`), summarised (see `summarize`); with `params`, policy is
+    (params, obs, key) -> action (see `jaxnav.rollout`)."""
+    if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
+        raise ValueError(f"num_episodes: expected a positive integer, got {num_episodes!r}")
+    return summarize(run_episodes(env, policy, seeds.stream(seed, purpose), num_episodes, params=params), env.params)
 
 
 def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
@@ -147,17 +111,27 @@ def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.splitlines()[0])
     parser.add_argument("--policy", required=True, help="'pd' (the PD expert) or a checkpoint directory")
-    parser.add_argument("--scenario", default="paper")
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--gains", help="with --policy pd: a PD gains JSON file (python -m train.pd --out); "
+                                        "default: the built-in gains")
+    parser.add_argument("--scenario", default="paper", help="built-in scenario name or scenario JSON path")
+    parser.add_argument("--episodes", type=int, default=1000, help="episodes, one per env (default: 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation stream (default: 0)")
     parser.add_argument("--json", help="write the metrics to this file")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes: expected a positive number, got {args.episodes}")
+    if args.gains and args.policy != "pd":
+        parser.error("--gains: only with --policy pd")
+    try:
+        env = make_env(args.scenario)
+    except ScenarioError as e:
+        parser.error(f"--scenario: {e}")
     if args.policy == "pd":
-        from train.pd import make_pd_policy
-
-        policy, name, paper = make_pd_policy(), "PD", "PD"
+        try:
+            gains = PDGains.load(args.gains) if args.gains else PDGains()
+        except ValueError as e:
+            parser.error(f"--gains: {e}")
+        policy, name, paper = make_pd_policy(env.params, gains), "PD", "PD"
     else:
         from train.checkpoint import CheckpointError, load_actor
 
@@ -167,7 +141,6 @@ def main(argv=None) -> None:
             parser.error(f"--policy: expected 'pd' or a checkpoint directory: {e}")
         name = f"checkpoint {args.policy}"
         paper = "IL" if settings.get("trained_by") == "train.bc" else "RL"
-    env = make_env(args.scenario)
     t0 = time.perf_counter()
     metrics = evaluate(env, policy, args.episodes, args.seed)
     metrics["seconds"] = round(time.perf_counter() - t0, 2)

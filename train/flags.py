@@ -4,24 +4,42 @@ that their __post_init__ methods share."""
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
+import inspect
 import math
+import textwrap
+
+
+def field_docs(cls) -> dict[str, str]:
+    """Each field's docstring (the string literal below its line in the class body), by name."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    docs = {}
+    for field, doc in zip(body, body[1:]):
+        if (isinstance(field, ast.AnnAssign) and isinstance(field.target, ast.Name) and isinstance(doc, ast.Expr)
+                and isinstance(doc.value, ast.Constant) and isinstance(doc.value.value, str)):
+            docs[field.target.id] = " ".join(doc.value.value.split())
+    return docs
 
 
 def parse(cls, argv, prog: str, description: str):
     """An instance of `cls` from `argv`: `--field-name VALUE`, typed by the field's default
-    (booleans as --x / --no-x, tuples as one or more values). A value the dataclass rejects
-    (its __post_init__ raises ValueError) exits with that message, which names the field."""
-    parser = argparse.ArgumentParser(prog=prog, description=description)
+    (booleans as --x / --no-x, tuples as one or more values), with the field's docstring and
+    default as its help. A value the dataclass rejects (its __post_init__ raises ValueError)
+    exits with that message, which names the field."""
+    parser = argparse.ArgumentParser(prog=prog, description=description,
+                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    docs = field_docs(cls)
     for field in dataclasses.fields(cls):
         flag = "--" + field.name.replace("_", "-")
-        default = field.default
+        default, doc = field.default, docs.get(field.name, "")
         if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default)
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=doc)
         elif isinstance(default, tuple):
-            parser.add_argument(flag, type=type(default[0]), nargs="+", default=list(default))
+            parser.add_argument(flag, type=type(default[0]), nargs="+", default=list(default), help=doc,
+                                metavar=field.name.upper())
         else:
-            parser.add_argument(flag, type=type(default), default=default)
+            parser.add_argument(flag, type=type(default), default=default, help=doc)
     args = vars(parser.parse_args(argv))
     for field in dataclasses.fields(cls):
         if isinstance(field.default, tuple):

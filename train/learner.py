@@ -23,7 +23,8 @@ from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset, Batch
 from train import replay
 from train.config import DDPGConfig
-from train.losses import actor_loss, critic_loss, soft_update, td_target
+from train.losses import (actor_loss, clipped_double_q, critic_loss, schedule, smoothed, soft_update,
+                          td_target)
 from train.networks import Actor, Critic
 from train.noise import ou_update
 
@@ -51,7 +52,7 @@ class Shard:
     noise: jnp.ndarray  # (envs per shard, 2) OU exploration noise, normalised action units
     ret: jnp.ndarray  # (envs per shard,) return of the running episodes so far
     replay: replay.Replay  # this shard's ring, buffer_size / shards rows
-    key: jax.Array  # (2,) uint32, this shard's stream: OU noise, replay rows, target smoothing
+    key: jax.Array  # typed PRNG key, this shard's stream: OU noise, replay rows, target smoothing
 
 
 @struct.dataclass
@@ -123,10 +124,9 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     def critic_objective(critic_params, agent: Agent, batch: replay.Transition, eps):
         next_action = actor.apply(agent.target_actor, batch.next_obs)
-        if config.target_noise > 0:  # TD3's target policy smoothing
-            clip = config.target_noise_clip
-            next_action = jnp.clip(next_action + jnp.clip(config.target_noise * eps, -clip, clip), -1.0, 1.0)
-        next_q = jnp.min(q_values(agent.target_critic, batch.next_obs, next_action), 0)  # clipped double Q
+        if config.target_noise > 0:
+            next_action = smoothed(next_action, eps, config.target_noise, config.target_noise_clip)
+        next_q = clipped_double_q(q_values(agent.target_critic, batch.next_obs, next_action))
         target = td_target(config.reward_scale * batch.reward, batch.terminal, next_q, config.gamma)  # paper Eq. 9
         q = q_values(critic_params, batch.obs, batch.action)
         return sum(critic_loss(q[i], target) for i in range(num_critics)), jnp.mean(q[0])  # paper Eq. 8
@@ -148,10 +148,9 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
             agent.actor, critic_params, batch.obs)
         a_loss, a_grads = shard_mean((a_loss, a_grads))
         a_step, actor_opt = actor_optimiser.update(a_grads, agent.actor_opt)
-        # The actor waits for the critic's warm-up, then steps every policy_delay updates (TD3);
-        # the targets follow every policy_delay updates (paper Eq. 7, 11).
-        delayed = agent.updates % config.policy_delay == 0
-        learn = delayed & (agent.updates >= config.critic_warmup)
+        # The targets follow every policy_delay updates (paper Eq. 7, 11), the actor too once the
+        # critic's warm-up is done.
+        learn, delayed = schedule(agent.updates, config.policy_delay, config.critic_warmup)
         actor_params, actor_opt = jax.tree.map(
             lambda new, old: jnp.where(learn, new, old),
             (optax.apply_updates(agent.actor, a_step), actor_opt), (agent.actor, agent.actor_opt))
@@ -227,7 +226,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         shards = jax.vmap(one_shard)(jax.random.split(key_envs, config.shards))
         return State(agent, shards, jnp.zeros((), jnp.int32))
 
-    template = jax.eval_shape(init, jax.random.PRNGKey(0), actor.init(jax.random.PRNGKey(0), jnp.zeros(6)))
+    template = jax.eval_shape(init, jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(6)))
     shardings = State(
         agent=jax.tree.map(lambda _: NamedSharding(mesh, replicated), template.agent),
         shards=jax.tree.map(lambda _: NamedSharding(mesh, shard_spec), template.shards),

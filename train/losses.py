@@ -27,3 +27,22 @@ def actor_loss(q_of_policy: jnp.ndarray) -> jnp.ndarray:
 def soft_update(target, online, tau: float):
     """theta' <- tau theta + (1 - tau) theta' for every leaf (paper Eq. 7 and 11)."""
     return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
+
+
+def clipped_double_q(next_qs: jnp.ndarray) -> jnp.ndarray:
+    """TD3's clipped double Q: the smaller of the target critics' values, (critics, rows) -> (rows,).
+    With one critic (DDPG) it is that critic's value."""
+    return jnp.min(next_qs, 0)
+
+
+def smoothed(action: jnp.ndarray, eps: jnp.ndarray, noise: float, clip: float) -> jnp.ndarray:
+    """TD3's target policy smoothing: action + clip(noise eps, -clip, clip), kept in [-1, 1]."""
+    return jnp.clip(action + jnp.clip(noise * eps, -clip, clip), -1.0, 1.0)
+
+
+def schedule(updates: jnp.ndarray, policy_delay: int, critic_warmup: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(actor learns, targets follow) at update number `updates` (0-based): the targets every
+    `policy_delay` updates (TD3's delay; 1 = DDPG), the actor on those updates once the critic's
+    `critic_warmup` updates are done."""
+    targets = updates % policy_delay == 0
+    return targets & (updates >= critic_warmup), targets
