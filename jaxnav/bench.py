@@ -55,7 +55,7 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
     best = min(times)
     return {
         "case": case, "num_envs": num_envs, "devices": n, "num_steps": num_steps,
-        "compile_s": round(compile_s, 2), "best_s": round(best, 4),
+        "compile_s": round(compile_s, 2), "best_s": round(best, 6),
         "steps_per_s": round(num_envs * num_steps / best),
     }
 

@@ -1,18 +1,55 @@
-"""Shared fixtures: envs are built once per session (building and compiling is the slow part)."""
+"""Shared fixtures, and one compilation cache for the whole run.
+
+Most of the suite's time is XLA compiling; several tests compile the same program (the same env
+stepped by the same policy, a training run and its resumption). jax's persistent compilation
+cache, in a temporary folder made for this run and shared by the xdist workers and the
+subprocesses the tests start, compiles each such program once. It starts empty and is removed at
+the end, so nothing carries over between runs. XLA also optimises less (backend level 0): the
+tests time nothing, and their programs compile about a third faster (the learner's 24 s -> 16 s).
+"""
+
+import os
+import shutil
+import tempfile
 
 import pytest
 
-import jaxnav
+_CACHE = "JAX_COMPILATION_CACHE_DIR"
+
+
+def pytest_configure(config):
+    if _CACHE not in os.environ:  # the controller (or a plain run) makes it; workers inherit it
+        os.environ[_CACHE] = tempfile.mkdtemp(prefix="jax-cache-")
+        config._jax_cache_owner = True
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_backend_optimization_level" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
+
+
+def with_devices(count: int) -> dict:
+    """The environment for a subprocess that sees `count` CPU devices (other XLA flags kept)."""
+    return {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} "
+                                       f"--xla_force_host_platform_device_count={count}".strip()}
+
+
+def pytest_unconfigure(config):
+    if getattr(config, "_jax_cache_owner", False):
+        shutil.rmtree(os.environ.pop(_CACHE), ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
 def env():
+    import jaxnav
+
     return jaxnav.make_env()
 
 
 @pytest.fixture(scope="session")
 def quiet_env():
     """The paper env with every noise source off."""
+    import jaxnav
+
     return jaxnav.make_env(
         lidar_noise=0.0, depth_noise_2m=0.0, detector=jaxnav.GaussianDetector(sigma_px=0.0)
     )

@@ -9,15 +9,14 @@ from jaxnav import bench, plot
 def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path, capsys):
     path = tmp_path / "bench.json"
     environment = dict(os.environ)
-    bench.main(["--batch", "2", "4", "--cases", "policy-obs", "--env-steps", "100", "--repeats", "1",
-                "--json", str(path)])
+    bench.main(["--batch", "2", "--cases", "policy-obs", "--env-steps", "100", "--repeats", "2", "--json", str(path)])
     assert dict(os.environ) == environment  # no XLA_FLAGS for later subprocesses
     out = capsys.readouterr().out
     results = json.loads(path.read_text())["results"]
-    cases = [(r["case"], r["num_envs"], r["num_steps"]) for r in results]
-    assert cases == [("policy-obs", 2, 50), ("policy-obs", 4, 50)]
-    best = max(results, key=lambda r: r["steps_per_s"])
-    assert f"best policy-obs: {best['steps_per_s']:,} env-steps/s at {best['num_envs']} envs" in out
+    (r,) = results
+    assert (r["case"], r["num_envs"], r["num_steps"]) == ("policy-obs", 2, 50)
+    assert r["steps_per_s"] == pytest.approx(2 * 50 / r["best_s"], rel=1e-3)  # env-steps over the best run's time
+    assert f"best policy-obs: {r['steps_per_s']:,} env-steps/s at 2 envs" in out
 
 
 def test_plot_writes_a_png(tmp_path):

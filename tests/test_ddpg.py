@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import os
 import pathlib
 import subprocess
 import sys
@@ -12,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import with_devices
 from train import ddpg
 from train.checkpoint import load_actor
 from train.config import DDPGConfig
@@ -129,6 +129,7 @@ def whole(tmp_path_factory):
     return pathlib.Path(config.out)
 
 
+@pytest.mark.xdist_group("whole")  # one worker builds the shared run
 def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     cut = _tiny(tmp_path, "cut")
 
@@ -157,14 +158,14 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     assert [[r.get(k) for k in keys] for r in rows(whole)] == [[r.get(k) for k in keys] for r in rows(tmp_path / "cut")]
 
 
+@pytest.mark.xdist_group("whole")
 def test_two_devices_give_the_one_device_result(tmp_path, whole):
     assert len(jax.devices()) == 1
     two = _tiny(tmp_path, "two")
     code = (f"import jax; from train import ddpg; from train.config import DDPGConfig; "
             f"assert len(jax.devices()) == 2; "
             f"ddpg.train(DDPGConfig(**{dataclasses.asdict(two)!r}), log=lambda line: None)")
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
-    subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=600)
+    subprocess.run([sys.executable, "-c", code], check=True, env=with_devices(2), timeout=600)
     for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "two" / "final_actor")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 

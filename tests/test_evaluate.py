@@ -65,6 +65,7 @@ def test_each_purpose_draws_its_own_episodes(env):
         return {tuple(p) for p in np.round(np.asarray(array), 5)}
 
     learner = make_learner(DDPGConfig(buffer_size=1024, learning_starts=0), env, Mesh(jax.devices()[:1], (AXIS,)))
+    reset = jax.jit(jax.vmap(env.reset))
     actor = learner.actor.init(jax.random.key(0), np.zeros(6))
     sets = {}
     for seed in (0, 1):
@@ -74,8 +75,7 @@ def test_each_purpose_draws_its_own_episodes(env):
                 first = learner.init(key, actor).shards.envs.state.pipeline_state
                 sets[purpose, seed] = poses(first.pose.reshape(-1, 3))
             else:  # run_episodes' starts
-                sets[purpose, seed] = poses(jax.vmap(env.reset)(jax.random.split(jax.random.split(key)[0], 1000))
-                                            .pipeline_state.pose)
+                sets[purpose, seed] = poses(reset(jax.random.split(jax.random.split(key)[0], 1000)).pipeline_state.pose)
     for (purpose, seed), starts in sets.items():
         assert len(starts) == (512 if purpose == "training" else 1000)
         if purpose != "evaluation":

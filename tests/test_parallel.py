@@ -1,7 +1,8 @@
-import os
 import subprocess
 import sys
 import textwrap
+
+from conftest import with_devices
 
 SCRIPT = textwrap.dedent(
     """
@@ -32,7 +33,7 @@ SCRIPT = textwrap.dedent(
 
 
 def test_two_devices_step_the_same_episodes_as_one():
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env = with_devices(2)
     out = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("same")
