@@ -77,7 +77,7 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps: expected a positive number of steps, got {args.steps}")
-    # Nominal start: pedestrian at the path's start, robot 2 m behind it, facing it.
+    # Nominal start: the robot at the path's start facing the pedestrian, 2 m ahead of it on the path.
     env = make_env(args.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
                    start_heading=(0.0, 0.0), start_fraction=(0.0, 0.0))
     traj = rollout(env, follower, jax.random.key(args.seed), num_envs=1, num_steps=args.steps)

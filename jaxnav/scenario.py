@@ -28,9 +28,10 @@ class ScenarioError(ValueError):
 class StartRegion:
     """Where episodes start (paper Alg. 2: "randomly initialize the robot's position").
 
-    The pedestrian starts at arc length s0 = fraction * path_length, fraction drawn from
-    `path_fraction`; the robot is placed on the path `distance` metres of arc length behind it,
-    shifted `lateral` metres to its left, and faces the pedestrian up to a `heading` error.
+    The robot is placed on the path `distance` metres of arc length behind the pedestrian, who
+    starts at arc length s0 = distance + fraction * (path_length - distance), fraction drawn
+    from `path_fraction` (so fraction 0 puts the robot at the path's start); the robot is shifted
+    `lateral` metres to its left and faces the pedestrian up to a `heading` error.
     Each pair is a uniform range (low, high); low == high fixes the value.
     """
 

@@ -32,3 +32,37 @@ def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
     with pytest.raises(SystemExit):
         main(argv)
     assert "expected" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "detector.events", "train.ddpg"])
+def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
+    import importlib
+
+    main = importlib.import_module(module).main
+    argv = ["--scenario", str(tmp_path / "nowhere.json"), "--out", str(tmp_path / "out")]
+    if module == "train.evaluate":
+        argv = ["--policy", "pd", "--scenario", str(tmp_path / "nowhere.json")]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    message = str(exit_info.value.code) + capsys.readouterr().err
+    assert "nowhere.json: no such scenario file (built-in scenarios: paper)" in message
+    assert "Traceback" not in message
+
+
+@pytest.mark.parametrize("module, config", [("train.bc", "BCConfig"), ("train.ddpg", "DDPGConfig")])
+def test_help_gives_each_flag_its_meaning_and_default(module, config, capsys):
+    import dataclasses
+    import importlib
+
+    from train import flags
+
+    mod = importlib.import_module(module)
+    cls = getattr(mod, config) if hasattr(mod, config) else importlib.import_module("train.config").DDPGConfig
+    with pytest.raises(SystemExit):
+        mod.parse_config(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    docs = flags.field_docs(cls)
+    for field in dataclasses.fields(cls):
+        assert field.name in docs, f"{config}.{field.name} has no docstring"
+        assert docs[field.name][:40] in text, field.name
+        assert f"(default: {field.default if not isinstance(field.default, tuple) else list(field.default)})" in text

@@ -12,7 +12,7 @@ from jaxnav.wrappers import Batch
 
 def test_brax_env_interface(env):
     assert env.observation_size == 6 and env.action_size == 2 and env.backend == "jax"
-    state = env.reset(jax.random.PRNGKey(0))
+    state = env.reset(jax.random.key(0))
     assert state.obs.shape == (6,) and state.reward.shape == () and float(state.done) == 0.0
     v, w, x_box, d_ped, d_obs, theta_obs = np.asarray(state.obs)
     assert v == 0.0 and w == 0.0 and 0 <= x_box <= 346 and 1.0 < d_ped < 3.0
@@ -25,7 +25,7 @@ def test_step_compiles_once(env):
     def step(state, action):
         return env.step(state, action)
 
-    state = env.reset(jax.random.PRNGKey(1))
+    state = env.reset(jax.random.key(1))
     for a in ([0.5, 0.0], [1.0, -1.0], [jnp.nan, 0.3]):
         state = step(state, jnp.array(a))
     chex.clear_trace_counter()
@@ -103,6 +103,7 @@ def test_brax_wrappers_run_unchanged(env):
     from brax.envs.wrappers import training
 
     wrapped = training.wrap(env, episode_length=20)
+    # brax's wrappers take raw uint32 keys (legacy PRNGKey), one row per env.
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
     step = jax.jit(wrapped.step)
     for _ in range(25):
