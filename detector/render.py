@@ -60,26 +60,39 @@ class Frame(NamedTuple):
 # end about the hip or shoulder is added by `figure`. Legs and arms swing in opposite phase.
 _HIP, _SHOULDER = 0.92, 1.42
 _LIMBS = (
-    # name          lateral  top z      length  radius  shade  swing (rad amplitude, sign)
-    ("left leg", 0.09, _HIP, 0.90, 0.075, 0.22, 0.40),
-    ("right leg", -0.09, _HIP, 0.90, 0.075, 0.22, -0.40),
-    ("left arm", 0.21, _SHOULDER, 0.62, 0.05, 0.12, -0.35),
-    ("right arm", -0.21, _SHOULDER, 0.62, 0.05, 0.12, 0.35),
+    # name          lateral  top z      length  radius  shade (a Look field)  swing (rad amplitude, sign)
+    ("left leg", 0.09, _HIP, 0.90, 0.075, "legs", 0.40),
+    ("right leg", -0.09, _HIP, 0.90, 0.075, "legs", -0.40),
+    ("left arm", 0.21, _SHOULDER, 0.62, 0.05, "arms", -0.35),
+    ("right arm", -0.21, _SHOULDER, 0.62, 0.05, "arms", 0.35),
 )
 
 
-def figure(xy: jnp.ndarray, heading: jnp.ndarray, gait_phase: jnp.ndarray) -> Figure:
+class Look(NamedTuple):
+    """A person's build and clothing: `figure`'s defaults are the 1.75 m figure in dark clothes."""
+
+    height: float = 1.75  # m; every height of the figure scales with it
+    build: float = 1.0  # widths and limb radii scale with it
+    legs: float = 0.22  # intensity of the trousers
+    arms: float = 0.12  # sleeves
+    torso: float = 0.10  # shirt
+    head: float = 0.85  # skin
+
+
+def figure(xy: jnp.ndarray, heading: jnp.ndarray, gait_phase: jnp.ndarray, look: Look = Look()) -> Figure:
     """The walking figure at `xy` (2,) [m], facing `heading` [rad], at `gait_phase` [rad]."""
     fx, fy = jnp.cos(heading), jnp.sin(heading)  # forward
     lx, ly = -fy, fx  # left
+    z, b = look.height / 1.75, look.build
     rows = []
     for _, lateral, top, length, radius, shade, amplitude in _LIMBS:
         angle = amplitude * jnp.sin(gait_phase)
-        reach, drop = length * jnp.sin(angle), length * jnp.cos(angle)
-        bx, by = xy[0] + lateral * lx, xy[1] + lateral * ly
-        rows.append((bx, by, top, bx + reach * fx, by + reach * fy, top - drop, radius, shade))
-    rows.append((xy[0], xy[1], 0.98, xy[0], xy[1], 1.40, 0.17, 0.10))  # torso: dark shirt
-    rows.append((xy[0], xy[1], 1.62, xy[0], xy[1], 1.63, 0.11, 0.85))  # head: skin
+        reach, drop = z * length * jnp.sin(angle), z * length * jnp.cos(angle)
+        bx, by = xy[0] + b * lateral * lx, xy[1] + b * lateral * ly
+        rows.append((bx, by, z * top, bx + reach * fx, by + reach * fy, z * top - drop, b * radius,
+                     getattr(look, shade)))
+    rows.append((xy[0], xy[1], z * 0.98, xy[0], xy[1], z * 1.40, b * 0.17, look.torso))  # torso
+    rows.append((xy[0], xy[1], z * 1.62, xy[0], xy[1], z * 1.63, z * 0.11, look.head))  # head
     return Figure(*(jnp.stack([jnp.asarray(r[i], jnp.float32) for r in rows]) for i in range(8)))
 
 

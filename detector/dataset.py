@@ -1,0 +1,278 @@
+"""The detector's synthetic data set: `python -m detector.dataset --out DIR --images N`.
+
+Each clip draws, from its own seed: a scene (the paper map, or a procedural room with boxes and
+pillars, its wall and floor shades and contrast), a person (height 1.5-1.95 m, build, clothing
+shades, gait speed 0-1.5 m/s with standing still included, walking direction), where the person
+stands relative to the robot (0.8-6 m, bearings across the field of view and past its edges;
+one clip in ten with nobody in view), the robot's motion (still, driving up to 1 m/s, turning up
+to 0.5 rad/s) and the DVS preset (`clean` or `noisy`). The clip is rendered (`detector.render`),
+turned into events (`detector.dvs`) and SAE frames (paper Eq. 1, 10 ms windows); after
+`WARMUP` windows each of the next `frames_per_clip` windows is a frame.
+
+A frame's label is the renderer's tight box of the person wherever at least half the body's
+width is in the image and unoccluded; otherwise the frame has no label (nothing to find).
+
+Layout (ultralytics'): `images/{train,val,test}/NAME.png` (the 8-bit SAE composite, 0.5 ON +
+0.5 OFF), `labels/{split}/NAME.txt` (`0 cx cy w h`, normalised; empty: no person),
+`data.yaml` for upstream's trainer, and `manifest.json` with every frame's clip seed, split and
+conditions (distance, bearing, speeds, preset, events in the box). Splits are by clip, so no
+test frame shares a clip with a training frame.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import pathlib
+import sys
+import time
+import zlib
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from detector import dvs, render, sae
+from jaxnav import robot
+from jaxnav.env import make_env
+from jaxnav.scenario import build_world, paper_scenario
+
+WINDOW_US = sae.WINDOW_US
+SUBFRAMES = 4  # rendered sub-frames per window
+WARMUP = 2  # windows rendered before the first kept one (the pixels settle after power-on)
+MAX_SEGMENTS, MAX_CIRCLES = 64, 8  # scenes are padded to these, so one compiled clip serves all
+SPLITS = {"train": 0.8, "val": 0.1, "test": 0.1}
+_FAR = 1e4  # m, where padding segments and circles sit
+
+
+class Clip(NamedTuple):
+    """A clip's conditions (one draw); arrays are what the jitted renderer takes."""
+
+    segments: np.ndarray  # (MAX_SEGMENTS, 4) m
+    circles: np.ndarray  # (MAX_CIRCLES, 3) m
+    view: render.View
+    look: render.Look
+    pose: np.ndarray  # (3,) robot x, y, theta at the clip's start
+    robot_vel: np.ndarray  # (2,) v [m/s], w [rad/s]
+    person_xy: np.ndarray  # (2,) m at the clip's start
+    person_heading: float  # rad, walking direction
+    person_speed: float  # m/s
+    preset: str
+    conditions: dict  # what the manifest records
+
+
+def split_of(seed: int) -> str:
+    """A clip's split, from its seed alone (so it never changes with the data set's size)."""
+    u = (zlib.crc32(f"clip-{seed}".encode()) % 10_000) / 10_000
+    edges = np.cumsum(list(SPLITS.values()))
+    return list(SPLITS)[int(np.searchsorted(edges, u, side="right"))]
+
+
+def _room(rng) -> tuple[list, list]:
+    """A procedural room: outer walls of 6-20 x 5-12 m, up to 5 boxes and 3 pillars inside."""
+    w, h = rng.uniform(6, 20), rng.uniform(5, 12)
+    segments = [(0, 0, w, 0), (w, 0, w, h), (w, h, 0, h), (0, h, 0, 0)]
+    for _ in range(rng.integers(0, 6)):
+        x, y = rng.uniform(0.5, w - 1.5), rng.uniform(0.5, h - 1.5)
+        bw, bh = rng.uniform(0.3, min(3.0, w - x)), rng.uniform(0.3, min(3.0, h - y))
+        segments += [(x, y, x + bw, y), (x + bw, y, x + bw, y + bh), (x + bw, y + bh, x, y + bh), (x, y + bh, x, y)]
+    circles = [(rng.uniform(1, w - 1), rng.uniform(1, h - 1), rng.uniform(0.1, 0.4)) for _ in range(rng.integers(0, 4))]
+    return segments, circles
+
+
+def _clear(point, segments, circles, margin: float) -> bool:
+    """Whether `point` is at least `margin` from every segment and circle (and inside no box)."""
+    p = np.asarray(point, np.float64)
+    s = np.asarray(segments, np.float64)
+    a, e = s[:, :2], s[:, 2:] - s[:, :2]
+    t = np.clip(((p - a) * e).sum(1) / np.maximum((e * e).sum(1), 1e-12), 0, 1)
+    if np.linalg.norm(a + t[:, None] * e - p, axis=1).min() < margin:
+        return False
+    crossings = ((a[:, 1] > p[1]) != (s[:, 3] > p[1])) & (
+        p[0] < a[:, 0] + (p[1] - a[:, 1]) * e[:, 0] / np.where(e[:, 1] == 0, 1e-12, e[:, 1]))
+    if crossings[4:].sum() % 2:  # inside a box (the first four segments are the outer walls)
+        return False
+    return all(math.hypot(p[0] - x, p[1] - y) >= r + margin for x, y, r in circles)
+
+
+def draw_clip(seed: int, frames_per_clip: int) -> Clip:
+    """The conditions of clip `seed` (numpy's generator seeded by it: reproducible)."""
+    rng = np.random.default_rng(seed)
+    if rng.uniform() < 0.3:
+        world = build_world(paper_scenario(), sensor_radius=100.0)
+        segments, circles, scene = np.asarray(world.segments).tolist(), np.asarray(world.circles).tolist(), "paper"
+        outer = 4
+    else:
+        segments, circles = _room(rng)
+        scene, outer = "room", 4
+    xs = [c for s in segments[:outer] for c in (s[0], s[2])]
+    ys = [c for s in segments[:outer] for c in (s[1], s[3])]
+    for _ in range(200):
+        pose = np.array([rng.uniform(min(xs) + 0.6, max(xs) - 0.6), rng.uniform(min(ys) + 0.6, max(ys) - 0.6),
+                         rng.uniform(-np.pi, np.pi)])
+        nobody = rng.uniform() < 0.1
+        distance = rng.uniform(0.8, 6.0)
+        bearing = np.pi + rng.uniform(-1, 1) if nobody else rng.uniform(-0.75, 0.75)  # FOV half-width 0.53 rad
+        person = pose[:2] + distance * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
+        inside = min(xs) + 0.35 < person[0] < max(xs) - 0.35 and min(ys) + 0.35 < person[1] < max(ys) - 0.35
+        if inside and _clear(pose[:2], segments, circles, 0.5) and _clear(person, segments, circles, 0.35):
+            break
+    moving = rng.uniform() < 0.8
+    speed = float(rng.uniform(0.2, 1.5)) if moving else 0.0
+    v = 0.0 if rng.uniform() < 0.3 else float(rng.uniform(0, 1.0))
+    w = 0.0 if rng.uniform() < 0.4 else float(rng.uniform(-0.5, 0.5))
+    view = render.View(wall_mean=float(rng.uniform(0.4, 0.8)), wall_contrast=float(rng.uniform(0.05, 0.3)),
+                       floor_mean=float(rng.uniform(0.3, 0.6)), floor_contrast=float(rng.uniform(0.0, 0.2)),
+                       ceiling=float(rng.uniform(0.2, 0.5)))
+    look = render.Look(height=float(rng.uniform(1.5, 1.95)), build=float(rng.uniform(0.85, 1.2)),
+                       legs=float(rng.uniform(0.05, 0.9)), arms=float(rng.uniform(0.05, 0.9)),
+                       torso=float(rng.uniform(0.05, 0.9)), head=float(rng.uniform(0.4, 0.9)))
+    preset = "noisy" if rng.uniform() < 0.5 else "clean"
+    heading = float(rng.uniform(-np.pi, np.pi))
+    segs = np.full((MAX_SEGMENTS, 4), _FAR, np.float32)
+    segs[:, 2] += 1e-3
+    segs[:len(segments)] = np.asarray(segments, np.float32).reshape(-1, 4)[:MAX_SEGMENTS]
+    circ = np.tile(np.array([[_FAR, _FAR, 1e-3]], np.float32), (MAX_CIRCLES, 1))
+    circ[:len(circles)] = np.asarray(circles, np.float32).reshape(-1, 3)[:MAX_CIRCLES]
+    conditions = {"scene": scene, "distance_m": round(float(distance), 3), "bearing_rad": round(float(bearing), 4),
+                  "person_speed_mps": round(speed, 3), "robot_v_mps": round(v, 3), "robot_w_radps": round(w, 3),
+                  "preset": preset, "height_m": round(look.height, 3), "nobody_in_view": bool(nobody)}
+    return Clip(segs, circ, view, look, pose.astype(np.float32), np.array([v, w], np.float32),
+                person.astype(np.float32), heading, speed, preset, conditions)
+
+
+def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.DVSParams] = dvs.PRESETS):
+    """A jitted function of a clip's arrays -> SAE frames (F, 2, H, W), tight boxes (F, 4), the
+    body's unclipped width [px] (F,) and the events inside each box (F,); one per preset."""
+    windows = WARMUP + frames_per_clip
+    times = (WINDOW_US / SUBFRAMES * np.arange(1, windows * SUBFRAMES + 1)).astype(np.float32)
+
+    def build(preset: dvs.DVSParams):
+        def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key):
+            t_s = jnp.concatenate([jnp.zeros(1), jnp.asarray(times) * 1e-6])
+            poses = jax.vmap(lambda t: robot.integrate(pose0, vel, t))(t_s)
+            direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
+            person = xy0[None] + speed * t_s[:, None] * direction[None]
+            phase = 2 * jnp.pi * speed * t_s / params.ped_stride
+
+            def frame(pose, xy, ph):
+                return render.render(params, view, segments, circles, pose, render.figure(xy, heading, ph, look))
+
+            frames = jax.vmap(frame)(poses, person, phase)
+            key_on, key_w = jax.random.split(key)
+            pixels = dvs.power_on(preset, key_on, frames.intensity[0], 0.0)
+            intensity = frames.intensity[1:].reshape(windows, SUBFRAMES, *frames.intensity.shape[1:])
+            window_times = jnp.asarray(times).reshape(windows, SUBFRAMES)
+
+            def one(pixels, xs):
+                image, t, k = xs
+                pixels, dense = dvs.simulate(preset, pixels, image, t, k, True)
+                return pixels, (dvs.sae_of(dense, t[-1] - WINDOW_US, float(WINDOW_US)),
+                                jnp.sum(dense.dt >= 0, axis=(0, 1)))
+
+            _, (images, counts) = jax.lax.scan(one, pixels, (intensity, window_times, jax.random.split(key_w, windows)))
+            last = jnp.arange(windows) * SUBFRAMES + SUBFRAMES  # each window's last sub-frame (index in frames)
+            boxes = frames.box[last]
+            x_local = jax.vmap(lambda pose, xy: jnp.cos(pose[2]) * (xy[0] - pose[0]) + jnp.sin(pose[2]) *
+                               (xy[1] - pose[1]))(poses[last], person[last])
+            width = params.cam_fx * 2 * params.ped_half_width * look.build / jnp.maximum(x_local, params.cam_near)
+            u = jnp.arange(counts.shape[-1])[None, None, :]
+            v = jnp.arange(counts.shape[-2])[None, :, None]
+            inside = (u >= boxes[:, 0, None, None]) & (u < boxes[:, 2, None, None]) & \
+                     (v >= boxes[:, 1, None, None]) & (v < boxes[:, 3, None, None])
+            in_box = jnp.sum(jnp.where(inside, counts, 0), axis=(1, 2))
+            keep = slice(WARMUP, None)
+            return images[keep], boxes[keep], jnp.where(x_local > 0, width, 0.0)[keep], in_box[keep]
+
+        return jax.jit(run)
+
+    return {name: build(p) for name, p in dvs_params.items()}
+
+
+def label_of(box: np.ndarray, body_width_px: float) -> np.ndarray | None:
+    """The frame's label (x0, y0, x1, y1) [px], or None: a box counts where its width is at least
+    half the body's unclipped width (at least half the body is in the image, unoccluded)."""
+    if box[0] < 0 or body_width_px <= 0 or (box[2] - box[0]) < 0.5 * body_width_px:
+        return None
+    return box
+
+
+def _stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: int = 0, log=_stderr) -> dict:
+    """Renders clips until `num_images` frames are written into `out` (see the module docstring)."""
+    params = make_env("paper").params
+    renderers = make_clip_renderer(params, frames_per_clip)
+    for split in SPLITS:
+        (out / "images" / split).mkdir(parents=True, exist_ok=True)
+        (out / "labels" / split).mkdir(parents=True, exist_ok=True)
+    import cv2
+
+    frames, counts = [], {s: 0 for s in SPLITS}
+    t0 = time.perf_counter()
+    clip_seed = seed * 1_000_003
+    width, height = render.image_size(params)
+    while len(frames) < num_images:
+        clip = draw_clip(clip_seed, frames_per_clip)
+        images, boxes, body, in_box = (np.asarray(x) for x in renderers[clip.preset](
+            clip.segments, clip.circles, clip.view, clip.look, clip.pose, clip.robot_vel, clip.person_xy,
+            clip.person_heading, clip.person_speed, jax.random.key(clip_seed)))
+        split = split_of(clip_seed)
+        for k in range(len(images)):
+            if len(frames) >= num_images:
+                break
+            name = f"clip{clip_seed:09d}_{k}"
+            gray = np.asarray(sae.composite(images[k])).round().clip(0, 255).astype(np.uint8)
+            cv2.imwrite(str(out / "images" / split / f"{name}.png"), gray)
+            label = label_of(boxes[k], float(body[k]))
+            text = ""
+            if label is not None:
+                x0, y0, x1, y1 = (float(c) for c in label)
+                text = f"0 {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} " \
+                       f"{(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}\n"
+            (out / "labels" / split / f"{name}.txt").write_text(text)
+            frames.append({"name": name, "split": split, "clip_seed": clip_seed, "window": WARMUP + k,
+                           "box": None if label is None else [round(float(c), 2) for c in label],
+                           "events_in_box": int(in_box[k]) if label is not None else 0, **clip.conditions})
+            counts[split] += 1
+        clip_seed += 1
+        if len(frames) % 200 < frames_per_clip or len(frames) == num_images:
+            rate = len(frames) / (time.perf_counter() - t0)
+            log(f"{len(frames):6d}/{num_images} frames  {rate:5.1f} frames/s")
+    (out / "data.yaml").write_text(f"path: {out.resolve()}\ntrain: images/train\nval: images/val\ntest: images/test\n"
+                                   f"names:\n  0: person\n")
+    manifest = {"command": f"python -m detector.dataset --out {out} --images {num_images} --seed {seed}",
+                "frames_per_clip": frames_per_clip, "window_us": WINDOW_US, "subframes": SUBFRAMES,
+                "splits": counts, "seconds": round(time.perf_counter() - t0, 1), "frames": frames}
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
+    return manifest
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m detector.dataset", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True, help="output directory (ultralytics layout)")
+    parser.add_argument("--images", type=int, required=True, help="frames to write")
+    parser.add_argument("--frames-per-clip", type=int, default=2, help="frames kept per clip (default: 2)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds the clips (default: 0)")
+    args = parser.parse_args(argv)
+    if args.images < 1:
+        parser.error(f"--images: expected a positive number, got {args.images}")
+    if args.frames_per_clip < 1:
+        parser.error(f"--frames-per-clip: expected a positive number, got {args.frames_per_clip}")
+    out = pathlib.Path(args.out)
+    if out.exists() and not out.is_dir():
+        parser.error(f"--out: expected a directory, got the file {out}")
+    if (out / "manifest.json").exists():
+        parser.error(f"--out: {out} holds a data set already; choose another directory")
+    manifest = write(out, args.images, args.frames_per_clip, args.seed)
+    labelled = sum(f["box"] is not None for f in manifest["frames"])
+    print(f"wrote {len(manifest['frames'])} frames ({labelled} with a person; splits {manifest['splits']}) "
+          f"to {out} in {manifest['seconds']:.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,144 @@
+"""The detector's data set command, its training run (resume, bad labels), weights files and the
+`Detector` API."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from detector import dataset, yolo
+from detector import train as detector_train
+from detector.detector import Detector
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data") / "sae"
+    dataset.main(["--out", str(out), "--images", "24", "--seed", "3"])
+    return out
+
+
+def test_the_dataset_command_writes_the_ultralytics_layout(data):
+    manifest = json.loads((data / "manifest.json").read_text())
+    frames = manifest["frames"]
+    assert len(frames) == 24 and sum(manifest["splits"].values()) == 24
+    for f in frames:
+        image = data / "images" / f["split"] / f"{f['name']}.png"
+        label = (data / "labels" / f["split"] / f"{f['name']}.txt").read_text().split()
+        assert image.is_file()
+        if f["box"] is None:
+            assert label == []
+        else:
+            cls, cx, cy, w, h = (float(v) for v in label)
+            assert cls == 0 and 0 < w <= 1 and 0 < h <= 1
+            eps = 1e-6  # the label lies inside the image
+            assert -eps <= cx - w / 2 and cx + w / 2 <= 1 + eps and -eps <= cy - h / 2 and cy + h / 2 <= 1 + eps
+            x0, y0, x1, y1 = f["box"]
+            assert abs(cx * 346 - (x0 + x1) / 2) < 0.01 and abs(w * 346 - (x1 - x0)) < 0.01
+    by_clip = {}
+    for f in frames:
+        by_clip.setdefault(f["clip_seed"], set()).add(f["split"])
+    assert all(len(splits) == 1 for splits in by_clip.values())  # no clip in two splits
+    assert all(dataset.split_of(seed) == splits.pop() for seed, splits in by_clip.items())
+    assert (data / "data.yaml").read_text().splitlines()[-1].strip() == "0: person"
+
+
+def test_the_dataset_command_refuses_to_overwrite(data, capsys):
+    with pytest.raises(SystemExit):
+        dataset.main(["--out", str(data), "--images", "2"])
+    assert "holds a data set already" in capsys.readouterr().err
+
+
+def test_a_clip_with_the_person_ahead_is_labelled_with_the_renderers_box():
+    for seed in range(40):
+        clip = dataset.draw_clip(seed, 1)
+        if abs(clip.conditions["bearing_rad"]) < 0.3 and clip.conditions["distance_m"] < 4:
+            break
+    from jaxnav.env import make_env
+
+    run = dataset.make_clip_renderer(make_env().params, 1)[clip.preset]
+    import jax
+
+    images, boxes, body, in_box = (np.asarray(x) for x in run(
+        clip.segments, clip.circles, clip.view, clip.look, clip.pose, clip.robot_vel, clip.person_xy,
+        clip.person_heading, clip.person_speed, jax.random.key(seed)))
+    assert images.shape == (1, 2, 260, 346)
+    x0, y0, x1, y1 = boxes[0]
+    assert 0 <= x0 < x1 <= 346 and 0 <= y0 < y1 <= 260
+    assert 0.5 * body[0] <= x1 - x0 <= 1.6 * body[0]  # the figure is about as wide as the jaxnav body
+    assert dataset.label_of(boxes[0], body[0]) is not None
+    assert dataset.label_of(np.array([-1.0, -1, -1, -1]), body[0]) is None
+    assert dataset.label_of(np.array([0.0, 10, 0.3 * body[0], 100]), body[0]) is None  # less than half seen
+
+
+def _tiny(data, out, **changes):
+    settings = dict(data=str(data), out=str(out), variant="yolov5n", image_size=64, epochs=2, batch_size=4,
+                    warmup_epochs=0.5)
+    return detector_train.TrainConfig(**{**settings, **changes})
+
+
+def test_training_resumes_where_it_stopped_and_writes_loadable_weights(data, tmp_path):
+    config = _tiny(data, tmp_path / "run", epochs=1)
+    detector_train.train(config, log=lambda line: None)
+    with pytest.raises(detector_train.DataError, match="holds a run already"):
+        detector_train.train(config, log=lambda line: None)
+    with pytest.raises(detector_train.DataError, match="epochs is 2 here but 1"):
+        detector_train.train(_tiny(data, tmp_path / "run", resume=True), log=lambda line: None)
+    said = []
+    detector_train.train(_tiny(data, tmp_path / "run", epochs=1, resume=True), log=said.append)
+    assert said[-1].startswith("resumed") and "after epoch 1" in said[-1]  # nothing left to do
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == [1] and np.isfinite(rows[0]["box_loss"])
+    model = yolo.load_weights(tmp_path / "run" / "best.pt", expect_classes=("person",))
+    assert model.config.width == 0.25 and not model.training
+
+
+def test_a_bad_label_is_reported_by_file_before_training(data, tmp_path):
+    import shutil
+
+    copy = tmp_path / "copy"
+    shutil.copytree(data, copy)
+    label = sorted((copy / "labels" / "train").glob("*.txt"))[0]
+    label.write_text("0 0.5 0.5 1.4 0.2\n")
+    with pytest.raises(detector_train.DataError, match=f"{label.name}:1: expected '0 cx cy w h'"):
+        detector_train.train(_tiny(copy, tmp_path / "out"), log=lambda line: None)
+    label.unlink()
+    with pytest.raises(detector_train.DataError, match=f"{label.name}: missing"):
+        detector_train.train(_tiny(copy, tmp_path / "out"), log=lambda line: None)
+    assert not (tmp_path / "out").exists()  # nothing was started
+
+
+def test_weights_files_round_trip_and_bad_ones_are_named(tmp_path):
+    torch.manual_seed(0)
+    model = yolo.Yolo(yolo.VARIANTS["yolov5n"]).eval()
+    yolo.save_weights(model, tmp_path / "w.pt")
+    back = yolo.load_weights(tmp_path / "w.pt")
+    x = torch.rand(1, 3, 64, 96)
+    with torch.no_grad():
+        torch.testing.assert_close(back(x), model(x), rtol=2e-2, atol=2e-2)  # fp16 on disk
+    torch.save(model.state_dict(), tmp_path / "upstream.pt")  # a plain state_dict, as upstream's
+    assert yolo.load_weights(tmp_path / "upstream.pt").config.width == 0.25
+    with pytest.raises(yolo.WeightsError, match="nowhere.pt: no such weights file"):
+        yolo.load_weights(tmp_path / "nowhere.pt")
+    (tmp_path / "cut.pt").write_bytes((tmp_path / "w.pt").read_bytes()[:1000])
+    with pytest.raises(yolo.WeightsError, match="cut.pt: not a readable torch weights file"):
+        yolo.load_weights(tmp_path / "cut.pt")
+    torch.save({"fc.weight": torch.zeros(2, 2)}, tmp_path / "foreign.pt")
+    with pytest.raises(yolo.WeightsError, match="foreign.pt: expected YOLOv5 weights"):
+        yolo.load_weights(tmp_path / "foreign.pt")
+    with pytest.raises(yolo.WeightsError, match=r"classes \['person'\], expected \['car', 'person'\]"):
+        yolo.load_weights(tmp_path / "w.pt", expect_classes=("car", "person"))
+
+
+def test_detector_takes_one_frame_or_a_batch():
+    torch.manual_seed(0)
+    detector = Detector(yolo.Yolo(yolo.VARIANTS["yolov5n"]), image_size=128, score_threshold=0.0)
+    frames = np.random.default_rng(0).uniform(0, 255, (2, 2, 260, 346)).astype(np.float32)
+    batch = detector(frames)
+    one = detector(frames[0])
+    assert len(batch) == 2 and one.xyxy.shape[1] == 4 and len(one.xyxy) == len(one.score) == len(one.label)
+    np.testing.assert_allclose(one.xyxy, batch[0].xyxy, rtol=1e-4, atol=1e-3)
+    assert (np.diff(one.score) <= 0).all()  # best first
+    with pytest.raises(ValueError, match=r"sae_frames: expected \(2, H, W\)"):
+        detector(frames[:, :1])  # one polarity only
