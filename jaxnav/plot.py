@@ -68,6 +68,7 @@ def main(argv=None) -> None:
     from jaxnav.env import make_env
     from jaxnav.policies import follower
     from jaxnav.rollout import rollout
+    from jaxnav.scenario import ScenarioError
 
     parser = argparse.ArgumentParser(prog="python -m jaxnav.plot", description="Draw a map with one demo episode.")
     parser.add_argument("--scenario", default="paper", help="built-in name or JSON file")
@@ -78,8 +79,11 @@ def main(argv=None) -> None:
     if args.steps < 1:
         parser.error(f"--steps: expected a positive number of steps, got {args.steps}")
     # Nominal start: the robot at the path's start facing the pedestrian, 2 m ahead of it on the path.
-    env = make_env(args.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
-                   start_heading=(0.0, 0.0), start_fraction=(0.0, 0.0))
+    try:
+        env = make_env(args.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
+                       start_heading=(0.0, 0.0), start_fraction=(0.0, 0.0))
+    except ScenarioError as e:
+        parser.error(f"--scenario: {e}")
     traj = rollout(env, follower, jax.random.key(args.seed), num_envs=1, num_steps=args.steps)
     fig, ax = plt.subplots(figsize=(8, 5))
     plot_trajectory(env.scenario, traj, 0, ax)

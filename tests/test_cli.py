@@ -34,7 +34,8 @@ def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
     assert "expected" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "detector.events", "train.ddpg"])
+@pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "detector.events", "train.ddpg",
+                                    "jaxnav.plot"])
 def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
     import importlib
 

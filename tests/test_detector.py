@@ -142,3 +142,70 @@ def test_detector_takes_one_frame_or_a_batch():
     assert (np.diff(one.score) <= 0).all()  # best first
     with pytest.raises(ValueError, match=r"sae_frames: expected \(2, H, W\)"):
         detector(frames[:, :1])  # one polarity only
+
+
+def test_the_card_counts_every_test_frame_once(data, tmp_path):
+    from detector import card
+
+    torch.manual_seed(0)
+    detector = Detector(yolo.Yolo(yolo.VARIANTS["yolov5n"]), image_size=128, score_threshold=0.001)
+    c = card.card(detector, data, "train")
+    assert c["frames"] == c["with_person"] + c["empty"] == 16
+    for table in ("recall_by_distance_m", "recall_by_bearing", "recall_by_events_in_box"):
+        assert sum(b["frames"] for b in c[table]) == c["with_person"], table
+    assert c["all_labelled"]["truths"] == c["with_person"]
+    assert "false positives per empty frame" in card.format_card(c)
+
+
+def test_infer_draws_boxes_on_an_sae_png_and_a_pedro_sample(data, tmp_path, capsys):
+    from detector import infer
+
+    weights = tmp_path / "w.pt"
+    torch.manual_seed(0)
+    yolo.save_weights(yolo.Yolo(yolo.VARIANTS["yolov5n"]), weights)
+    png = sorted((data / "images" / "train").glob("*.png"))[0]
+    infer.main([str(png), "--weights", str(weights), "--out", str(tmp_path / "a"), "--image-size", "128"])
+    assert "1 frame(s)" in capsys.readouterr().out and len(list((tmp_path / "a").glob("*.png"))) == 1
+    events = np.array([[1_000_000 + 100 * i, 10 + i % 300, 20 + i % 200, i % 2] for i in range(3000)], np.int64)
+    np.save(tmp_path / "sample.npy", events)
+    infer.main([str(tmp_path / "sample.npy"), "--weights", str(weights), "--out", str(tmp_path / "b"),
+                "--image-size", "128"])
+    assert len(list((tmp_path / "b").glob("sample_*.png"))) == 1
+    with pytest.raises(SystemExit, match="nowhere.pt: no such weights file"):
+        infer.main([str(png), "--weights", str(tmp_path / "nowhere.pt")])
+
+
+def test_bench_times_torch_onnxruntime_and_cv2(capsys):
+    pytest.importorskip("onnxruntime")
+    from detector import bench
+
+    torch.manual_seed(0)
+    rows = bench.bench(yolo.Yolo(yolo.VARIANTS["yolov5n"]).eval(), sizes=(64,), repeats=2, log=lambda line: None)
+    assert [r["runtime"] for r in rows] == ["torch (BN fused)", "onnxruntime", "cv2.dnn"]
+    assert all(r["ms"] > 0 and r["input"] == "64 x 64" for r in rows)
+
+
+def test_the_shipped_weights_find_a_person_2_m_ahead():
+    """A freshly rendered clip (the paper map, clean preset, the person 2 m ahead crossing the
+    view at 1 m/s): the shipped detector's best box overlaps the renderer's with IoU >= 0.5."""
+    import jax
+
+    from detector import infer, metrics
+    from jaxnav.env import make_env
+
+    if not infer.WEIGHTS.is_file():
+        pytest.skip("no shipped weights yet")
+    paper = next(c for c in map(lambda s: dataset.draw_clip(s, 1), range(100)) if c.conditions["scene"] == "paper")
+    clip = paper._replace(  # in the top corridor, facing +x; the person walks across the view
+        pose=np.array([10.5, 10.5, 0.0], np.float32), robot_vel=np.zeros(2, np.float32),
+        person_xy=np.array([12.5, 10.6], np.float32), person_heading=float(np.pi / 2), person_speed=1.0,
+        preset="clean", look=dataset.render.Look(), view=dataset.render.View())
+    run = dataset.make_clip_renderer(make_env().params, 1)["clean"]
+    images, boxes, body, _ = (np.asarray(x) for x in run(
+        clip.segments, clip.circles, clip.view, clip.look, clip.pose, clip.robot_vel, clip.person_xy,
+        clip.person_heading, clip.person_speed, jax.random.key(0)))
+    assert dataset.label_of(boxes[0], body[0]) is not None
+    found = Detector(yolo.load_weights(infer.WEIGHTS), image_size=256)(images[0])
+    assert len(found.xyxy) >= 1
+    assert metrics.box_iou(found.xyxy[:1], boxes[:1]).max() >= 0.5, (found.xyxy[:3], boxes[0])
+

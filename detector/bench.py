@@ -1,0 +1,104 @@
+"""Detector latency: `python -m detector.bench [--weights W] [--sizes 256 352] [--threads 2]`.
+
+Batch-1 latency of one 346 x 260 SAE frame through the network, letterboxed to each input size:
+torch with BatchNorm folded into the convs, and the same network exported to ONNX (opset 17,
+torch's TorchScript exporter) run by onnxruntime and by OpenCV's dnn module, where each is
+installed. Median over `--repeats` runs after warm-up; pre- and post-processing apart (they are
+numpy and take well under a millisecond). Without `--weights` a randomly initialised YOLOv5s is
+timed: latency does not depend on the weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from detector import boxes as box_ops
+from detector import yolo
+
+
+def _median_ms(fn, repeats: int) -> float:
+    for _ in range(3):
+        fn()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * statistics.median(times)
+
+
+def _onnx(model: yolo.Yolo, x: torch.Tensor) -> bytes:
+    buffer = io.BytesIO()
+    torch.onnx.export(model, (x,), buffer, input_names=["images"], output_names=["boxes"], opset_version=17,
+                      dynamo=False)
+    return buffer.getvalue()
+
+
+def bench(model: yolo.Yolo, sizes=(256, 352), threads: int = 2, repeats: int = 30, log=print) -> list[dict]:
+    torch.set_num_threads(threads)
+    model = yolo.fuse(model)
+    rows = []
+    for longest in sizes:
+        h, w = box_ops.input_size(260, 346, longest)
+        x = torch.rand(1, 3, h, w)
+        with torch.inference_mode():
+            rows.append({"runtime": "torch (BN fused)", "input": f"{w} x {h}",
+                         "ms": _median_ms(lambda: model(x), repeats)})
+        try:
+            onnx = _onnx(model, x)
+        except (ImportError, torch.onnx.OnnxExporterError) as e:
+            log(f"ONNX export: {e} (pip install onnx onnxruntime)")
+            continue
+        try:
+            import onnxruntime
+
+            options = onnxruntime.SessionOptions()
+            options.intra_op_num_threads = threads
+            session = onnxruntime.InferenceSession(onnx, options, providers=["CPUExecutionProvider"])
+            feed = {"images": x.numpy()}
+            rows.append({"runtime": "onnxruntime", "input": f"{w} x {h}",
+                         "ms": _median_ms(lambda: session.run(None, feed), repeats)})
+        except ImportError:
+            log("onnxruntime: not installed (pip install onnxruntime)")
+        import cv2
+
+        cv2.setNumThreads(threads)
+        net = cv2.dnn.readNetFromONNX(np.frombuffer(onnx, np.uint8))
+        blob = x.numpy()
+
+        def run_cv2():
+            net.setInput(blob)
+            return net.forward()
+
+        rows.append({"runtime": "cv2.dnn", "input": f"{w} x {h}", "ms": _median_ms(run_cv2, repeats)})
+    for r in rows:
+        log(f"{r['runtime']:<18} {r['input']:>10}  {r['ms']:7.1f} ms")
+    return rows
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m detector.bench", description=__doc__.splitlines()[0])
+    parser.add_argument("--weights", help="a weights file (default: a randomly initialised YOLOv5s)")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 352], help="input longest sides [px]")
+    parser.add_argument("--threads", type=int, default=2, help="CPU threads (default: 2)")
+    parser.add_argument("--repeats", type=int, default=30)
+    args = parser.parse_args(argv)
+    for s in args.sizes:
+        if s < 32 or s % 32:
+            parser.error(f"--sizes: expected multiples of 32, got {s}")
+    try:
+        model = yolo.load_weights(args.weights) if args.weights else yolo.Yolo()
+    except yolo.WeightsError as e:
+        parser.error(f"--weights: {e}")
+    print(f"detector.bench: batch 1, one 346 x 260 frame, {args.threads} threads, median of {args.repeats}")
+    bench(model.eval(), args.sizes, args.threads, args.repeats)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,85 @@
+"""Detections drawn on SAE frames: `python -m detector.infer FILE [--weights W] [--out DIR]`.
+
+FILE is an SAE picture (a PNG of the composite, as `detector.dataset` and `detector.events`
+write), a PEDRo `.npy` sample (its last 10 ms window) or an AEDAT4 recording (every 10 ms
+window). The frames with the detected boxes (green, with scores) go to `--out` as PNGs, and as an
+MP4 for a recording. Without `--weights` the shipped weights are used.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+import cv2
+import numpy as np
+
+from detector import recordings, sae, yolo
+from detector.detector import Boxes, Detector
+
+WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
+
+
+def frames_of(path: pathlib.Path) -> np.ndarray:
+    """Network-ready grey frames (F, H, W) in [0, 1] of an SAE PNG, a PEDRo sample or a recording."""
+    from detector.events import last_window, windows_of
+
+    if path.suffix.lower() == ".png":
+        image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if image is None:
+            raise recordings.EventFileError(f"{path}: not a readable PNG image")
+        return image[None].astype(np.float32) / 255.0
+    if path.suffix.lower() == ".npy":
+        sae_frames = last_window(recordings.read_pedro_events(path), sae.WIDTH, sae.HEIGHT)[None]
+    elif path.suffix.lower() == ".aedat4":
+        events, (width, height) = recordings.read_aedat4(path)
+        sae_frames = windows_of(events, width, height)
+    else:
+        raise recordings.EventFileError(f"{path}: expected a .png, .npy (PEDRo) or .aedat4 file")
+    return (0.5 * sae_frames[:, 1] + 0.5 * sae_frames[:, 0]) / 255.0
+
+
+def draw(frame: np.ndarray, found: Boxes) -> np.ndarray:
+    """An 8-bit BGR picture of a grey frame (H, W) in [0, 1] with its boxes."""
+    picture = cv2.cvtColor((frame * 255).round().clip(0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    for (x0, y0, x1, y1), s in zip(found.xyxy, found.score):
+        cv2.rectangle(picture, (int(x0), int(y0)), (int(x1), int(y1)), (0, 255, 0), 1)
+        cv2.putText(picture, f"{s:.2f}", (int(x0), max(int(y0) - 2, 8)), cv2.FONT_HERSHEY_SIMPLEX, 0.3, (0, 255, 0))
+    return picture
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m detector.infer", description=__doc__.splitlines()[0])
+    parser.add_argument("file", help="an SAE .png, a PEDRo .npy sample or an .aedat4 recording")
+    parser.add_argument("--weights", default=str(WEIGHTS), help="weights file (default: the shipped weights)")
+    parser.add_argument("--out", default="runs/infer", help="output directory")
+    parser.add_argument("--image-size", type=int, default=256, help="network input's longest side [px]")
+    parser.add_argument("--score", type=float, default=0.25, help="score threshold (default: 0.25)")
+    args = parser.parse_args(argv)
+    path, out = pathlib.Path(args.file), pathlib.Path(args.out)
+    try:
+        model = yolo.load_weights(args.weights, expect_classes=("person",))
+        frames = frames_of(path)
+    except (yolo.WeightsError, recordings.EventFileError) as e:
+        sys.exit(f"error: {e}")
+    detector = Detector(model, args.image_size, score_threshold=args.score)
+    out.mkdir(parents=True, exist_ok=True)
+    found = []
+    for i in range(0, len(frames), 32):
+        found += detector.detect(np.repeat(frames[i:i + 32, None], 3, 1))
+    pictures = [draw(f, d) for f, d in zip(frames, found)]
+    for i, picture in enumerate(pictures):
+        cv2.imwrite(str(out / f"{path.stem}_{i:05d}.png"), picture)
+    if len(pictures) > 1:
+        h, w = pictures[0].shape[:2]
+        writer = cv2.VideoWriter(str(out / f"{path.stem}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 100.0, (w, h))
+        for picture in pictures:
+            writer.write(picture)
+        writer.release()
+    boxes = sum(len(d.xyxy) for d in found)
+    print(f"{path}: {len(frames)} frame(s), {boxes} box(es) at score >= {args.score} -> {out}")
+
+
+if __name__ == "__main__":
+    main()
