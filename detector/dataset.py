@@ -103,12 +103,11 @@ def draw_clip(seed: int, frames_per_clip: int) -> Clip:
     if rng.uniform() < 0.3:
         world = build_world(paper_scenario(), sensor_radius=100.0)
         segments, circles, scene = np.asarray(world.segments).tolist(), np.asarray(world.circles).tolist(), "paper"
-        outer = 4
     else:
         segments, circles = _room(rng)
-        scene, outer = "room", 4
-    xs = [c for s in segments[:outer] for c in (s[0], s[2])]
-    ys = [c for s in segments[:outer] for c in (s[1], s[3])]
+        scene = "room"
+    xs = [c for s in segments[:4] for c in (s[0], s[2])]  # both scenes list their four outer walls first
+    ys = [c for s in segments[:4] for c in (s[1], s[3])]
     for _ in range(200):
         pose = np.array([rng.uniform(min(xs) + 0.6, max(xs) - 0.6), rng.uniform(min(ys) + 0.6, max(ys) - 0.6),
                          rng.uniform(-np.pi, np.pi)])

@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from detector import recordings, sae, yolo
-from detector.detector import Boxes, Detector
+from detector.detector import Boxes, Detector, network_input
 
 WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
 
@@ -37,7 +37,7 @@ def frames_of(path: pathlib.Path) -> np.ndarray:
         sae_frames = windows_of(events, width, height)
     else:
         raise recordings.EventFileError(f"{path}: expected a .png, .npy (PEDRo) or .aedat4 file")
-    return (0.5 * sae_frames[:, 1] + 0.5 * sae_frames[:, 0]) / 255.0
+    return network_input(sae_frames)[:, 0]
 
 
 def draw(frame: np.ndarray, found: Boxes) -> np.ndarray:

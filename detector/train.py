@@ -166,8 +166,7 @@ class EMA:
     """Exponential moving average of the weights; decay ramps up as 0.9999 (1 - exp(-updates / 2000))."""
 
     def __init__(self, model: yolo.Yolo, updates: int = 0):
-        self.model = yolo.Yolo(model.config).eval()
-        self.model.load_state_dict(model.state_dict())
+        self.model = _copy(model).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.updates = updates
