@@ -60,9 +60,11 @@ class TrainConfig:
     weight_decay: float = 5e-4
     """On conv weights only."""
     warmup_epochs: float = 3.0
-    """Epochs of linear warm-up of the learning rate and momentum."""
+    """Epochs of linear warm-up of the learning rate and momentum (at least 100 steps; 0: none)."""
     seed: int = 0
     """Seeds the initial weights, the batches and the augmentations."""
+    init: str = ""
+    """Start from these weights (fine-tuning, e.g. detector/weights/yolov5s_sae.pt); empty: random."""
     threads: int = 2
     """torch's CPU threads."""
     resume: bool = False
@@ -80,6 +82,8 @@ class TrainConfig:
         for name in ("lr0", "lrf", "momentum"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError(f"{name}: expected a number in (0, 1), got {getattr(self, name)!r}")
+        if self.warmup_epochs < 0:
+            raise ValueError(f"warmup_epochs: expected a number >= 0, got {self.warmup_epochs!r}")
         if not self.data:
             raise ValueError("data: expected a data set directory (python -m detector.dataset --out DIR)")
 
@@ -226,6 +230,14 @@ def train(config: TrainConfig, log=print) -> dict:
 
     torch.manual_seed(config.seed)
     model = yolo.Yolo(yolo.VARIANTS[config.variant])
+    if config.init:
+        start_from = yolo.load_weights(config.init, expect_classes=model.config.classes)
+        shapes = {k: v.shape for k, v in start_from.state_dict().items()}
+        if shapes != {k: v.shape for k, v in model.state_dict().items()}:
+            raise DataError(f"init: {config.init} holds a network of width {start_from.config.width:g} and depth "
+                            f"{start_from.config.depth:.2f}, expected --variant {config.variant}")
+        model.load_state_dict(start_from.state_dict())
+        log(f"starting from the weights in {config.init}")
     optimiser = torch.optim.SGD(_param_groups(model, config.weight_decay), lr=config.lr0, momentum=config.momentum,
                                 nesterov=True)
     ema = EMA(model)
@@ -244,7 +256,7 @@ def train(config: TrainConfig, log=print) -> dict:
         log(f"resumed {out} after epoch {start}")
     gains = yolo_loss.LossGains().for_image(max(size), len(model.config.classes))
     steps_per_epoch = len(train_frames) // config.batch_size
-    warmup_steps = max(round(config.warmup_epochs * steps_per_epoch), 100)
+    warmup_steps = max(round(config.warmup_epochs * steps_per_epoch), 100) if config.warmup_epochs else 0
 
     def lr_factor(epoch_fraction: float) -> float:
         return (1 - epoch_fraction / config.epochs) * (1.0 - config.lrf) + config.lrf

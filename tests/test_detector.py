@@ -94,6 +94,23 @@ def test_training_resumes_where_it_stopped_and_writes_loadable_weights(data, tmp
     assert model.config.width == 0.25 and not model.training
 
 
+def test_training_can_start_from_weights(data, tmp_path):
+    detector_train.train(_tiny(data, tmp_path / "first", epochs=1), log=lambda line: None)
+    weights = tmp_path / "first" / "best.pt"
+    with pytest.raises(detector_train.DataError, match="init: .* width 0.25 .* expected --variant yolov5s"):
+        detector_train.train(_tiny(data, tmp_path / "wrong", variant="yolov5s", init=str(weights)),
+                             log=lambda line: None)
+    said = []
+    detector_train.train(_tiny(data, tmp_path / "again", epochs=1, warmup_epochs=0, lr0=1e-9, init=str(weights)),
+                         log=said.append)
+    assert f"starting from the weights in {weights}" in said
+    trained = torch.load(tmp_path / "again" / "last.pt", weights_only=True)["model"]
+    start = yolo.load_weights(weights).state_dict()
+    convs = [k for k in start if k.endswith("conv.weight")]
+    assert len(convs) > 50  # with a learning rate of 1e-9 the weights stay where they started
+    assert all(torch.allclose(trained[k], start[k], atol=1e-6) for k in convs)
+
+
 def test_a_bad_label_is_reported_by_file_before_training(data, tmp_path):
     import shutil
 
