@@ -142,15 +142,18 @@ def draw_clip(seed: int, frames_per_clip: int) -> Clip:
                 person.astype(np.float32), heading, speed, preset, conditions)
 
 
-def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.DVSParams] = dvs.PRESETS):
+def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.DVSParams] = dvs.PRESETS,
+                       jit: bool = True):
     """A jitted function of a clip's arrays -> SAE frames (F, 2, H, W), tight boxes (F, 4), the
-    body's unclipped width [px] (F,) and the events inside each box (F,); one per preset."""
+    body's unclipped width [px] (F,) and the events inside each box (F,); one per preset. Its
+    last argument `t0` [s] (default 0) starts the clip that far into the same straight motion
+    (the pixels power on at t0). `jit=False` returns the plain functions (to vmap)."""
     windows = WARMUP + frames_per_clip
     times = (WINDOW_US / SUBFRAMES * np.arange(1, windows * SUBFRAMES + 1)).astype(np.float32)
 
     def build(preset: dvs.DVSParams):
-        def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key):
-            t_s = jnp.concatenate([jnp.zeros(1), jnp.asarray(times) * 1e-6])
+        def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key, t0=0.0):
+            t_s = t0 + jnp.concatenate([jnp.zeros(1), jnp.asarray(times) * 1e-6])
             poses = jax.vmap(lambda t: robot.integrate(pose0, vel, t))(t_s)
             direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
             person = xy0[None] + speed * t_s[:, None] * direction[None]
@@ -185,7 +188,7 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
             keep = slice(WARMUP, None)
             return images[keep], boxes[keep], jnp.where(x_local > 0, width, 0.0)[keep], in_box[keep]
 
-        return jax.jit(run)
+        return jax.jit(run) if jit else run
 
     return {name: build(p) for name, p in dvs_params.items()}
 

@@ -244,10 +244,11 @@ def train(config: TrainConfig, log=print) -> dict:
     start, best, history = 0, -1.0, []
     if config.resume:
         state = torch.load(last, map_location="cpu", weights_only=True)
-        saved = state["config"]
+        defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig)}
+        saved = {**defaults, **state["config"]}  # a setting newer than the run had its default
         for name, value in dataclasses.asdict(config).items():
-            if name != "resume" and saved.get(name) != value:
-                raise DataError(f"resume: {name} is {value!r} here but {saved.get(name)!r} in {last}")
+            if name != "resume" and saved[name] != value:
+                raise DataError(f"resume: {name} is {value!r} here but {saved[name]!r} in {last}")
         model.load_state_dict(state["model"])
         ema = EMA(model, state["ema_updates"])
         ema.model.load_state_dict(state["ema"])

@@ -1,9 +1,11 @@
 """Env throughput: `python -m jaxnav.bench [--batch 1 256 4096 16384] [--json PATH]`.
 
-Two cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
+Three cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
 cheap proportional follower as the policy:
-- `policy-obs`: what training needs each step (d_obs and theta_obs, box, depth);
-- `full-scan`: the 683-beam scan computed every step as well.
+- `policy-obs`: what training needs each step (d_obs and theta_obs, box, depth), with the default
+  detection model (the distilled YOLOv5s table);
+- `policy-ideal`: the same with the ideal-plus-Gaussian detector (the table's cost is the gap);
+- `full-scan`: the 683-beam scan computed every step as well (default detection model).
 Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
 is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`).
 """
@@ -19,11 +21,14 @@ import time
 import jax
 
 from jaxnav import parallel
+from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 from jaxnav.policies import follower
 from jaxnav.wrappers import AutoReset
 
-CASES = {"policy-obs": {"lidar_mode": "nearest"}, "full-scan": {"lidar_mode": "scan"}}
+CASES = {"policy-obs": {"lidar_mode": "nearest"},
+         "policy-ideal": {"lidar_mode": "nearest", "detector": GaussianDetector()},
+         "full-scan": {"lidar_mode": "scan"}}
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -79,14 +84,14 @@ def main(argv=None) -> None:
     device = jax.devices()[0]
     print(f"jaxnav.bench on {jax.device_count()} {device.platform} device(s) "
           f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
-    print(f"{'case':<11} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
+    print(f"{'case':<12} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
     results = []
     for case in args.cases:
         for b in args.batch:
             steps = max(50, min(args.env_steps // b, 20_000))
             r = measure(case, b, steps, args.repeats, max_devices=args.devices)
             results.append(r)
-            print(f"{case:<11} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
+            print(f"{case:<12} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
                   f"{r['steps_per_s']:>13,}", flush=True)
     best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in args.cases}
     for c, r in best.items():

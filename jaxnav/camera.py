@@ -4,7 +4,9 @@ The camera sits at the robot's centre, `cam_mount` metres above the floor, looki
 image frame has u to the right and v down; a robot-frame point (x forward, y left, z up) lands at
 u = cx - fx y / x, v = cy - fy (z - mount) / x. The pedestrian is a vertical cylinder of radius
 `ped_half_width` and height `ped_height`; its box is the projection of that cylinder, clipped to
-the image.
+the image. The depth camera reads the scene along the ray of a pixel: the pedestrian, a wall or
+an obstacle, whichever is closer (`read_depth`), so a box that misses the body reads what is
+behind it.
 """
 
 from typing import NamedTuple
@@ -19,11 +21,14 @@ class Target(NamedTuple):
 
     visible: jnp.ndarray  # () bool: in front, enough of the body in the image, line of sight clear
     x_box: jnp.ndarray  # () px, centre column of the visible box
+    offset: jnp.ndarray  # () |x_box - cx| / cx: 0 at the image centre, 1 at its side borders
     box: jnp.ndarray  # (4,) u0, v0, u1, v1 [px], clipped to the image
     depth: jnp.ndarray  # () m, RealSense z-depth read at the box centre (noise-free)
     range: jnp.ndarray  # () m, sensor to the pedestrian's centre
     bearing: jnp.ndarray  # () rad, of the pedestrian's centre in the robot frame
     image_speed: jnp.ndarray  # () px/s, how fast the body's centre column moves in the image
+    walk_speed: jnp.ndarray  # () m/s, the pedestrian's own speed (gait: events even at rest in the image)
+    row: jnp.ndarray  # () px, centre row of the visible box
 
 
 def intrinsics(fx, fy, cx, cy) -> jnp.ndarray:
@@ -48,6 +53,30 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
       ped_vel_local: (2,) pedestrian velocity rotated into the robot frame [m/s].
     """
     x, y = local.pedestrian
+    box, in_view = project_body(params, x, y)
+    u0, v0, u1, v1 = box[0], box[1], box[2], box[3]
+    visible = in_view & ~lidar.occluded(local, x, y)
+    x_box = 0.5 * (u0 + u1)
+    cx = params.cam_cx
+
+    depth, in_depth_image = read_depth(params, local, x_box, 0.5 * (v0 + v1))
+    return Target(
+        visible=visible & in_depth_image,
+        x_box=x_box,
+        offset=jnp.abs(x_box - cx) / cx,
+        box=box,
+        depth=depth,
+        range=jnp.sqrt(x * x + y * y),
+        bearing=jnp.arctan2(y, x),
+        image_speed=image_speed(params, x, y, vel, ped_vel_local),
+        walk_speed=jnp.sqrt(ped_vel_local[0] ** 2 + ped_vel_local[1] ** 2),
+        row=0.5 * (v0 + v1),
+    )
+
+
+def project_body(params, x, y):
+    """The box (4,) u0, v0, u1, v1 [px] of the body's cylinder centred at (x, y) in the robot frame,
+    clipped to the image, and whether it is in front with `min_visible` of its width in view."""
     front = x > params.cam_near
     xs = jnp.maximum(x, params.cam_near)
     fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
@@ -58,34 +87,25 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
     u0, u1 = jnp.clip(u_left, 0, params.cam_width), jnp.clip(u_right, 0, params.cam_width)
     v0, v1 = jnp.clip(v_top, 0, params.cam_height), jnp.clip(v_bottom, 0, params.cam_height)
     enough = (u1 - u0) >= params.min_visible * (u_right - u_left)
-    visible = front & enough & ~lidar.occluded(local, x, y)
-    x_box = 0.5 * (u0 + u1)
+    return jnp.stack([u0, v0, u1, v1]), front & enough
 
-    # d/dt of u = cx - fx y / x, with the relative motion in the rotating robot frame.
+
+def image_speed(params, x, y, vel, ped_vel_local):
+    """() px/s: d/dt of the column u = cx - fx y / x of a point at (x, y) in the robot frame moving
+    at `ped_vel_local` (2,) m/s, seen from a robot driving at `vel` (2,) = v [m/s], w [rad/s]."""
+    xs = jnp.maximum(x, params.cam_near)
     v, w = vel[0], vel[1]
-    dx = ped_vel_local[0] - v + w * y
+    dx = ped_vel_local[0] - v + w * y  # relative motion in the rotating robot frame
     dy = ped_vel_local[1] - w * x
-    image_speed = -fx * (dy * xs - y * dx) / (xs * xs)
-
-    depth, in_depth_image = read_depth(params, x, y, x_box, 0.5 * (v0 + v1))
-    return Target(
-        visible=visible & in_depth_image,
-        x_box=x_box,
-        box=jnp.stack([u0, v0, u1, v1]),
-        depth=depth,
-        range=jnp.sqrt(x * x + y * y),
-        bearing=jnp.arctan2(y, x),
-        image_speed=image_speed,
-    )
+    return -params.cam_fx * (dy * xs - y * dx) / (xs * xs)
 
 
-def read_depth(params, x, y, u, v):
-    """RealSense z-depth [m] of the pedestrian at DAVIS pixel (u, v), and whether it maps in-image.
+def read_depth(params, local: lidar.Local, u, v):
+    """RealSense z-depth [m] at DAVIS pixel (u, v), and whether the pixel maps into its image.
 
-    The pixel goes through the homography into the RealSense image and back out as a ray; the
-    ray meets the pedestrian's cylinder (radius `ped_radius`, centre (x, y) in the robot frame).
-    A ray that passes beside the body reads the depth of its closest approach: the depth image
-    here holds only the pedestrian's silhouette.
+    The pixel goes through the homography into the RealSense image and back out as a horizontal
+    ray (the walls, obstacles and the pedestrian's cylinder are vertical); the depth is that of
+    the first surface the ray meets, `rs_range_max` where it meets none.
     """
     h = homography(params)  # constant under jit; applied with scalar arithmetic (fast on CPU)
     w = h[2, 0] * u + h[2, 1] * v + h[2, 2]
@@ -93,9 +113,9 @@ def read_depth(params, x, y, u, v):
     yr = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / w
     inside = (xr >= 0) & (xr <= params.rs_width) & (yr >= 0) & (yr <= params.rs_height)
     k = -(xr - params.rs_cx) / params.rs_fx  # ray (1, k) in the robot frame
-    a = 1.0 + k * k
-    b = x + k * y
-    c = x * x + y * y - params.ped_radius**2
-    disc = b * b - a * c
-    s = (b - jnp.sqrt(jnp.maximum(disc, 0.0))) / a
-    return jnp.maximum(s, 0.0), inside
+    norm = jnp.sqrt(1.0 + k * k)
+    ux, uy = 1.0 / norm, k / norm
+    r = jnp.min(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by), initial=jnp.inf)
+    r = jnp.minimum(r, jnp.min(lidar.ray_circles(ux, uy, local.cx, local.cy, local.cr)))
+    depth = jnp.where(jnp.isfinite(r), r * ux, params.rs_range_max)
+    return jnp.minimum(depth, params.rs_range_max), inside

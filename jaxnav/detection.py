@@ -1,39 +1,191 @@
 """Detection models: what the policy observes of the true target (SPEC: Detection in training).
 
 A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with
-`num_uniforms` (how many U(0, 1) variates it needs per step) and `sample(u, target) ->
-Detection`. The env draws those uniforms with its own per-step draw, so a model adds no random
-key splits to the step. `jaxnav.camera.Target` carries the conditions a distilled, table-driven
-model looks up: range, bearing, true x_box and image speed. The default is an ideal detector
-plus Gaussian pixel noise; the distilled YOLOv5s table plugs in the same way.
+`num_uniforms` (how many U(0, 1) variates it needs per step), `initial()` (its state at an
+episode's start) and `sample(u, target, state) -> (Detection, state)`. The state rides in the
+episode state, so a model can carry misses and errors in time; the env draws the uniforms with
+its own per-step draw, so a model adds no random key splits to the step. `jaxnav.camera.Target`
+carries the conditions a model looks up: range, true x_box, image speed, walking speed.
+
+Two models:
+- `GaussianDetector`: an ideal detector plus Gaussian pixel noise, independent from step to step.
+- `TableDetector`: the YOLOv5s distilled by `python -m detector.distill` into tables over bins of
+  (range, offset of the box from the image centre, image speed, walking speed). Per bin: a
+  two-state Markov chain on detected / missed (P(detect | detected before), P(detect | missed
+  before)); the box-centre error as bias + scale x (an AR(1) standard normal, replaced with
+  probability `p_wide` by a `wide` times wider draw: the heavy tail); the chance that the best box
+  is on something else. Where the person is not visible, false positives follow their own
+  two-state chain, at columns drawn from the detector's. The detector's processing latency
+  delays what it sees: the box is where the body was `latency_s` ago. The default env loads
+  `DEFAULT_NOISE_MODEL`, the shipped file.
 """
 
+from __future__ import annotations
+
+import json
 import math
+import pathlib
 from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jaxnav.camera import Target
 
+DEFAULT_NOISE_MODEL = pathlib.Path(__file__).parent / "noise" / "yolov5s_sae.json"
+FORMAT, VERSION = "jaxnav.noise_model", 1
+AXES = ("range_m", "offset", "image_speed_pxps", "walk_speed_mps")  # the bins' conditions, in this order
+PER_BIN = ("p_stay", "p_recover", "bias_px", "scale_px", "p_wrong")  # tables of one value per bin
+SCALARS = ("rho", "p_wide", "wide", "fp_start", "fp_stay", "latency_s")
+
+
+class NoiseModelError(ValueError):
+    """A noise-model file that cannot be used; the message names the file and the field."""
+
 
 class Detection(NamedTuple):
-    detected: jnp.ndarray  # () bool
-    x_box: jnp.ndarray  # () px, the detector's box centre column (meaningless if not detected)
+    detected: jnp.ndarray  # () bool: the detector reports a box this step
+    x_box: jnp.ndarray  # () px, the reported box's centre column (meaningless if not detected)
+    on_target: jnp.ndarray  # () bool: the box is on the pedestrian (not a false positive)
+
+
+def _normal(u):
+    return math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u - 1.0)
 
 
 @struct.dataclass
 class GaussianDetector:
     """Ideal detector plus noise: a visible pedestrian is found with probability `p_detect`, its
-    box centre off by N(0, sigma_px^2) pixels; no false positives."""
+    box centre off by N(0, sigma_px^2) pixels, independently each step; no false positives."""
 
     p_detect: float = 1.0
     sigma_px: float = 2.0  # px
     num_uniforms: ClassVar[int] = 2
 
-    def sample(self, u: jnp.ndarray, target: Target) -> Detection:
-        """Args: u (2,) iid U(0, 1); target: the true target. Returns: the detection."""
+    def initial(self) -> tuple:
+        return ()
+
+    def sample(self, u: jnp.ndarray, target: Target, state: tuple) -> tuple[Detection, tuple]:
+        """Args: u (2,) iid U(0, 1); target: the true target; state: (). Returns: the detection."""
         found = target.visible & (u[0] < self.p_detect)
-        z = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[1] - 1.0)  # a standard normal
-        return Detection(found, target.x_box + self.sigma_px * z)
+        return Detection(found, target.x_box + self.sigma_px * _normal(u[1]), found), state
+
+
+class TrackState(NamedTuple):
+    """A `TableDetector`'s memory from one step to the next."""
+
+    detected: jnp.ndarray  # () bool, a box was reported last step
+    z: jnp.ndarray  # () the AR(1) standard normal of the box-centre error
+
+
+@struct.dataclass
+class TableDetector:
+    """The distilled detector (module docstring); build it with `load_noise_model`.
+
+    Per-bin tables are flat (num_bins,) arrays in C order over `AXES`; `edges` holds each axis's
+    inner bin edges (values below the first fall in bin 0, above the last in the last bin).
+    """
+
+    edges: tuple  # per axis (n_bins - 1,) inner edges
+    p_stay: jnp.ndarray  # (B,) P(detect | detected last step)
+    p_recover: jnp.ndarray  # (B,) P(detect | missed last step)
+    bias_px: jnp.ndarray  # (B,) mean box-centre error [px]
+    scale_px: jnp.ndarray  # (B,) spread of the error's core [px]
+    p_wrong: jnp.ndarray  # (B,) P(the best box is on something else | detected)
+    rho: float  # lag-1 autocorrelation of the error's core, per control step
+    p_wide: float  # probability of a draw from the wide component
+    wide: float  # the wide component's spread as a multiple of the core's
+    fp_start: float  # P(false positive | none last step), person not visible
+    fp_stay: float  # P(false positive | one last step)
+    fp_columns: jnp.ndarray  # (Q,) quantiles of the false positives' centre columns [px]
+    latency_s: float  # s from the window's end to the detection
+    num_uniforms: ClassVar[int] = 6
+
+    def initial(self) -> TrackState:
+        return TrackState(jnp.asarray(True), jnp.zeros(()))
+
+    def bin_of(self, target: Target) -> jnp.ndarray:
+        """() int32, the flat bin index of the target's conditions."""
+        values = (target.range, target.offset, jnp.abs(target.image_speed), target.walk_speed)
+        index = jnp.zeros((), jnp.int32)
+        for value, inner in zip(values, self.edges):
+            index = index * (inner.shape[0] + 1) + jnp.sum(value >= inner).astype(jnp.int32)
+        return index
+
+    def sample(self, u: jnp.ndarray, target: Target, state: TrackState) -> tuple[Detection, TrackState]:
+        """Args: u (6,) iid U(0, 1); target: the true target; state: last step's. Returns: the
+        detection and the next state."""
+        b = self.bin_of(target)
+        p = jnp.where(state.detected, self.p_stay[b], self.p_recover[b])
+        found = target.visible & (u[0] < p)
+        z = self.rho * state.z + math.sqrt(1.0 - self.rho**2) * _normal(u[1])
+        spread = jnp.where(u[2] < self.p_wide, self.wide * _normal(u[3]), z)
+        seen = target.x_box - target.image_speed * self.latency_s  # where the body was when the window ended
+        on_body = seen + self.bias_px[b] + self.scale_px[b] * spread
+        q = self.fp_columns
+        f = u[4] * (q.shape[0] - 1)
+        i = jnp.minimum(jnp.floor(f).astype(jnp.int32), q.shape[0] - 2)
+        elsewhere = q[i] + (f - i) * (q[i + 1] - q[i])
+        wrong = u[5] < self.p_wrong[b]
+        fp = ~target.visible & (u[0] < jnp.where(state.detected, self.fp_stay, self.fp_start))
+        on_target = found & ~wrong
+        detected = found | fp
+        x_box = jnp.where(on_target, on_body, elsewhere)
+        return Detection(detected, x_box, on_target), TrackState(detected, z)
+
+
+def _fail(path, message):
+    raise NoiseModelError(f"{path}: {message}")
+
+
+def load_noise_model(path: str | pathlib.Path = DEFAULT_NOISE_MODEL) -> TableDetector:
+    """A `TableDetector` from a file of `python -m detector.distill`.
+
+    Raises:
+      NoiseModelError: the file is missing, not JSON, of another format or version, or a field is
+        missing or of the wrong shape; the message names the file and the field.
+    """
+    path = pathlib.Path(path)
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        _fail(path, "no such noise-model file (python -m detector.distill writes one)")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        _fail(path, f"not a readable JSON noise-model file ({e})")
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        _fail(path, f"expected format {FORMAT!r}, got {data.get('format') if isinstance(data, dict) else data!r}")
+    if data.get("version") != VERSION:
+        _fail(path, f"expected version {VERSION}, got {data.get('version')!r} (re-run python -m detector.distill)")
+    axes = data.get("axes")
+    if not isinstance(axes, dict) or tuple(axes) != AXES:
+        _fail(path, f"axes: expected {', '.join(AXES)} in that order, got {axes if axes is None else list(axes)}")
+    edges = []
+    for name, inner in axes.items():
+        inner = np.asarray(inner, np.float32)
+        if inner.ndim != 1 or not np.all(np.diff(inner) > 0):
+            _fail(path, f"axes.{name}: expected increasing inner bin edges, got {axes[name]!r}")
+        edges.append(inner)
+    shape = tuple(len(e) + 1 for e in edges)
+    tables = {}
+    for name in PER_BIN:
+        if name not in data:
+            _fail(path, f"missing field {name!r}")
+        table = np.asarray(data[name], np.float32)
+        if table.shape != shape or not np.all(np.isfinite(table)):
+            _fail(path, f"{name}: expected finite values of shape {shape} (the axes' bins), got shape {table.shape}")
+        tables[name] = jnp.asarray(table.reshape(-1))
+    scalars = {}
+    for name in SCALARS:
+        value = data.get(name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            _fail(path, f"{name}: expected a finite number, got {value!r}")
+        scalars[name] = float(value)
+    if not 0 <= scalars["rho"] < 1:
+        _fail(path, f"rho: expected a number in [0, 1), got {scalars['rho']}")
+    columns = np.asarray(data.get("fp_columns", []), np.float32)
+    if columns.ndim != 1 or len(columns) < 2 or not np.all(np.diff(columns) >= 0):
+        _fail(path, "fp_columns: expected at least two increasing quantiles [px]")
+    return TableDetector(edges=tuple(jnp.asarray(e) for e in edges), fp_columns=jnp.asarray(columns),
+                         **tables, **scalars)

@@ -66,6 +66,7 @@ class Params:
     rs_width: float = 640.0  # px
     rs_height: float = 480.0  # px
     depth_noise_2m: float = 0.015  # m, std of the depth reading at 2 m; grows with depth^2
+    rs_range_max: float = 10.0  # m, the depth read where the ray meets nothing
     # LIDAR (Hokuyo URG-04LX class)
     lidar_fov: float = math.radians(240.0)  # rad
     lidar_range_min: float = 0.02  # m
@@ -119,6 +120,7 @@ class Sim:
     held: jnp.ndarray  # (2,) last detected x_box [px], d_ped [m]
     detected: jnp.ndarray  # () bool, detected this step
     lost_steps: jnp.ndarray  # () int32, steps since the last detection
+    tracker: Any  # the detection model's state (jaxnav.detection), e.g. last step's detected / missed
     steps: jnp.ndarray  # () int32, steps since the episode began
     cause: jnp.ndarray  # () int32, a jaxnav.reward.Cause
     key: jax.Array  # the episode's random stream
@@ -147,24 +149,28 @@ def sample_start(params: Params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarr
 class Sensed(struct.PyTreeNode):
     obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
     detected: jnp.ndarray  # () bool
+    tracker: Any  # the detection model's next state
     clearance: jnp.ndarray  # () m
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
 
-def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, key) -> Sensed:
-    """All sensors, the detection model and hold-last-value; `held` None means use the truth."""
+def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key) -> Sensed:
+    """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
+    None means use the truth. The depth is read at the detected box's centre column."""
     local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius)
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
     target = camera.observe_target(params, local, vel, ped_vel)
     # One draw per step for every noise source: depth, LIDAR, scan offset, then the detector's.
     u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
-    det = params.detector.sample(u[3:], target)
+    det, tracker = params.detector.sample(u[3:], target, tracker)
     noise = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[:2] - 1.0)  # standard normals: depth, LIDAR
-    depth = target.depth + params.depth_noise_2m * (target.depth / 2.0) ** 2 * noise[0]
+    column = jnp.clip(det.x_box, 0.0, params.cam_width)
+    read, _ = camera.read_depth(params, local, column, target.row)
+    depth = read + params.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
     if held is None:
         held = jnp.stack([target.x_box, target.depth])
-    x_box = jnp.where(det.detected, jnp.clip(det.x_box, 0.0, params.cam_width), held[0])
+    x_box = jnp.where(det.detected, column, held[0])
     d_ped = jnp.where(det.detected, depth, held[1])
 
     r_min, r_max = params.lidar_range_min, params.lidar_range_max
@@ -188,7 +194,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, det.detected, lidar.clearance(local), scan)
+    return Sensed(obs, det.detected, tracker, lidar.clearance(local), scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -208,9 +214,9 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     pose, s0 = sample_start(params, key_start)
     ped = pedestrian.locate(params.world, s0, params.ped_speed, params.ped_stride)
     vel = jnp.zeros(2)
-    sensed = observe(params, config, pose, vel, ped, None, key_obs)
+    sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs)
     zero = jnp.zeros((), jnp.int32)
-    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, zero, zero, key)
+    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, sensed.tracker, zero, zero, key)
     return _state(sim, sensed, 0.0)
 
 
@@ -222,14 +228,15 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     pose = robot.integrate(sim.pose, vel, params.dt)
     ped_s = sim.ped_s + params.ped_speed * params.dt
     ped = pedestrian.locate(params.world, ped_s, params.ped_speed, params.ped_stride)
-    sensed = observe(params, config, pose, vel, ped, sim.held, key_obs)
+    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs)
     lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
     r, cause = reward.evaluate(
         params, sensed.obs[2], sensed.obs[3], sensed.detected, sensed.obs[4], sensed.clearance, lost_steps, steps,
         ped.at_end,
     )
-    sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, steps, cause, key)
+    sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, sensed.tracker, steps, cause,
+              key)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 
@@ -295,9 +302,10 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     values.setdefault("start_fraction", start.path_fraction)
     for name, value in values.items():
         if name == "detector":
-            if not (hasattr(value, "sample") and hasattr(value, "num_uniforms")):
+            if not all(hasattr(value, name) for name in ("sample", "initial", "num_uniforms")):
                 raise ValueError(
-                    f"detector: expected a detection model with num_uniforms and sample(u, target), got {value!r}"
+                    f"detector: expected a detection model with num_uniforms, initial() and "
+                    f"sample(u, target, state), got {value!r}"
                 )
         elif name.startswith("start_"):
             if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):

@@ -65,3 +65,18 @@ def test_homography_maps_davis_pixels_onto_the_same_rays(params):
         xr, yr = q[:2] / q[2]
         assert abs((xr - 320.0) / 385.0 - (u - 173.0) / 293.0) < 1e-6
         assert abs((yr - 240.0) / 385.0 - (v - 130.0) / 293.0) < 1e-6
+
+
+def test_a_depth_read_beside_the_body_reads_the_wall_behind(params):
+    scenario = Scenario("room", (30.0, 30.0), ROOM + ((14.0, 0.0, 14.0, 30.0),), (), (), ((1.0, 1.0), (2.0, 1.0)))
+    world = build_world(scenario, sensor_radius=100.0)
+    local = lidar.local_obstacles(world, jnp.array([10.0, 10.0, 0.0]), jnp.array([12.0, 10.0]), params.ped_radius)
+    on_body, inside = camera.read_depth(params, local, 173.0, 130.0)
+    assert bool(inside) and abs(float(on_body) - 1.75) < 1e-5
+    # column 60: the ray (1, 113 / 293) passes 0.77 m left of the body's centre and meets the
+    # wall 4 m ahead; the depth camera reports z-depth, so 4.0 whatever the ray's slant
+    beside, _ = camera.read_depth(params, local, 60.0, 130.0)
+    assert abs(float(beside) - 4.0) < 1e-4
+    nothing = lidar.local_obstacles(world, jnp.array([10.0, 10.0, math.pi]), jnp.array([12.0, 10.0]), 0.25)
+    far, _ = camera.read_depth(params, nothing, 173.0, 130.0)  # 10 m to the wall behind: out of range
+    assert float(far) == params.rs_range_max

@@ -1,0 +1,320 @@
+"""Fitting and validating the detection-noise model (`jaxnav.detection.TableDetector`).
+
+`fit(records)` turns per-step records of a detector run on sequences of frames (`Records`) into
+the model's tables; `validate(model, records)` samples the model in jit on the same conditions
+and compares it with the detector, with bootstrap intervals over sequences.
+
+How each table is estimated, per bin of the current step's conditions (`jaxnav.detection.AXES`):
+- `p_stay`, `p_recover`: transitions between consecutive steps with the person visible in both,
+  split by whether a box was reported the step before;
+- `bias_px`, `scale_px`: median and 1.4826 x MAD of the box-centre error of on-target boxes (the
+  best box overlaps the person's label with IoU >= `WRONG_IOU`); then a two-Gaussian mixture
+  (EM, both centred) on all bins' standardised errors gives the heavy tail (`p_wide`, `wide`)
+  and rescales the core, and `rho` is the lag-1 correlation of consecutive core errors;
+- `p_wrong`: the fraction of detections whose best box misses the person;
+- false positives: a two-state chain over consecutive steps with nobody visible, at columns given
+  by the quantiles of those boxes' centres.
+A bin with few samples borrows from its neighbours (the bins one step away along one axis): its
+estimate is (its own sum + k x the neighbours' pooled estimate) / (its count + k), with k =
+`PSEUDO_COUNT` pseudo-samples; bins with no populated neighbour borrow from all bins pooled.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxnav import detection
+from jaxnav.camera import Target
+
+EDGES = {  # inner bin edges per axis of jaxnav.detection.AXES
+    "range_m": (1.5, 2.5, 3.5, 4.5),
+    "offset": (0.4, 0.8),
+    "image_speed_pxps": (30.0, 100.0),
+    "walk_speed_mps": (0.15,),
+}
+PSEUDO_COUNT = 20.0
+WRONG_IOU = 0.1  # the best box overlaps the person's label less than this: a box on something else
+QUANTILES = 17  # of the false positives' columns
+
+
+class Records(NamedTuple):
+    """A detector's run on S sequences of T control steps each; arrays are (S, T) unless noted."""
+
+    visible: np.ndarray  # bool: the person is labelled (at least half the body's width in view)
+    x_true: np.ndarray  # px, the env's box centre column (jaxnav.camera.project_body)
+    offset: np.ndarray  # |x_true - cx| / cx
+    range_m: np.ndarray  # m
+    image_speed: np.ndarray  # px/s, signed
+    walk_speed: np.ndarray  # m/s
+    detected: np.ndarray  # bool: any box with score >= the threshold
+    x_top: np.ndarray  # px, the best box's centre column (nan: none)
+    iou_top: np.ndarray  # the best box's IoU with the person's label (0 where none)
+
+
+def conditions(records: Records) -> tuple[np.ndarray, ...]:
+    return records.range_m, records.offset, np.abs(records.image_speed), records.walk_speed
+
+
+def bin_index(edges: dict, values) -> np.ndarray:
+    """Flat bin indices (C order over the axes), as `TableDetector.bin_of` computes them."""
+    index = np.zeros(np.shape(values[0]), np.int64)
+    for value, inner in zip(values, edges.values()):
+        index = index * (len(inner) + 1) + np.sum(np.asarray(value)[..., None] >= np.asarray(inner), -1)
+    return index
+
+
+def _shape(edges: dict) -> tuple[int, ...]:
+    return tuple(len(e) + 1 for e in edges.values())
+
+
+def _neighbours(shape: tuple[int, ...]) -> list[list[int]]:
+    flat = []
+    for idx in itertools.product(*(range(n) for n in shape)):
+        near = []
+        for axis in range(len(shape)):
+            for step in (-1, 1):
+                j = list(idx)
+                j[axis] += step
+                if 0 <= j[axis] < shape[axis]:
+                    near.append(int(np.ravel_multi_index(j, shape)))
+        flat.append(near)
+    return flat
+
+
+def _shrunk(sums: np.ndarray, counts: np.ndarray, shape, k: float = PSEUDO_COUNT) -> np.ndarray:
+    """(sum_b + k prior_b) / (n_b + k) with prior_b the neighbours' pooled sum / count."""
+    pooled = sums.sum() / max(counts.sum(), 1e-9)
+    out = np.empty(len(sums))
+    for b, near in enumerate(_neighbours(shape)):
+        n = counts[near].sum()
+        prior = sums[near].sum() / n if n > 0 else pooled
+        out[b] = (sums[b] + k * prior) / (counts[b] + k)
+    return out
+
+
+def _shrunk_robust(values: list[np.ndarray], shape, k: float = PSEUDO_COUNT) -> tuple[np.ndarray, np.ndarray]:
+    """Per-bin median and 1.4826 MAD, each shrunk toward the neighbours' pooled figure."""
+    def robust(v):
+        med = np.median(v)
+        return med, 1.4826 * np.median(np.abs(v - med))
+
+    every = np.concatenate(values) if any(len(v) for v in values) else np.zeros(1)
+    pooled = robust(every)
+    loc, scale = np.empty(len(values)), np.empty(len(values))
+    for b, near in enumerate(_neighbours(shape)):
+        around = np.concatenate([values[j] for j in near])
+        prior = robust(around) if len(around) >= 5 else pooled
+        own = robust(values[b]) if len(values[b]) else prior
+        n = len(values[b])
+        loc[b] = (n * own[0] + k * prior[0]) / (n + k)
+        scale[b] = (n * own[1] + k * prior[1]) / (n + k)
+    return loc, np.maximum(scale, 0.1)
+
+
+def _mixture(r: np.ndarray, steps: int = 300) -> tuple[float, float, float]:
+    """EM for r ~ (1 - p) N(0, s1^2) + p N(0, s2^2); returns (p, s1, s2) with s1 <= s2."""
+    p, s1, s2 = 0.1, 1.0, 5.0
+    for _ in range(steps):
+        a = (1 - p) * np.exp(-0.5 * (r / s1) ** 2) / s1
+        b = p * np.exp(-0.5 * (r / s2) ** 2) / s2
+        w = b / np.maximum(a + b, 1e-300)
+        p = float(np.clip(w.mean(), 1e-4, 0.5))
+        s1 = float(np.sqrt(((1 - w) * r * r).sum() / max((1 - w).sum(), 1e-9)))
+        s2 = float(np.sqrt((w * r * r).sum() / max(w.sum(), 1e-9)))
+        s2 = max(s2, 1.5 * s1)
+    return p, s1, s2
+
+
+def on_target(records: Records) -> np.ndarray:
+    return records.visible & records.detected & (records.iou_top >= WRONG_IOU)
+
+
+def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: float = 346.0) -> dict:
+    """The model's fields (JSON-ready, `jaxnav.detection.load_noise_model`'s format) from `records`."""
+    shape = _shape(edges)
+    nb = int(np.prod(shape))
+    b = bin_index(edges, conditions(records))
+    vis, det = records.visible, records.detected
+
+    both = vis[:, 1:] & vis[:, :-1]
+    prev_det, now_det, now_bin = det[:, :-1], det[:, 1:], b[:, 1:]
+
+    def counts(mask, success):
+        n = np.bincount(now_bin[mask], minlength=nb).astype(float)
+        s = np.bincount(now_bin[mask], weights=success[mask].astype(float), minlength=nb)
+        return s, n
+
+    p_stay = _shrunk(*counts(both & prev_det, now_det), shape)
+    p_recover = _shrunk(*counts(both & ~prev_det, now_det), shape)
+
+    hits = vis & det
+    wrong = hits & (records.iou_top < WRONG_IOU)
+    p_wrong = _shrunk(np.bincount(b[hits], weights=wrong[hits].astype(float), minlength=nb),
+                      np.bincount(b[hits], minlength=nb).astype(float), shape)
+
+    good = on_target(records)
+    error = np.where(good, records.x_top - records.x_true, 0.0)
+    bias, scale = _shrunk_robust([error[good & (b == i)] for i in range(nb)], shape)
+    r = np.where(good, (error - bias[b]) / scale[b], 0.0)
+    p_wide, s1, s2 = _mixture(r[good]) if good.sum() >= 10 else (0.0, 1.0, 1.5)
+    scale = scale * s1
+    r = r / s1
+    pair = good[:, 1:] & good[:, :-1] & (np.abs(r[:, 1:]) < 3) & (np.abs(r[:, :-1]) < 3)
+    x0, x1 = r[:, :-1][pair], r[:, 1:][pair]
+    rho = float(np.clip((x0 * x1).sum() / np.sqrt(max((x0 * x0).sum() * (x1 * x1).sum(), 1e-12)), 0.0, 0.99)) \
+        if pair.sum() >= 10 else 0.0
+
+    empty = ~vis[:, 1:] & ~vis[:, :-1]
+    fp_prev, fp_now = det[:, :-1][empty], det[:, 1:][empty]
+    fp_stay = float((fp_now & fp_prev).sum() + 1) / float(fp_prev.sum() + 2)  # Laplace: never 0 or 1
+    fp_start = float((fp_now & ~fp_prev).sum() + 1) / float((~fp_prev).sum() + 2)
+    columns = records.x_top[(~vis & det) | wrong]
+    fp_columns = np.quantile(columns, np.linspace(0, 1, QUANTILES)) if len(columns) >= 2 else \
+        np.linspace(0.0, width, QUANTILES)
+
+    def table(x):
+        return np.round(np.asarray(x).reshape(shape), 5).tolist()
+
+    return {
+        "format": detection.FORMAT, "version": detection.VERSION,
+        "axes": {name: list(edges[name]) for name in detection.AXES},
+        "p_stay": table(p_stay), "p_recover": table(p_recover), "bias_px": table(bias),
+        "scale_px": table(scale), "p_wrong": table(p_wrong),
+        "rho": round(rho, 4), "p_wide": round(p_wide, 4), "wide": round(s2 / s1, 3),
+        "fp_start": round(fp_start, 5), "fp_stay": round(fp_stay, 5),
+        "fp_columns": np.round(fp_columns, 2).tolist(), "latency_s": round(float(latency_s), 4),
+        "samples_per_bin": table(np.bincount(b[vis], minlength=nb)),
+    }
+
+
+def sample_model(model: detection.TableDetector, records: Records, key: jax.Array, replicates: int = 20):
+    """The model run on the records' conditions: (R, S, T) detected, x_box, on_target (jit)."""
+    zeros = jnp.zeros(records.visible.shape, jnp.float32)
+    targets = Target(visible=jnp.asarray(records.visible), x_box=jnp.asarray(records.x_true, jnp.float32),
+                     offset=jnp.asarray(records.offset, jnp.float32), box=jnp.zeros((*zeros.shape, 4)),
+                     depth=zeros, range=jnp.asarray(records.range_m, jnp.float32), bearing=zeros,
+                     image_speed=jnp.asarray(records.image_speed, jnp.float32),
+                     walk_speed=jnp.asarray(records.walk_speed, jnp.float32), row=zeros)
+
+    def sequence(target_seq, key):
+        def one(state, xs):
+            target, k = xs
+            u = jax.random.uniform(k, (model.num_uniforms,), minval=1e-7, maxval=1 - 1e-7)
+            det, state = model.sample(u, target, state)
+            return state, det
+
+        keys = jax.random.split(key, target_seq.visible.shape[0])
+        return jax.lax.scan(one, model.initial(), (target_seq, keys))[1]
+
+    run = jax.jit(jax.vmap(jax.vmap(sequence), in_axes=(None, 0)))
+    keys = jax.vmap(lambda k: jax.random.split(k, records.visible.shape[0]))(jax.random.split(key, replicates))
+    out = run(targets, keys)
+    return np.asarray(out.detected), np.asarray(out.x_box), np.asarray(out.on_target)
+
+
+def miss_runs(visible: np.ndarray, detected: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of consecutive misses while the person is visible, over (..., T) arrays."""
+    runs = []
+    for vis, det in zip(visible.reshape(-1, visible.shape[-1]), detected.reshape(-1, detected.shape[-1])):
+        n = 0
+        for v, d in zip(vis, det):
+            if v and not d:
+                n += 1
+            elif n:
+                runs.append(n)
+                n = 0
+        if n:
+            runs.append(n)
+    return np.asarray(runs, np.int64)
+
+
+def _resampled(per_seq: list[np.ndarray], rng, draws: int = 400) -> list[np.ndarray]:
+    """Per-bin sums (draws, bins) of per-sequence sums (S, bins), sequences resampled with
+    replacement (the same resamples for every array)."""
+    s = per_seq[0].shape[0]
+    weights = rng.multinomial(s, np.full(s, 1 / s), size=draws).astype(float)  # (draws, S)
+    return [weights @ x for x in per_seq]
+
+
+def _interval(draws: np.ndarray) -> np.ndarray:
+    """(2, bins) 95% interval of bootstrap draws (draws, bins), ignoring empty resamples."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # bins that are empty in every resample
+        return np.nanpercentile(draws, [2.5, 97.5], axis=0)
+
+
+def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 30, replicates: int = 20,
+             seed: int = 0) -> dict:
+    """Per bin: the detector's detection rate, error mean and error spread (with bootstrap 95%
+    intervals over sequences) beside the model's sampled in jit (latency 0: open loop, the
+    records' windows end at the step), for bins with at least `min_samples` visible steps; miss
+    run lengths; false positives per frame with nobody visible."""
+    import json
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/model.json"
+        with open(path, "w") as f:
+            json.dump({**fields, "latency_s": 0.0}, f)
+        model = detection.load_noise_model(path)
+    edges = fields["axes"]
+    nb = int(np.prod(_shape(edges)))
+    b = bin_index(edges, conditions(records))
+    m_det, m_x, m_on = sample_model(model, records, key, replicates)
+    rng = np.random.default_rng(seed)
+    vis, good = records.visible, on_target(records)
+    err = np.where(good, records.x_top - records.x_true, 0.0)
+    m_err = np.where(m_on, m_x - records.x_true[None], 0.0)
+
+    def per_seq(mask, value):
+        out = np.zeros((mask.shape[0], nb))
+        for s in range(mask.shape[0]):
+            np.add.at(out[s], b[s][mask[s]], value[s][mask[s]])
+        return out
+
+    det_num, det_den = per_seq(vis, records.detected.astype(float)), per_seq(vis, np.ones(vis.shape))
+    e_num, e_den = per_seq(good, err), per_seq(good, np.ones(vis.shape))
+    e2_num = per_seq(good, err * err)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d_num, d_den, r_num, r_den, r2 = _resampled([det_num, det_den, e_num, e_den, e2_num], rng)
+        rate_ci = _interval(d_num / d_den)
+        boot_mean = r_num / r_den
+        mean_ci = _interval(boot_mean)
+        std_ci = _interval(np.sqrt(np.maximum(r2 / r_den - boot_mean**2, 0.0)))
+    rows = []
+    for i in range(nb):
+        n_vis = int(det_den[:, i].sum())
+        if n_vis < min_samples:
+            continue
+        in_bin = (b == i)[None] & vis[None]
+        model_rate = float(m_det[np.broadcast_to(in_bin, m_det.shape)].mean())
+        rate = float(det_num[:, i].sum() / n_vis)
+        row = {"bin": i, "index": list(np.unravel_index(i, _shape(edges))), "visible_steps": n_vis,
+               "detector_rate": rate, "rate_ci": rate_ci[:, i].tolist(), "model_rate": model_rate,
+               "rate_inside": bool(rate_ci[0, i] - 1e-9 <= model_rate <= rate_ci[1, i] + 1e-9)}
+        n_good = int(e_den[:, i].sum())
+        m_good = np.broadcast_to((b == i)[None], m_on.shape) & m_on
+        if n_good >= min_samples and m_good.sum() >= min_samples:
+            mean = float(e_num[:, i].sum() / n_good)
+            std = float(np.sqrt(max(e2_num[:, i].sum() / n_good - mean**2, 0.0)))
+            m_mean, m_std = float(m_err[m_good].mean()), float(m_err[m_good].std())
+            row.update({"on_target": n_good, "detector_error_mean": mean, "error_mean_ci": mean_ci[:, i].tolist(),
+                        "model_error_mean": m_mean, "detector_error_std": std, "error_std_ci": std_ci[:, i].tolist(),
+                        "model_error_std": m_std,
+                        "mean_inside": bool(mean_ci[0, i] <= m_mean <= mean_ci[1, i]),
+                        "std_inside": bool(std_ci[0, i] <= m_std <= std_ci[1, i])})
+        rows.append(row)
+    nobody = ~vis
+    fp_detector = float(records.detected[nobody].mean()) if nobody.any() else 0.0
+    fp_model = float(m_det[np.broadcast_to(nobody[None], m_det.shape)].mean()) if nobody.any() else 0.0
+    return {"bins": rows, "runs_detector": miss_runs(vis, records.detected).tolist(),
+            "runs_model": miss_runs(np.broadcast_to(vis[None], m_det.shape), m_det).tolist(),
+            "fp_per_empty_frame": {"detector": fp_detector, "model": fp_model, "frames": int(nobody.sum())},
+            "replicates": replicates}

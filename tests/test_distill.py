@@ -1,0 +1,180 @@
+"""The detection-noise model: fitting a stand-in detector, sampling in jit, the env's use of it."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from detector import noise_fit
+from jaxnav import detection
+
+
+def _stand_in(seed=0, sequences=400, steps=30, p_stay=0.9, p_recover=0.4, bias=2.0, sigma=5.0, rho=0.6,
+              fp_rate=0.0, visible=None):
+    """Records of a detector with known behaviour: a Markov chain on detected / missed, a Gaussian
+    AR(1) box-centre error, conditions spread over every bin."""
+    rng = np.random.default_rng(seed)
+    shape = (sequences, steps)
+    vis = np.ones(shape, bool) if visible is None else visible
+    det = np.zeros(shape, bool)
+    z = np.zeros(shape)
+    state, zt = np.ones(sequences, bool), rng.normal(size=sequences)
+    for t in range(steps):
+        p = np.where(state, p_stay, p_recover)
+        now = np.where(vis[:, t], rng.uniform(size=sequences) < p, rng.uniform(size=sequences) < fp_rate)
+        zt = rho * zt + np.sqrt(1 - rho**2) * rng.normal(size=sequences)
+        det[:, t], z[:, t], state = now, zt, now
+    x_true = rng.uniform(20, 326, shape)
+    return noise_fit.Records(
+        visible=vis, x_true=x_true, offset=np.abs(x_true - 173) / 173,
+        range_m=rng.uniform(1, 5, shape), image_speed=rng.uniform(-150, 150, shape),
+        walk_speed=rng.choice([0.0, 0.7], shape), detected=det,
+        x_top=np.where(det, np.where(vis, x_true + bias + sigma * z, rng.uniform(0, 346, shape)), np.nan),
+        iou_top=np.where(det & vis, 0.8, 0.0))
+
+
+def _model(fields, tmp_path, name="model.json"):
+    path = tmp_path / name
+    path.write_text(json.dumps(fields))
+    return detection.load_noise_model(path)
+
+
+def test_fitting_a_stand_in_detector_recovers_its_numbers(tmp_path):
+    records = _stand_in(sequences=1000)
+    fields = noise_fit.fit(records)
+    p_stay, p_recover = np.asarray(fields["p_stay"]), np.asarray(fields["p_recover"])
+    weights = np.asarray(fields["samples_per_bin"])  # about 330 steps in each of the 90 bins
+    assert abs(np.average(p_stay, weights=weights) - 0.9) < 0.01
+    assert abs(np.average(p_recover, weights=weights) - 0.4) < 0.02
+    assert np.all(np.abs(p_stay - 0.9) < 0.08) and np.all(np.abs(p_recover - 0.4) < 0.25)  # 4 sigma per bin
+    assert abs(np.average(fields["bias_px"], weights=weights) - 2.0) < 0.2
+    assert abs(np.average(fields["scale_px"], weights=weights) - 5.0) < 0.3
+    assert np.all(np.abs(np.asarray(fields["bias_px"]) - 2.0) < 1.5)
+    assert np.all(np.abs(np.asarray(fields["scale_px"]) - 5.0) < 1.5)
+    assert abs(fields["rho"] - 0.6) < 0.05
+    assert fields["p_wide"] < 0.05 or fields["wide"] < 1.6  # Gaussian errors: no heavy tail to find
+    # 20 % misses in runs of mean length 1 / p_recover = 2.5 steps
+    runs = noise_fit.miss_runs(records.visible, records.detected)
+    assert abs(runs.mean() - 2.5) < 0.2
+    assert abs(1 - records.detected.mean() - 0.2) < 0.02
+    model = _model(fields, tmp_path)
+    m_det, m_x, _ = noise_fit.sample_model(model, records, jax.random.key(0), replicates=4)
+    assert abs(1 - m_det.mean() - 0.2) < 0.02
+    assert abs(noise_fit.miss_runs(np.broadcast_to(records.visible, m_det.shape), m_det).mean() - 2.5) < 0.25
+    err = (m_x - records.x_true)[m_det]
+    assert abs(err.mean() - 2.0) < 0.3 and abs(err.std() - 5.0) < 0.5
+
+
+def test_validation_finds_the_model_inside_the_detectors_intervals(tmp_path):
+    fields = noise_fit.fit(_stand_in(seed=1))
+    report = noise_fit.validate(fields, _stand_in(seed=2, sequences=300), jax.random.key(1))
+    rates = [row["rate_inside"] for row in report["bins"]]
+    assert len(rates) > 30 and np.mean(rates) > 0.85
+    wrong = noise_fit.validate({**fields, "p_stay": (np.asarray(fields["p_stay"]) * 0.7).tolist()},
+                               _stand_in(seed=2, sequences=300), jax.random.key(1))
+    assert np.mean([row["rate_inside"] for row in wrong["bins"]]) < 0.2  # a wrong model is caught
+
+
+def test_false_positives_follow_their_chain_where_nobody_is_visible(tmp_path):
+    visible = np.zeros((400, 30), bool)
+    records = _stand_in(visible=visible, fp_rate=0.05)
+    fields = noise_fit.fit(records)
+    assert abs(fields["fp_start"] - 0.05) < 0.01
+    assert fields["fp_columns"][0] < 20 and fields["fp_columns"][-1] > 326
+    m_det, _, m_on = noise_fit.sample_model(_model(fields, tmp_path), records, jax.random.key(0), replicates=2)
+    assert abs(m_det.mean() - 0.05) < 0.01 and not m_on.any()
+
+
+def _table(**changes):
+    shape = (1, 1, 1, 1)
+    one = np.ones(shape).tolist()
+    fields = {"format": detection.FORMAT, "version": detection.VERSION,
+              "axes": {name: [] for name in detection.AXES}, "p_stay": one, "p_recover": one,
+              "bias_px": np.zeros(shape).tolist(), "scale_px": one, "p_wrong": np.zeros(shape).tolist(),
+              "rho": 0.0, "p_wide": 0.0, "wide": 2.0, "fp_start": 0.0, "fp_stay": 0.0,
+              "fp_columns": [0.0, 346.0], "latency_s": 0.0}
+    return {**fields, **changes}
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"version": 0}, "expected version 1"),
+    ({"format": "other"}, "expected format"),
+    ({"p_stay": [[1.0]]}, "p_stay: expected finite values of shape"),
+    ({"rho": None}, "rho: expected a finite number"),
+    ({"axes": {"range_m": []}}, "axes: expected range_m, offset"),
+])
+def test_a_bad_noise_file_is_named_with_its_field(tmp_path, changes, message):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(_table(**changes)))
+    with pytest.raises(detection.NoiseModelError, match=f"{path}: .*{message}"):
+        detection.load_noise_model(path)
+    fields = _table()
+    del fields["p_wrong"]
+    path.write_text(json.dumps(fields))
+    with pytest.raises(detection.NoiseModelError, match="missing field 'p_wrong'"):
+        detection.load_noise_model(path)
+    path.write_text("{not json")
+    with pytest.raises(detection.NoiseModelError, match="not a readable JSON"):
+        detection.load_noise_model(path)
+
+
+def test_the_markov_state_carries_across_steps_and_resets_with_the_episode(tmp_path):
+    # Never recovers once missed, never misses once detected: the episode's first miss decides all.
+    model = _model(_table(p_stay=[[[[1.0]]]], p_recover=[[[[0.0]]]]), tmp_path)
+    env = jaxnav.make_env(detector=model, lidar_noise=0.0)
+    state = env.reset(jax.random.key(0))
+    assert bool(state.pipeline_state.tracker.detected)
+    step = jax.jit(env.step)
+    for _ in range(5):
+        state = step(state, jnp.zeros(2))
+        assert bool(state.pipeline_state.detected)
+    missing = state.replace(pipeline_state=state.pipeline_state.replace(
+        tracker=state.pipeline_state.tracker._replace(detected=jnp.asarray(False))))
+    for _ in range(5):
+        missing = step(missing, jnp.zeros(2))
+        assert not bool(missing.pipeline_state.detected)
+    assert bool(env.reset(jax.random.key(1)).pipeline_state.tracker.detected)
+
+
+def test_the_depth_follows_a_box_that_misses_the_body(tmp_path):
+    # every detection lands at column 60, where the RealSense sees the wall behind the person
+    model = _model(_table(p_wrong=[[[[1.0]]]], fp_columns=[60.0, 60.0]), tmp_path)
+    env = jaxnav.make_env(detector=model, lidar_noise=0.0, depth_noise_2m=0.0)
+    truth = jaxnav.make_env(detector=jaxnav.GaussianDetector(sigma_px=0.0), lidar_noise=0.0, depth_noise_2m=0.0)
+    state, true_state = env.reset(jax.random.key(3)), truth.reset(jax.random.key(3))
+    state, true_state = env.step(state, jnp.zeros(2)), truth.step(true_state, jnp.zeros(2))
+    assert float(state.obs[2]) == 60.0 and bool(state.pipeline_state.detected)
+    assert float(state.obs[3]) > float(true_state.obs[3]) + 0.5  # the wall, not the body
+
+
+def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
+    from detector import distill
+
+    out = tmp_path / "noise" / "model.json"
+    config = distill.DistillConfig(sequences=5, steps=3, out=str(out), plot=str(tmp_path / "plot.png"))
+    said = []
+    fields = distill.distill(config, "python -m detector.distill --sequences 5 --steps 3", log=said.append)
+    model = detection.load_noise_model(out)
+    assert model.p_stay.shape == (90,) and 0 < model.latency_s < 1
+    assert fields["card"]["weights_sha256"] and fields["card"]["fit_sequences"] == 4
+    assert (tmp_path / "plot.png").stat().st_size > 0
+    assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()
+    assert any(line.startswith("populated bins") for line in said)
+    env = jaxnav.make_env(detector=model)
+    assert env.step(env.reset(jax.random.key(0)), jnp.zeros(2)).obs.shape == (6,)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"sequences": 4}, "sequences: expected at least 5"),
+    ({"steps": 1}, "steps: expected at least 2"),
+    ({"preset": "foggy"}, "preset: expected one of clean, noisy"),
+    ({"weights": "nowhere.pt"}, "weights: no such file nowhere.pt"),
+])
+def test_a_bad_distill_config_fails_before_any_work(changes, message):
+    from detector import distill
+
+    with pytest.raises(ValueError, match=message):
+        distill.DistillConfig(**changes)
