@@ -36,6 +36,7 @@ import numpy as np
 
 from detector import dvs, render, sae
 from jaxnav import robot
+from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 from jaxnav.scenario import build_world, paper_scenario
 
@@ -207,7 +208,7 @@ def _stderr(line: str) -> None:
 
 def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: int = 0, log=_stderr) -> dict:
     """Renders clips until `num_images` frames are written into `out` (see the module docstring)."""
-    params = make_env("paper").params
+    params = make_env("paper", detector=GaussianDetector()).params  # the camera's geometry; no noise model
     renderers = make_clip_renderer(params, frames_per_clip)
     for split in SPLITS:
         (out / "images" / split).mkdir(parents=True, exist_ok=True)

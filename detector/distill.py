@@ -30,6 +30,7 @@ import numpy as np
 from detector import dataset, dvs, metrics, noise_fit, yolo
 from detector.detector import Detector
 from jaxnav import camera, detection, robot
+from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 
 SEED_BASE = 10**9  # sequence seeds start here: the data set's clip seeds are below 10**8
@@ -60,6 +61,10 @@ class DistillConfig:
     """Seeds the sequences and the model's validation draws."""
     threads: int = 2
     """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
+    records: str = "runs/distill/records.npz"
+    """Where the detector's per-step records are saved (read back with --refit)."""
+    refit: bool = False
+    """Fit and validate the records saved in RECORDS again instead of rendering."""
 
     def __post_init__(self):
         for name in ("sequences", "steps", "image_size", "threads"):
@@ -76,6 +81,8 @@ class DistillConfig:
             raise ValueError(f"score: expected a number in (0, 1), got {self.score!r}")
         if not pathlib.Path(self.weights).is_file():
             raise ValueError(f"weights: no such file {self.weights}")
+        if self.refit and not pathlib.Path(self.records).is_file():
+            raise ValueError(f"records: no such file {self.records} to refit (run without --refit first)")
 
 
 def held_out(seed: int) -> bool:
@@ -114,7 +121,7 @@ def make_sequence_renderer(params, steps: int, preset: str):
 def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndarray, dict]:
     """Renders the sequences and runs the detector: the records, which sequences are held out, and
     timing figures."""
-    params = make_env("paper").params
+    params = make_env("paper", detector=GaussianDetector()).params  # the camera's geometry; no noise model
     render = make_sequence_renderer(params, config.steps, config.preset)
     model = yolo.load_weights(config.weights, expect_classes=("person",))
     detector = Detector(model, config.image_size, score_threshold=config.score, threads=config.threads)
@@ -170,7 +177,18 @@ def subset(records: noise_fit.Records, rows: np.ndarray) -> noise_fit.Records:
     return noise_fit.Records(*(np.asarray(a)[rows] for a in records))
 
 
-def summary_lines(fields: dict, report: dict) -> list[str]:
+def fitted_rates_inside(fields: dict, report: dict, fitted: noise_fit.Records) -> int:
+    """In how many populated bins the detector's own detection rate on the fitted sequences lies
+    inside its held-out interval (how well the two halves of the data agree at all)."""
+    b = noise_fit.bin_index(fields["axes"], noise_fit.conditions(fitted))
+    inside = 0
+    for r in report["bins"]:
+        seen = fitted.visible & (b == r["bin"])
+        inside += bool(seen.any() and r["rate_ci"][0] <= fitted.detected[seen].mean() <= r["rate_ci"][1])
+    return inside
+
+
+def summary_lines(fields: dict, report: dict, fitted: noise_fit.Records) -> list[str]:
     """The validation as text: bins inside the detector's intervals, false positives, runs."""
     bins = report["bins"]
     rate_in = sum(r["rate_inside"] for r in bins)
@@ -181,13 +199,15 @@ def summary_lines(fields: dict, report: dict) -> list[str]:
     runs_d, runs_m = np.asarray(report["runs_detector"]), np.asarray(report["runs_model"])
     lines = [
         f"populated bins (>= 30 visible held-out steps): {len(bins)}",
-        f"  detection rate inside the detector's 95% interval: {rate_in} of {len(bins)}",
+        f"  detection rate inside the detector's 95% interval: {rate_in} of {len(bins)} (the detector's own "
+        f"rate on the fitted sequences: {fitted_rates_inside(fields, report, fitted)} of {len(bins)})",
         f"  error mean inside: {mean_in} of {len(with_error)}, error spread inside: {std_in} of {len(with_error)}",
         f"false positives per frame with nobody visible: detector {fp['detector']:.3f}, model {fp['model']:.3f} "
         f"({fp['frames']} frames)",
         f"runs of misses: detector {len(runs_d)} (mean {runs_d.mean() if len(runs_d) else 0:.2f} steps), "
         f"model {len(runs_m) / report['replicates']:.0f} per replicate (mean {runs_m.mean() if len(runs_m) else 0:.2f})",
-        f"rho {fields['rho']}, heavy tail: p {fields['p_wide']} at {fields['wide']} x the core, "
+        f"rho {fields['rho']}, heavy tail at {fields['wide']} x the core, p "
+        f"{np.min(fields['p_wide']):.3f}-{np.max(fields['p_wide']):.3f} by bin, "
         f"latency {1e3 * fields['latency_s']:.1f} ms",
     ]
     return lines
@@ -246,7 +266,8 @@ def card_text(fields: dict, config: DistillConfig, lines: list[str], report: dic
         "detector plus Gaussian noise instead). Made by this project's own command on its 2-core CPU:",
         "",
         "```bash",
-        command,
+        *([c["rendered_by"], f"{command}  # fits the records of the run above again"] if c["rendered_by"] != command
+          else [command]),
         "```",
         "",
         f"- Detector: `{c['weights']}` (sha256 `{c['weights_sha256']}`), input {config.image_size}, "
@@ -254,7 +275,7 @@ def card_text(fields: dict, config: DistillConfig, lines: list[str], report: dic
         f"- Data: {c['sequences']} sequences of {config.steps} steps (10 Hz), DVS preset `{config.preset}`, "
         f"{c['fit_sequences']} fitted, {c['held_out_sequences']} held out; {c['steps_visible_fit']} fitted steps "
         "with the person visible.",
-        f"- Wall time: {c['seconds']:.0f} s (render and events {c['timing']['render_events_ms_per_step']} ms per "
+        f"- Wall time of the rendering run: {c['timing']['seconds']:.0f} s (render and events {c['timing']['render_events_ms_per_step']} ms per "
         f"step, detector {c['timing']['detector_ms_per_step_batched']} ms per step in batches of {config.steps}).",
         f"- Latency: the detector's median batch-1 time here, {c['timing']['detector_ms_batch1_median']} ms.",
         f"- Bins: {', '.join(f'{k} {v}' for k, v in fields['axes'].items())} (inner edges); a bin with few",
@@ -305,16 +326,27 @@ def bin_rows(fields: dict, report: dict) -> list[str]:
 def distill(config: DistillConfig, command: str, log=print) -> dict:
     """The whole of `python -m detector.distill`; returns the written fields."""
     t0 = time.perf_counter()
-    records, held, timing = sample(config, log)
+    path = pathlib.Path(config.records)
+    if config.refit:
+        saved = np.load(path, allow_pickle=False)
+        records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
+        held, timing = saved["held_out"], json.loads(str(saved["timing"]))
+        rendered_by = str(saved["command"])
+        log(f"refitting {path}: {records.visible.size} steps (rendered by {rendered_by})")
+    else:
+        records, held, timing = sample(config, log)
+        rendered_by = command
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, held_out=held, timing=json.dumps(timing), command=command, **records._asdict())
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
     fields = noise_fit.fit(subset(records, fit_rows), latency_s=timing["detector_ms_batch1_median"] * 1e-3)
     report = noise_fit.validate(fields, subset(records, val_rows), jax.random.key(config.seed))
-    lines = summary_lines(fields, report)
+    lines = summary_lines(fields, report, subset(records, fit_rows))
     for line in lines:
         log(line)
     digest = hashlib.sha256(pathlib.Path(config.weights).read_bytes()).hexdigest()
     fields["card"] = {
-        "command": command, "weights": pathlib.Path(config.weights).name, "weights_sha256": digest,
+        "command": command, "rendered_by": rendered_by, "weights": pathlib.Path(config.weights).name, "weights_sha256": digest,
         "preset": config.preset, "sequences": config.sequences, "steps": config.steps,
         "fit_sequences": len(fit_rows), "held_out_sequences": len(val_rows),
         "steps_visible_fit": int(subset(records, fit_rows).visible.sum()), "timing": timing,

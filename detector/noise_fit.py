@@ -5,15 +5,17 @@ the model's tables; `validate(model, records)` samples the model in jit on the s
 and compares it with the detector, with bootstrap intervals over sequences.
 
 How each table is estimated, per bin of the current step's conditions (`jaxnav.detection.AXES`):
-- `p_stay`, `p_recover`: transitions between consecutive steps with the person visible in both,
-  split by whether a box was reported the step before;
+- `p_stay`, `p_recover`: transitions into steps with the person visible, split by whether a box
+  was reported the step before (as the env's model conditions them);
 - `bias_px`, `scale_px`: median and 1.4826 x MAD of the box-centre error of on-target boxes (the
   best box overlaps the person's label with IoU >= `WRONG_IOU`); then a two-Gaussian mixture
-  (EM, both centred) on all bins' standardised errors gives the heavy tail (`p_wide`, `wide`)
-  and rescales the core, and `rho` is the lag-1 correlation of consecutive core errors;
+  (EM, both centred) on all bins' standardised errors gives the core's and the heavy tail's
+  spreads (`wide`: their ratio), each bin's share of the tail (`p_wide`: the mean of its errors'
+  tail responsibilities), and `rho`, the lag-1 correlation of consecutive core errors;
 - `p_wrong`: the fraction of detections whose best box misses the person;
-- false positives: a two-state chain over consecutive steps with nobody visible, at columns given
-  by the quantiles of those boxes' centres.
+- false positives: a two-state chain into steps with nobody visible (conditioned, like the
+  detections, on whether a box was reported the step before), at columns given by the quantiles
+  of those boxes' centres.
 A bin with few samples borrows from its neighbours (the bins one step away along one axis): its
 estimate is (its own sum + k x the neighbours' pooled estimate) / (its count + k), with k =
 `PSEUDO_COUNT` pseudo-samples; bins with no populated neighbour borrow from all bins pooled.
@@ -32,7 +34,7 @@ from jaxnav import detection
 from jaxnav.camera import Target
 
 EDGES = {  # inner bin edges per axis of jaxnav.detection.AXES
-    "range_m": (1.5, 2.5, 3.5, 4.5),
+    "range_m": (1.5, 2.5, 3.5),
     "offset": (0.4, 0.8),
     "image_speed_pxps": (30.0, 100.0),
     "walk_speed_mps": (0.15,),
@@ -116,13 +118,19 @@ def _shrunk_robust(values: list[np.ndarray], shape, k: float = PSEUDO_COUNT) -> 
     return loc, np.maximum(scale, 0.1)
 
 
+def _responsibilities(r, p, s1, s2):
+    """Densities' shares: (core, tail) responsibilities of each r under the two-Gaussian mixture."""
+    a = (1 - p) * np.exp(-0.5 * (r / s1) ** 2) / s1
+    b = p * np.exp(-0.5 * (r / s2) ** 2) / s2
+    w = b / np.maximum(a + b, 1e-300)
+    return 1 - w, w
+
+
 def _mixture(r: np.ndarray, steps: int = 300) -> tuple[float, float, float]:
     """EM for r ~ (1 - p) N(0, s1^2) + p N(0, s2^2); returns (p, s1, s2) with s1 <= s2."""
     p, s1, s2 = 0.1, 1.0, 5.0
     for _ in range(steps):
-        a = (1 - p) * np.exp(-0.5 * (r / s1) ** 2) / s1
-        b = p * np.exp(-0.5 * (r / s2) ** 2) / s2
-        w = b / np.maximum(a + b, 1e-300)
+        _, w = _responsibilities(r, p, s1, s2)
         p = float(np.clip(w.mean(), 1e-4, 0.5))
         s1 = float(np.sqrt(((1 - w) * r * r).sum() / max((1 - w).sum(), 1e-9)))
         s2 = float(np.sqrt((w * r * r).sum() / max(w.sum(), 1e-9)))
@@ -141,7 +149,7 @@ def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: fl
     b = bin_index(edges, conditions(records))
     vis, det = records.visible, records.detected
 
-    both = vis[:, 1:] & vis[:, :-1]
+    into_visible = vis[:, 1:]
     prev_det, now_det, now_bin = det[:, :-1], det[:, 1:], b[:, 1:]
 
     def counts(mask, success):
@@ -149,8 +157,8 @@ def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: fl
         s = np.bincount(now_bin[mask], weights=success[mask].astype(float), minlength=nb)
         return s, n
 
-    p_stay = _shrunk(*counts(both & prev_det, now_det), shape)
-    p_recover = _shrunk(*counts(both & ~prev_det, now_det), shape)
+    p_stay = _shrunk(*counts(into_visible & prev_det, now_det), shape)
+    p_recover = _shrunk(*counts(into_visible & ~prev_det, now_det), shape)
 
     hits = vis & det
     wrong = hits & (records.iou_top < WRONG_IOU)
@@ -161,7 +169,10 @@ def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: fl
     error = np.where(good, records.x_top - records.x_true, 0.0)
     bias, scale = _shrunk_robust([error[good & (b == i)] for i in range(nb)], shape)
     r = np.where(good, (error - bias[b]) / scale[b], 0.0)
-    p_wide, s1, s2 = _mixture(r[good]) if good.sum() >= 10 else (0.0, 1.0, 1.5)
+    p_all, s1, s2 = _mixture(r[good]) if good.sum() >= 10 else (0.0, 1.0, 1.5)
+    _, tail = _responsibilities(r, p_all, s1, s2)  # one E-step per bin from the pooled fit
+    p_wide = _shrunk(np.bincount(b[good], weights=tail[good], minlength=nb),
+                     np.bincount(b[good], minlength=nb).astype(float), shape)
     scale = scale * s1
     r = r / s1
     pair = good[:, 1:] & good[:, :-1] & (np.abs(r[:, 1:]) < 3) & (np.abs(r[:, :-1]) < 3)
@@ -169,7 +180,7 @@ def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: fl
     rho = float(np.clip((x0 * x1).sum() / np.sqrt(max((x0 * x0).sum() * (x1 * x1).sum(), 1e-12)), 0.0, 0.99)) \
         if pair.sum() >= 10 else 0.0
 
-    empty = ~vis[:, 1:] & ~vis[:, :-1]
+    empty = ~vis[:, 1:]
     fp_prev, fp_now = det[:, :-1][empty], det[:, 1:][empty]
     fp_stay = float((fp_now & fp_prev).sum() + 1) / float(fp_prev.sum() + 2)  # Laplace: never 0 or 1
     fp_start = float((fp_now & ~fp_prev).sum() + 1) / float((~fp_prev).sum() + 2)
@@ -184,16 +195,18 @@ def fit(records: Records, edges: dict = EDGES, latency_s: float = 0.0, width: fl
         "format": detection.FORMAT, "version": detection.VERSION,
         "axes": {name: list(edges[name]) for name in detection.AXES},
         "p_stay": table(p_stay), "p_recover": table(p_recover), "bias_px": table(bias),
-        "scale_px": table(scale), "p_wrong": table(p_wrong),
-        "rho": round(rho, 4), "p_wide": round(p_wide, 4), "wide": round(s2 / s1, 3),
+        "scale_px": table(scale), "p_wrong": table(p_wrong), "p_wide": table(p_wide),
+        "rho": round(rho, 4), "wide": round(s2 / s1, 3),
         "fp_start": round(fp_start, 5), "fp_stay": round(fp_stay, 5),
         "fp_columns": np.round(fp_columns, 2).tolist(), "latency_s": round(float(latency_s), 4),
         "samples_per_bin": table(np.bincount(b[vis], minlength=nb)),
     }
 
 
-def sample_model(model: detection.TableDetector, records: Records, key: jax.Array, replicates: int = 20):
-    """The model run on the records' conditions: (R, S, T) detected, x_box, on_target (jit)."""
+def sample_model(model: detection.TableDetector, records: Records, key: jax.Array, replicates: int = 20,
+                 start_detected: np.ndarray | None = None):
+    """The model run on the records' conditions: (R, S, T) detected, x_box, on_target (jit). Each
+    sequence's chain starts in `start_detected` (S,) (default: the model's `initial()`)."""
     zeros = jnp.zeros(records.visible.shape, jnp.float32)
     targets = Target(visible=jnp.asarray(records.visible), x_box=jnp.asarray(records.x_true, jnp.float32),
                      offset=jnp.asarray(records.offset, jnp.float32), box=jnp.zeros((*zeros.shape, 4)),
@@ -201,7 +214,9 @@ def sample_model(model: detection.TableDetector, records: Records, key: jax.Arra
                      image_speed=jnp.asarray(records.image_speed, jnp.float32),
                      walk_speed=jnp.asarray(records.walk_speed, jnp.float32), row=zeros)
 
-    def sequence(target_seq, key):
+    start = np.ones(records.visible.shape[0], bool) if start_detected is None else start_detected
+
+    def sequence(target_seq, first, key):
         def one(state, xs):
             target, k = xs
             u = jax.random.uniform(k, (model.num_uniforms,), minval=1e-7, maxval=1 - 1e-7)
@@ -209,11 +224,11 @@ def sample_model(model: detection.TableDetector, records: Records, key: jax.Arra
             return state, det
 
         keys = jax.random.split(key, target_seq.visible.shape[0])
-        return jax.lax.scan(one, model.initial(), (target_seq, keys))[1]
+        return jax.lax.scan(one, model.initial()._replace(detected=first), (target_seq, keys))[1]
 
-    run = jax.jit(jax.vmap(jax.vmap(sequence), in_axes=(None, 0)))
+    run = jax.jit(jax.vmap(jax.vmap(sequence), in_axes=(None, None, 0)))
     keys = jax.vmap(lambda k: jax.random.split(k, records.visible.shape[0]))(jax.random.split(key, replicates))
-    out = run(targets, keys)
+    out = run(targets, jnp.asarray(start), keys)
     return np.asarray(out.detected), np.asarray(out.x_box), np.asarray(out.on_target)
 
 
@@ -255,7 +270,9 @@ def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 
     """Per bin: the detector's detection rate, error mean and error spread (with bootstrap 95%
     intervals over sequences) beside the model's sampled in jit (latency 0: open loop, the
     records' windows end at the step), for bins with at least `min_samples` visible steps; miss
-    run lengths; false positives per frame with nobody visible."""
+    run lengths; false positives per frame with nobody visible. The model is conditional on the
+    step before, as the fit is: each of its chains starts where the detector's first step is
+    (detected or not), and both are compared from the second step on."""
     import json
     import tempfile
 
@@ -266,8 +283,10 @@ def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 
         model = detection.load_noise_model(path)
     edges = fields["axes"]
     nb = int(np.prod(_shape(edges)))
+    m_det, m_x, m_on = sample_model(model, records, key, replicates, records.detected[:, 0])
+    records = Records(*(np.asarray(a)[:, 1:] for a in records))
+    m_det, m_x, m_on = m_det[..., 1:], m_x[..., 1:], m_on[..., 1:]
     b = bin_index(edges, conditions(records))
-    m_det, m_x, m_on = sample_model(model, records, key, replicates)
     rng = np.random.default_rng(seed)
     vis, good = records.visible, on_target(records)
     err = np.where(good, records.x_top - records.x_true, 0.0)

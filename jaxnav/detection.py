@@ -13,7 +13,7 @@ Two models:
   (range, offset of the box from the image centre, image speed, walking speed). Per bin: a
   two-state Markov chain on detected / missed (P(detect | detected before), P(detect | missed
   before)); the box-centre error as bias + scale x (an AR(1) standard normal, replaced with
-  probability `p_wide` by a `wide` times wider draw: the heavy tail); the chance that the best box
+  probability p_wide by a `wide` times wider draw: the heavy tail); the chance that the best box
   is on something else. Where the person is not visible, false positives follow their own
   two-state chain, at columns drawn from the detector's. The detector's processing latency
   delays what it sees: the box is where the body was `latency_s` ago. The default env loads
@@ -37,8 +37,8 @@ from jaxnav.camera import Target
 DEFAULT_NOISE_MODEL = pathlib.Path(__file__).parent / "noise" / "yolov5s_sae.json"
 FORMAT, VERSION = "jaxnav.noise_model", 1
 AXES = ("range_m", "offset", "image_speed_pxps", "walk_speed_mps")  # the bins' conditions, in this order
-PER_BIN = ("p_stay", "p_recover", "bias_px", "scale_px", "p_wrong")  # tables of one value per bin
-SCALARS = ("rho", "p_wide", "wide", "fp_start", "fp_stay", "latency_s")
+PER_BIN = ("p_stay", "p_recover", "bias_px", "scale_px", "p_wrong", "p_wide")  # tables of one value per bin
+SCALARS = ("rho", "wide", "fp_start", "fp_stay", "latency_s")
 
 
 class NoiseModelError(ValueError):
@@ -94,8 +94,8 @@ class TableDetector:
     bias_px: jnp.ndarray  # (B,) mean box-centre error [px]
     scale_px: jnp.ndarray  # (B,) spread of the error's core [px]
     p_wrong: jnp.ndarray  # (B,) P(the best box is on something else | detected)
+    p_wide: jnp.ndarray  # (B,) probability of a draw from the wide component
     rho: float  # lag-1 autocorrelation of the error's core, per control step
-    p_wide: float  # probability of a draw from the wide component
     wide: float  # the wide component's spread as a multiple of the core's
     fp_start: float  # P(false positive | none last step), person not visible
     fp_stay: float  # P(false positive | one last step)
@@ -121,7 +121,7 @@ class TableDetector:
         p = jnp.where(state.detected, self.p_stay[b], self.p_recover[b])
         found = target.visible & (u[0] < p)
         z = self.rho * state.z + math.sqrt(1.0 - self.rho**2) * _normal(u[1])
-        spread = jnp.where(u[2] < self.p_wide, self.wide * _normal(u[3]), z)
+        spread = jnp.where(u[2] < self.p_wide[b], self.wide * _normal(u[3]), z)
         seen = target.x_box - target.image_speed * self.latency_s  # where the body was when the window ended
         on_body = seen + self.bias_px[b] + self.scale_px[b] * spread
         q = self.fp_columns

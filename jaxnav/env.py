@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import io
 import math
 from typing import Any
@@ -18,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav import camera, lidar, pedestrian, reward, robot
-from jaxnav.detection import GaussianDetector
+from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.scenario import Scenario, World, build_world, load_scenario
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
@@ -33,7 +34,7 @@ class Params:
     of Params can be vmapped for domain randomisation. Defaults from SPEC.md and paper Table 1."""
 
     world: World
-    detector: Any = GaussianDetector()  # a detection model (jaxnav.detection)
+    detector: Any = GaussianDetector()  # a detection model (jaxnav.detection); make_env's default: the shipped table
     # Robot (Pioneer 3-AT)
     dt: float = 0.1  # s, control period
     dv_max: float = 0.2  # m/s per step (2 m/s^2)
@@ -101,8 +102,11 @@ class EnvConfig:
 
     num_beams: int = 683  # LIDAR beams over lidar_fov
     lidar_mode: str = "nearest"  # "nearest": closest return only; "scan": every beam each step
+    band: str = "true"  # which distance ends an episode outside [d_ped_min, d_ped_max]: "true" or "measured"
 
     def __post_init__(self):
+        if self.band not in ("true", "measured"):
+            raise ValueError(f"band: expected 'true' or 'measured' (the distance that ends an episode), got {self.band!r}")
         if self.lidar_mode not in ("nearest", "scan"):
             raise ValueError(f"lidar_mode: expected 'nearest' or 'scan', got {self.lidar_mode!r}")
         if not isinstance(self.num_beams, int) or self.num_beams < 2:
@@ -150,6 +154,7 @@ class Sensed(struct.PyTreeNode):
     obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
     detected: jnp.ndarray  # () bool
     tracker: Any  # the detection model's next state
+    true_distance: jnp.ndarray  # () m, to the body's front surface along the line of sight
     clearance: jnp.ndarray  # () m
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
@@ -194,7 +199,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, det.detected, tracker, lidar.clearance(local), scan)
+    return Sensed(obs, det.detected, tracker, target.range - params.ped_radius, lidar.clearance(local), scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -233,7 +238,7 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     steps = sim.steps + 1
     r, cause = reward.evaluate(
         params, sensed.obs[2], sensed.obs[3], sensed.detected, sensed.obs[4], sensed.clearance, lost_steps, steps,
-        ped.at_end,
+        ped.at_end, sensed.true_distance if config.band == "true" else None,
     )
     sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, sensed.tracker, steps, cause,
               key)
@@ -271,6 +276,12 @@ class FollowEnv(brax_base.Env):
         return "jax"
 
 
+@functools.cache
+def default_detector() -> TableDetector:
+    """The shipped noise model (loaded once per process)."""
+    return load_noise_model(DEFAULT_NOISE_MODEL)
+
+
 _PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
@@ -281,7 +292,8 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     Args:
       scenario: a built-in name (`paper`), a scenario JSON path, or a `Scenario`.
       **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
-        or `EnvConfig` field (`num_beams`, `lidar_mode`).
+        or `EnvConfig` field (`num_beams`, `lidar_mode`). Without `detector`, the distilled
+        YOLOv5s (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
     Raises:
       TypeError: an override that is neither; ValueError: a value of the wrong kind.
     """
@@ -294,6 +306,8 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
+    if "detector" not in values:
+        values["detector"] = default_detector()
     start = scenario.start
     values.setdefault("ped_speed", scenario.speed)
     values.setdefault("start_distance", start.distance)

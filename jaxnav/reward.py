@@ -28,7 +28,7 @@ def tracking_reward(params, x_box, d_ped, detected) -> jnp.ndarray:
     return jnp.where(centred, params.r_success, r_eq)
 
 
-def evaluate(params, x_box, d_ped, detected, d_obs, clearance, lost_steps, steps, at_end):
+def evaluate(params, x_box, d_ped, detected, d_obs, clearance, lost_steps, steps, at_end, d_band=None):
     """Reward and termination cause of one step, from what the robot observes.
 
     The paper's cases overlap only when the robot is centred and at 2 m while an obstacle is
@@ -41,12 +41,22 @@ def evaluate(params, x_box, d_ped, detected, d_obs, clearance, lost_steps, steps
       d_obs: () m, LIDAR's closest return; clearance: () m, closest obstacle in any direction.
       lost_steps: () steps since the last detection; steps: () steps since the episode began.
       at_end: () bool, the pedestrian reached the end of its path.
+      d_band: () m, the true distance, or None (the default) to read the paper literally: the
+        measured d_ped outside [d_ped_min, d_ped_max] pays r_fail and ends the episode. Given
+        (the env's default, `EnvConfig.band`), the true distance decides both, and the tracking
+        term sees the measured d_ped clipped to the band: a depth read that misses the body
+        (a sensor glitch, while the person is in the band) costs at most k_dist (d_ped_max -
+        d_target)^2, never more than failing.
     Returns:
       reward (), cause () int32 (a `Cause`).
     """
     collision = (d_obs <= params.d_col_min) | (clearance < params.robot_radius)
-    too_far = d_ped > params.d_ped_max
-    too_close = d_ped < params.d_ped_min
+    if d_band is not None:
+        d_ped = jnp.clip(d_ped, params.d_ped_min, params.d_ped_max)
+    else:
+        d_band = d_ped
+    too_far = d_band > params.d_ped_max
+    too_close = d_band < params.d_ped_min
     lost = lost_steps * params.dt > params.lost_time + 1e-6
     timeout = steps * params.dt >= params.time_limit - 1e-6
     cause = jnp.select(

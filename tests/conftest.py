@@ -46,6 +46,14 @@ def env():
 
 
 @pytest.fixture(scope="session")
+def ideal_env():
+    """The paper env with the ideal detector plus 2 px noise (the learning tests' easy setting)."""
+    import jaxnav
+
+    return jaxnav.make_env(detector=jaxnav.GaussianDetector())
+
+
+@pytest.fixture(scope="session")
 def quiet_env():
     """The paper env with every noise source off."""
     import jaxnav

@@ -71,9 +71,9 @@ def _learner(env, config):
 
 
 @pytest.mark.parametrize("td3, calls", [(False, 8), (True, 12)], ids=["ddpg", "td3"])
-def test_learning_on_an_easy_setting(env, td3, calls):
-    """From a random actor, a short run learns to follow: the random actor never finishes an
-    episode of the paper scenario; after 400k env-steps (8 calls) most episodes succeed. TD3 is
+def test_learning_on_an_easy_setting(ideal_env, td3, calls):
+    """From a random actor, a short run learns to follow with the ideal detector: the random
+    actor never finishes an episode of the paper scenario; after 400k env-steps (8 calls) most episodes succeed. TD3 is
     the same run with its three switches on; its delayed actor learns later (all 64 episodes
     succeed from 10 calls on in our runs, none at 8), so it gets 12."""
     from train.evaluate import evaluate
@@ -82,15 +82,15 @@ def test_learning_on_an_easy_setting(env, td3, calls):
     config = DDPGConfig(init_actor="random", num_envs=256, steps_per_call=200, updates_per_step=4, batch_size=256,
                         buffer_size=200_000, learning_starts=5000, critic_warmup=500, actor_lr=1e-3, critic_lr=1e-3,
                         tau=0.005, ou_sigma=(0.05, 0.1), **switches)
-    learner = _learner(env, config)
+    learner = _learner(ideal_env, config)
     params = learner.actor.init(jax.random.key(3), jnp.zeros(6))
     policy = lambda p, obs, key: learner.actor.apply(p, obs)  # noqa: E731
-    before = evaluate(env, policy, 64, purpose="selection", params=params)
+    before = evaluate(ideal_env, policy, 64, purpose="selection", params=params)
     state = learner.prefill(learner.init(jax.random.key(0), params))
     for _ in range(calls):
         state, metrics = learner.run(state)
         assert bool(metrics.finite)
-    after = evaluate(env, policy, 64, purpose="selection", params=state.agent.actor)
+    after = evaluate(ideal_env, policy, 64, purpose="selection", params=state.agent.actor)
     assert before["success_rate"] == 0.0
     assert after["success_rate"] >= 0.5, after["success_rate"]
     assert after["mean_return"] > before["mean_return"]
@@ -196,3 +196,12 @@ def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
     assert len(rows) == 8 and all(np.isfinite([r["critic_loss"], r["actor_loss"], r["q"]]).all() for r in rows)
     bc = evaluate(env, load_actor(tmp_path / "default" / "bc")[0], config.eval_episodes, purpose="selection")
     assert rows[-1]["eval"]["success_rate"] >= bc["success_rate"], (rows[-1]["eval"], bc)
+
+
+def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie():
+    from train.ddpg import _better
+
+    kept = {"success_rate": 0.995, "mean_return": 1590.0}
+    assert _better({"success_rate": 0.99, "mean_return": 16795.0}, kept)  # one episode less: a tie
+    assert not _better({"success_rate": 0.97, "mean_return": 16795.0}, kept)  # 5 episodes less: worse
+    assert _better({"success_rate": 1.0, "mean_return": 0.0}, {"success_rate": 0.98, "mean_return": 9e4})

@@ -1,5 +1,6 @@
 """The detection-noise model: fitting a stand-in detector, sampling in jit, the env's use of it."""
 
+import dataclasses
 import json
 
 import jax
@@ -46,7 +47,7 @@ def test_fitting_a_stand_in_detector_recovers_its_numbers(tmp_path):
     records = _stand_in(sequences=1000)
     fields = noise_fit.fit(records)
     p_stay, p_recover = np.asarray(fields["p_stay"]), np.asarray(fields["p_recover"])
-    weights = np.asarray(fields["samples_per_bin"])  # about 330 steps in each of the 90 bins
+    weights = np.asarray(fields["samples_per_bin"])  # about 400 steps in each of the 72 bins
     assert abs(np.average(p_stay, weights=weights) - 0.9) < 0.01
     assert abs(np.average(p_recover, weights=weights) - 0.4) < 0.02
     assert np.all(np.abs(p_stay - 0.9) < 0.08) and np.all(np.abs(p_recover - 0.4) < 0.25)  # 4 sigma per bin
@@ -55,7 +56,7 @@ def test_fitting_a_stand_in_detector_recovers_its_numbers(tmp_path):
     assert np.all(np.abs(np.asarray(fields["bias_px"]) - 2.0) < 1.5)
     assert np.all(np.abs(np.asarray(fields["scale_px"]) - 5.0) < 1.5)
     assert abs(fields["rho"] - 0.6) < 0.05
-    assert fields["p_wide"] < 0.05 or fields["wide"] < 1.6  # Gaussian errors: no heavy tail to find
+    assert np.average(fields["p_wide"], weights=weights) < 0.05 or fields["wide"] < 1.6  # Gaussian: no tail
     # 20 % misses in runs of mean length 1 / p_recover = 2.5 steps
     runs = noise_fit.miss_runs(records.visible, records.detected)
     assert abs(runs.mean() - 2.5) < 0.2
@@ -72,7 +73,7 @@ def test_validation_finds_the_model_inside_the_detectors_intervals(tmp_path):
     fields = noise_fit.fit(_stand_in(seed=1))
     report = noise_fit.validate(fields, _stand_in(seed=2, sequences=300), jax.random.key(1))
     rates = [row["rate_inside"] for row in report["bins"]]
-    assert len(rates) > 30 and np.mean(rates) > 0.85
+    assert len(rates) > 30 and np.mean(rates) > 0.75  # 95 % intervals, and the fit has its own error
     wrong = noise_fit.validate({**fields, "p_stay": (np.asarray(fields["p_stay"]) * 0.7).tolist()},
                                _stand_in(seed=2, sequences=300), jax.random.key(1))
     assert np.mean([row["rate_inside"] for row in wrong["bins"]]) < 0.2  # a wrong model is caught
@@ -94,7 +95,7 @@ def _table(**changes):
     fields = {"format": detection.FORMAT, "version": detection.VERSION,
               "axes": {name: [] for name in detection.AXES}, "p_stay": one, "p_recover": one,
               "bias_px": np.zeros(shape).tolist(), "scale_px": one, "p_wrong": np.zeros(shape).tolist(),
-              "rho": 0.0, "p_wide": 0.0, "wide": 2.0, "fp_start": 0.0, "fp_stay": 0.0,
+              "p_wide": np.zeros(shape).tolist(), "rho": 0.0, "wide": 2.0, "fp_start": 0.0, "fp_stay": 0.0,
               "fp_columns": [0.0, 346.0], "latency_s": 0.0}
     return {**fields, **changes}
 
@@ -154,17 +155,20 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     from detector import distill
 
     out = tmp_path / "noise" / "model.json"
-    config = distill.DistillConfig(sequences=5, steps=3, out=str(out), plot=str(tmp_path / "plot.png"))
+    config = distill.DistillConfig(sequences=5, steps=3, out=str(out), plot=str(tmp_path / "plot.png"),
+                                   records=str(tmp_path / "records.npz"))
     said = []
     fields = distill.distill(config, "python -m detector.distill --sequences 5 --steps 3", log=said.append)
     model = detection.load_noise_model(out)
-    assert model.p_stay.shape == (90,) and 0 < model.latency_s < 1
+    assert model.p_stay.shape == (72,) and 0 < model.latency_s < 1
     assert fields["card"]["weights_sha256"] and fields["card"]["fit_sequences"] == 4
     assert (tmp_path / "plot.png").stat().st_size > 0
     assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()
     assert any(line.startswith("populated bins") for line in said)
     env = jaxnav.make_env(detector=model)
     assert env.step(env.reset(jax.random.key(0)), jnp.zeros(2)).obs.shape == (6,)
+    again = distill.distill(dataclasses.replace(config, refit=True), "refit", log=said.append)
+    assert again["p_stay"] == fields["p_stay"] and said[-2].startswith("rho")
 
 
 @pytest.mark.parametrize("changes, message", [

@@ -87,7 +87,7 @@ def test_terminal_states_are_not_truncations():
 
 
 def test_an_overflowing_pool_still_gives_each_env_its_own_stream():
-    env = jaxnav.make_env(time_limit=0.5)
+    env = jaxnav.make_env(time_limit=0.5, detector=jaxnav.GaussianDetector())  # always detected: fresh depth
     batched = AutoReset(env, num_envs=8, pool_size=1)
     batch: Batch = jax.jit(batched.reset)(jax.random.key(0))
     step = jax.jit(batched.step)
@@ -130,7 +130,8 @@ def _still(obs, key):
 
 
 def test_a_blind_detector_holds_the_first_reading_and_loses_the_pedestrian_after_4_s():
-    env = jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.0))
+    # band "measured": the held d_ped stays in the band, so only the lost rule can end the episode
+    env = jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.0), band="measured")
     run = jaxnav.episodes(env, _still, jax.random.key(0), 8, 60)
     assert not np.asarray(run.detected).any()
     # Lost for more than lost_time = 4 s: the 41st step without a detection ends the episode.
@@ -138,6 +139,12 @@ def test_a_blind_detector_holds_the_first_reading_and_loses_the_pedestrian_after
     assert (np.asarray(run.reward)[40] == -500.0).all()
     held = np.broadcast_to(np.asarray(run.start_obs)[None, :, 2:4], run.obs[..., 2:4].shape)
     np.testing.assert_array_equal(np.asarray(run.obs)[..., 2:4], held)
+    # band "true" (the default): the person walks away from the still robot at 0.7 m/s, and the
+    # true distance leaves the band before 4 s are up, whatever the held reading says
+    run = jaxnav.episodes(jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.0)), _still,
+                          jax.random.key(0), 8, 60)
+    assert (np.asarray(run.cause) == Cause.TOO_FAR).all() and (np.asarray(run.length) < 41).all()
+    assert (np.asarray(run.obs)[..., 3] < 3.0).all()  # the held reading never left the band
 
 
 def test_a_detector_that_misses_half_the_time_holds_x_box_and_d_ped_and_counts_lost_steps():

@@ -61,3 +61,18 @@ def test_path_end_and_time_limit_keep_the_tracking_reward(params):
     r, cause = _eval(params, x_box=183.0, steps=1200)
     assert cause == Cause.TIME_LIMIT and abs(r - (-0.1)) < 1e-6
     assert _eval(params, steps=1199)[1] == Cause.RUNNING
+
+
+def test_a_depth_glitch_costs_less_than_failing_and_only_the_true_distance_ends_the_episode(params):
+    def with_truth(d_ped, d_true):
+        r, cause = evaluate(params, jnp.float32(173.0), jnp.float32(d_ped), jnp.bool_(True), jnp.float32(2.0),
+                            jnp.float32(2.0), jnp.int32(0), jnp.int32(10), jnp.bool_(False), jnp.float32(d_true))
+        return float(r), Cause(int(cause))
+
+    # the box missed the body and read a wall 8 m away while the person is 2 m ahead: the tracking
+    # term sees d_ped clipped to the 3 m edge of the band, and the episode goes on
+    r, cause = with_truth(8.0, 2.0)
+    assert cause == Cause.RUNNING and abs(r - (-10.0 * 1.0**2)) < 1e-5
+    assert with_truth(2.0, 3.2) == (-500.0, Cause.TOO_FAR)  # the person really is too far
+    assert with_truth(2.0, 0.9) == (-500.0, Cause.TOO_CLOSE)
+    assert _eval(params, d_ped=8.0) == (-500.0, Cause.TOO_FAR)  # without the truth: the paper, literally

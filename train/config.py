@@ -60,12 +60,15 @@ class DDPGConfig:
     by an untrained critic."""
 
     ou_mu: tuple[float, ...] = (0.0, 0.0)
-    """Ornstein-Uhlenbeck mean per action (dv, dw), in normalised action units (paper Table 1)."""
+    """Ornstein-Uhlenbeck mean per action (dv, dw), in normalised action units [-1, 1]."""
     ou_theta: tuple[float, ...] = (0.0, 0.2)
-    """OU mean reversion per action and control step (paper Table 1)."""
+    """OU mean reversion per action and control step (paper Table 1's values)."""
     ou_sigma: tuple[float, ...] = (0.2, 0.3)
-    """OU scale per action and control step, in normalised action units (paper Table 1). The
-    noise restarts at 0 with each episode; with theta = 0 the dv noise is a random walk."""
+    """OU scale per action and control step, in normalised action units: paper Table 1's numbers
+    applied to the actor's [-1, 1] output. The paper adds them to the scaled increments (m/s,
+    rad/s); that reading is 5x (dv, 0.2 m/s of dv_max 0.2) and 2x (dw, 0.3 rad/s of dw_max 0.5)
+    larger here: --ou-sigma 1.0 0.6. The noise restarts at 0 with each episode; with theta = 0
+    the dv noise is a random walk."""
 
     twin_critics: bool = False
     """TD3's clipped double Q: two critics, the TD target takes the smaller."""

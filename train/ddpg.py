@@ -101,9 +101,17 @@ def beats(a: dict, b: dict) -> bool:
     return a["success_rate"] >= b["success_rate"] and a["mean_return"] > b["mean_return"]
 
 
+SUCCESS_TIE = 0.01  # success rates this close count as equal when choosing the kept actor
+
+
 def _better(a: dict, b: dict) -> bool:
-    """Which evaluation keeps its actor: success first, then return."""
-    return (a["success_rate"], a["mean_return"]) > (b["success_rate"], b["mean_return"])
+    """Which evaluation keeps its actor: success first, then return; success rates within
+    SUCCESS_TIE (2 of the 200 selection episodes) are a tie, decided by return. With the
+    distilled detector, a point of success is often one unlucky episode, while the return
+    tells centring and distance apart."""
+    if abs(a["success_rate"] - b["success_rate"]) > SUCCESS_TIE:
+        return a["success_rate"] > b["success_rate"]
+    return a["mean_return"] > b["mean_return"]
 
 
 def _bar(fraction: float, width: int = 24) -> str:
