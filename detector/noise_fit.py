@@ -273,14 +273,7 @@ def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 
     run lengths; false positives per frame with nobody visible. The model is conditional on the
     step before, as the fit is: each of its chains starts where the detector's first step is
     (detected or not), and both are compared from the second step on."""
-    import json
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as tmp:
-        path = f"{tmp}/model.json"
-        with open(path, "w") as f:
-            json.dump({**fields, "latency_s": 0.0}, f)
-        model = detection.load_noise_model(path)
+    model = detection.noise_model_from({**fields, "latency_s": 0.0})
     edges = fields["axes"]
     nb = int(np.prod(_shape(edges)))
     m_det, m_x, m_on = sample_model(model, records, key, replicates, records.detected[:, 0])

@@ -154,6 +154,12 @@ def load_noise_model(path: str | pathlib.Path = DEFAULT_NOISE_MODEL) -> TableDet
         _fail(path, "no such noise-model file (python -m detector.distill writes one)")
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         _fail(path, f"not a readable JSON noise-model file ({e})")
+    return noise_model_from(data, path)
+
+
+def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> TableDetector:
+    """A `TableDetector` from the fields of a noise-model file (checked as `load_noise_model`
+    checks them; `path` names the source in errors)."""
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         _fail(path, f"expected format {FORMAT!r}, got {data.get('format') if isinstance(data, dict) else data!r}")
     if data.get("version") != VERSION:
