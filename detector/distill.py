@@ -15,7 +15,6 @@ file (`--out`, by default the one the env loads), its card (`README.md` beside i
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -157,7 +156,7 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
     print(file=sys.stderr)
     records = noise_fit.Records(**{k: np.asarray(v) for k, v in fields.items()})
     steps = config.sequences * config.steps
-    one = np.zeros((1, 2, *images.shape[2:]), np.float32) + images[:1]
+    one = images[:1]  # the last sequence's first frame
     detector(one)
     times = []
     for _ in range(30):

@@ -14,7 +14,6 @@ training.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import math
