@@ -39,6 +39,7 @@ def _params(path):
     ("ou_theta", (0.2,), "ou_theta: expected two finite numbers"),
     ("learning_starts", 10**7, "learning_starts: expected at most buffer_size"),
     ("actor_lr", float("nan"), "actor_lr: expected a positive number"),
+    ("anchor", -0.1, "anchor: expected a non-negative number"),
 ])
 def test_bad_config_names_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
@@ -119,6 +120,26 @@ def test_td3_updates_the_actor_and_the_targets_every_policy_delay_updates_after_
     seen[0] = (seen[0][0], None, seen[0][2])
     assert seen == [(False, None, True), (False, False, False), (True, True, True), (False, False, False),
                     (True, True, True), (False, False, False)]
+
+
+def test_anchor_keeps_the_actor_near_its_initial_actions(env):
+    """Same run, same critic, with and without the pull toward the initial actor: the anchored
+    actor's actions on the replayed observations stay closer to the initial actor's."""
+    def distance(anchor):
+        config = DDPGConfig(**{**TINY, "critic_warmup": 0, "actor_lr": 1e-2}, anchor=anchor)
+        learner = _learner(env, config)
+        params = learner.actor.init(jax.random.key(1), jnp.zeros(6))
+        state = learner.prefill(learner.init(jax.random.key(0), params))
+        for _ in range(3):
+            state, _ = learner.run(state)
+        obs = state.shards.replay.data.obs.reshape(-1, 6)[:500]
+        np.testing.assert_array_equal(jax.tree.leaves(state.agent.anchor)[0], jax.tree.leaves(params)[0])
+        return float(jnp.mean(jnp.sum((learner.actor.apply(state.agent.actor, obs)
+                                       - learner.actor.apply(params, obs)) ** 2, -1)))
+
+    free, anchored = distance(0.0), distance(100.0)
+    assert free > 1e-4
+    assert anchored < 0.3 * free, (anchored, free)
 
 
 @pytest.fixture(scope="module")

@@ -36,6 +36,16 @@ def test_actor_loss_gradient_climbs_the_critic():
     assert float(actor_loss(jnp.array([1.0, 3.0]))) == -2.0
 
 
+def test_anchor_adds_the_scaled_pull_toward_the_anchor_actions():
+    q = jnp.array([-2.0, 4.0])  # mean -Q = -1, mean |Q| = 3
+    action, anchor_action = jnp.array([[0.5, 0.0], [0.0, 0.0]]), jnp.array([[0.0, 0.0], [0.0, 1.0]])
+    assert float(actor_loss(q, action, anchor_action, 0.0)) == -1.0
+    # mean squared distance (0.25 + 1) / 2 = 0.625, times 0.4 x 3
+    assert float(actor_loss(q, action, anchor_action, 0.4)) == pytest.approx(-1.0 + 0.4 * 3 * 0.625)
+    pull = jax.grad(lambda a: actor_loss(jax.lax.stop_gradient(q), a, anchor_action, 0.4))(action)
+    np.testing.assert_allclose(pull, 0.4 * 3 * 2 * (action - anchor_action) / 2)  # toward the anchor
+
+
 def test_soft_update():
     target, online = {"w": jnp.array([0.0, 10.0])}, {"w": jnp.array([1.0, 0.0])}
     np.testing.assert_allclose(soft_update(target, online, 0.001)["w"], [0.001, 9.99])

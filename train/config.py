@@ -59,6 +59,14 @@ class DDPGConfig:
     """Updates of the critic alone before the actor learns, so a warm-started actor is not pushed
     by an untrained critic."""
 
+    anchor: float = 0.1
+    """Pull of the actor toward the initial (BC) actor's actions: the actor loss adds anchor x
+    mean|Q| x the mean squared action difference (TD3+BC's term; its alpha = 2.5 is 0.4 here).
+    0 is the paper's DDPG. Ours: with the distilled detector, plain DDPG (0) leaves the BC actor
+    for a far worse one within 1M env-steps and has not come back to the PD by 12M; from the
+    same BC actor, 12M env-steps, 1000 episodes: 0.02 return 8748, 0.1 18244, 0.4 17859 (PD
+    17615)."""
+
     ou_mu: tuple[float, ...] = (0.0, 0.0)
     """Ornstein-Uhlenbeck mean per action (dv, dw), in normalised action units [-1, 1]."""
     ou_theta: tuple[float, ...] = (0.0, 0.2)
@@ -110,7 +118,7 @@ class DDPGConfig:
                      "a positive number")
         require("gamma", self.gamma, finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
         require("tau", self.tau, finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
-        for name in ("target_noise", "target_noise_clip"):
+        for name in ("target_noise", "target_noise_clip", "anchor"):
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) >= 0,
                      "a non-negative number")
         for name in ("ou_mu", "ou_theta", "ou_sigma"):

@@ -42,6 +42,7 @@ class Agent:
     actor_opt: Any  # Adam state
     critic_opt: Any
     updates: jnp.ndarray  # () int32, gradient updates done
+    anchor: Any  # the initial actor's params, frozen: what `config.anchor` pulls toward
 
 
 @struct.dataclass
@@ -131,8 +132,10 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         q = q_values(critic_params, batch.obs, batch.action)
         return sum(critic_loss(q[i], target) for i in range(num_critics)), jnp.mean(q[0])  # paper Eq. 8
 
-    def actor_objective(actor_params, critic_params, obs):
-        return actor_loss(q_values(critic_params, obs, actor.apply(actor_params, obs))[0])  # paper Eq. 10
+    def actor_objective(actor_params, critic_params, anchor_params, obs):
+        action = actor.apply(actor_params, obs)
+        anchor_action = actor.apply(anchor_params, obs) if config.anchor > 0 else None
+        return actor_loss(q_values(critic_params, obs, action)[0], action, anchor_action, config.anchor)  # paper Eq. 10
 
     def update(agent: Agent, shards: Shard, u, eps):
         """u (L, rows) uniforms picking each shard's rows; eps (L, rows, 2) smoothing normals."""
@@ -144,8 +147,8 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         c_step, critic_opt = critic_optimiser.update(c_grads, agent.critic_opt)
         critic_params = optax.apply_updates(agent.critic, c_step)
 
-        a_loss, a_grads = jax.vmap(jax.value_and_grad(actor_objective), in_axes=(None, None, 0))(
-            agent.actor, critic_params, batch.obs)
+        a_loss, a_grads = jax.vmap(jax.value_and_grad(actor_objective), in_axes=(None, None, None, 0))(
+            agent.actor, critic_params, agent.anchor, batch.obs)
         a_loss, a_grads = shard_mean((a_loss, a_grads))
         a_step, actor_opt = actor_optimiser.update(a_grads, agent.actor_opt)
         # The targets follow every policy_delay updates (paper Eq. 7, 11), the actor too once the
@@ -159,8 +162,9 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
             (soft_update(agent.target_actor, actor_params, config.tau),
              soft_update(agent.target_critic, critic_params, config.tau)),
             (agent.target_actor, agent.target_critic))
-        agent = Agent(actor_params, critic_params, target_actor, target_critic, actor_opt, critic_opt,
-                      agent.updates + 1)
+        agent = agent.replace(actor=actor_params, critic=critic_params, target_actor=target_actor,
+                              target_critic=target_critic, actor_opt=actor_opt, critic_opt=critic_opt,
+                              updates=agent.updates + 1)
         return agent, jnp.stack([c_loss, a_loss, q_mean])
 
     # -- one call: steps of the env batch, each followed by updates ---------------------------
@@ -216,7 +220,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         critic_params = jax.vmap(lambda k: critic.init(k, obs, act))(jax.random.split(key_critic, num_critics))
         agent = Agent(actor_params, critic_params, actor_params, critic_params,
                       actor_optimiser.init(actor_params), critic_optimiser.init(critic_params),
-                      jnp.zeros((), jnp.int32))
+                      jnp.zeros((), jnp.int32), actor_params)
 
         def one_shard(key):
             key_reset, key_own = jax.random.split(key)

@@ -19,9 +19,19 @@ def critic_loss(q: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
     return jnp.mean((q - jax.lax.stop_gradient(target)) ** 2)
 
 
-def actor_loss(q_of_policy: jnp.ndarray) -> jnp.ndarray:
-    """-Q(s, mu(s)) averaged: its gradient is the deterministic policy gradient (paper Eq. 10)."""
-    return -jnp.mean(q_of_policy)
+def actor_loss(q_of_policy: jnp.ndarray, action=None, anchor_action=None, anchor: float = 0.0) -> jnp.ndarray:
+    """-Q(s, mu(s)) averaged: its gradient is the deterministic policy gradient (paper Eq. 10).
+
+    With `anchor` > 0, plus anchor * mean|Q| * mean ||mu(s) - mu_0(s)||^2: a pull toward the
+    anchor actor's actions (TD3+BC, Fujimoto and Gu 2021, with the initial actor in place of a
+    data set's actions). The |Q| factor, without gradient, makes the weight independent of the
+    reward's scale.
+    """
+    loss = -jnp.mean(q_of_policy)
+    if anchor > 0:
+        scale = jax.lax.stop_gradient(jnp.mean(jnp.abs(q_of_policy)))
+        loss = loss + anchor * scale * jnp.mean(jnp.sum((action - anchor_action) ** 2, -1))
+    return loss
 
 
 def soft_update(target, online, tau: float):
