@@ -4,7 +4,8 @@ Entry points: `make_env`, `rollout` and `episodes`, `plot` (matplotlib, imported
 `python -m jaxnav.bench`.
 """
 
-from jaxnav.detection import Detection, GaussianDetector, NoiseModelError, TableDetector, load_noise_model
+from jaxnav.detection import (Detection, ExternalDetector, GaussianDetector, NoiseModelError, TableDetector,
+                              load_noise_model)
 from jaxnav.env import OBS_NAMES, EnvConfig, FollowEnv, Params, make_env
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes, Trajectory, episodes, rollout
@@ -12,9 +13,9 @@ from jaxnav.scenario import Scenario, ScenarioError, StartRegion, load_scenario,
 from jaxnav.wrappers import AutoReset
 
 __all__ = [
-    "AutoReset", "Cause", "Detection", "EnvConfig", "Episodes", "FollowEnv", "GaussianDetector", "NoiseModelError",
-    "OBS_NAMES", "Params", "Scenario", "ScenarioError", "StartRegion", "TableDetector", "Trajectory", "episodes",
-    "load_noise_model", "load_scenario", "make_env", "rollout", "save_scenario",
+    "AutoReset", "Cause", "Detection", "EnvConfig", "Episodes", "ExternalDetector", "FollowEnv", "GaussianDetector",
+    "NoiseModelError", "OBS_NAMES", "Params", "Scenario", "ScenarioError", "StartRegion", "TableDetector", "Trajectory",
+    "episodes", "load_noise_model", "load_scenario", "make_env", "rollout", "save_scenario",
 ]
 
 

@@ -7,7 +7,9 @@ episode state, so a model can carry misses and errors in time; the env draws the
 its own per-step draw, so a model adds no random key splits to the step. `jaxnav.camera.Target`
 carries the conditions a model looks up: range, true x_box, image speed, walking speed.
 
-Two models:
+Three models:
+- `ExternalDetector`: detections made outside the env (the real YOLOv5s on rendered events, in
+  `python -m eval`), handed to each step through the model's state.
 - `GaussianDetector`: an ideal detector plus Gaussian pixel noise, independent from step to step.
 - `TableDetector`: the YOLOv5s distilled by `python -m detector.distill` into tables over bins of
   (range, offset of the box from the image centre, image speed, walking speed). Per bin: a
@@ -71,6 +73,29 @@ class GaussianDetector:
         """Args: u (2,) iid U(0, 1); target: the true target; state: (). Returns: the detection."""
         found = target.visible & (u[0] < self.p_detect)
         return Detection(found, target.x_box + self.sigma_px * _normal(u[1]), found), state
+
+
+class Given(NamedTuple):
+    """An `ExternalDetector`'s state: the detection the caller hands to the next step."""
+
+    detected: jnp.ndarray  # () bool
+    x_box: jnp.ndarray  # () px
+
+
+@struct.dataclass
+class ExternalDetector:
+    """Detections made outside the env: before each step the caller puts the step's detection in
+    the episode's detection state (`state.pipeline_state.replace(tracker=Given(detected, x_box))`)
+    and the step uses it as it would a sampled one (depth read at its column, hold-last-value,
+    reward, termination). At an episode's start nothing is given: the env holds the truth."""
+
+    num_uniforms: ClassVar[int] = 0
+
+    def initial(self) -> Given:
+        return Given(jnp.zeros((), bool), jnp.zeros((), jnp.float32))
+
+    def sample(self, u: jnp.ndarray, target: Target, state: Given) -> tuple[Detection, Given]:
+        return Detection(state.detected, state.x_box, state.detected), state
 
 
 class TrackState(NamedTuple):

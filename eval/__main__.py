@@ -1,0 +1,5 @@
+"""`python -m eval`: see `eval.run`."""
+
+from eval.run import main
+
+main()

@@ -1,0 +1,109 @@
+"""The settings of `python -m eval`: one frozen dataclass, every field a flag; checked before work."""
+
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+from detector import dvs
+from eval.camera import HISTORIES, WINDOWS
+from train.flags import finite, integer, require
+
+ACTORS = pathlib.Path(__file__).parent / "actors"
+WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
+CONTROLLERS = ("pd", "il", "rl")
+DETECTIONS = ("yolo", "noise-model")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """Settings of `python -m eval` (each is a flag of the same name, `_` written `-`)."""
+
+    controllers: str = "pd,il,rl"
+    """Comma-separated: pd (the PD expert), il (the BC actor, --il), rl (the DDPG actor, --rl)."""
+    episodes: int = 3
+    """Episodes per controller, from the evaluation stream's starts (the same for every controller)."""
+    seed: int = 0
+    """Seeds the starts (train.seeds' evaluation stream), the DVS pixels and the sensor noise."""
+    scenario: str = "paper"
+    """Built-in scenario name or scenario JSON path."""
+    out: str = "runs/eval/default"
+    """Output directory: summary.json, table.md, plots, videos, fidelity.md."""
+    detection: str = "yolo"
+    """Comma-separated: yolo (the shipped YOLOv5s on rendered events) and/or noise-model (the
+    distilled table the training env uses); both give fidelity.md."""
+    il: str = str(ACTORS / "il")
+    """The IL (behaviour-cloned) actor's checkpoint directory."""
+    rl: str = str(ACTORS / "rl")
+    """The RL (DDPG) actor's checkpoint directory."""
+    pd_gains: str = ""
+    """The PD's gains: a JSON file of python -m train.pd, '' for the built-in gains."""
+    weights: str = str(WEIGHTS)
+    """Detector weights (torch state_dict)."""
+    image_size: int = 256
+    """Detector input's longest side [px] (the shipped weights were trained at 256)."""
+    score: float = 0.25
+    """Score threshold of a detection."""
+    window: str = "time"
+    """time (the SAE of the 10 ms window), count (of the last --count events, from that window),
+    adaptive (time windows; the detector runs only when the activity changed, else the last box
+    is kept)."""
+    count: int = 20_000
+    """Events in a fixed-count window (window count)."""
+    adaptive_change: float = 0.3
+    """Adaptive: run the detector when the window's active pixels differ from those at the last
+    call by more than this fraction."""
+    adaptive_hold: int = 5
+    """Adaptive: run the detector at least every this many steps."""
+    history: str = "shortcut"
+    """shortcut: the pixels power on 20 ms before the read window (13 renders per step, as the
+    detector's data and the noise model); full: every 10 ms window of the episode (40 renders)."""
+    preset: str = "clean"
+    """DVS pixel preset (detector.dvs.PRESETS)."""
+    latency_ms: float = -1.0
+    """The read window ends this long before the control instant; -1: the shipped noise model's
+    measured detector latency."""
+    max_steps: int = 0
+    """Steps per episode at most; 0: the env's time limit."""
+    video: bool = True
+    """Write CONTROLLER.mp4 of each controller's first episode."""
+    threads: int = 2
+    """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
+
+    def __post_init__(self):
+        names = self.controller_names
+        require("controllers", self.controllers, bool(names) and all(n in CONTROLLERS for n in names)
+                and len(set(names)) == len(names), f"a comma-separated list of {', '.join(CONTROLLERS)}")
+        modes = self.detection_modes
+        require("detection", self.detection, bool(modes) and all(m in DETECTIONS for m in modes)
+                and len(set(modes)) == len(modes), f"a comma-separated list of {', '.join(DETECTIONS)}")
+        for name in ("episodes", "image_size", "count", "adaptive_hold", "threads"):
+            integer(name, getattr(self, name), 1)
+        integer("seed", self.seed, 0)
+        integer("max_steps", self.max_steps, 0)
+        require("image_size", self.image_size, self.image_size % 32 == 0, "a multiple of 32")
+        require("score", self.score, finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
+        require("adaptive_change", self.adaptive_change, finite(self.adaptive_change) and self.adaptive_change > 0,
+                "a positive number")
+        require("latency_ms", self.latency_ms, finite(self.latency_ms) and (self.latency_ms >= 0 or
+                self.latency_ms == -1.0) and self.latency_ms < 60, "-1 or a number in [0, 60)")
+        require("window", self.window, self.window in WINDOWS, f"one of {', '.join(WINDOWS)}")
+        require("history", self.history, self.history in HISTORIES, f"one of {', '.join(HISTORIES)}")
+        require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(dvs.PRESETS)}")
+        if "yolo" in modes:
+            require("weights", self.weights, pathlib.Path(self.weights).is_file(), "an existing weights file")
+        for name in ("il", "rl"):
+            if name in names:
+                path = pathlib.Path(getattr(self, name))
+                require(name, str(path), (path / "network.json").is_file(),
+                        "an actor checkpoint directory (with network.json)")
+        if self.pd_gains:
+            require("pd_gains", self.pd_gains, pathlib.Path(self.pd_gains).is_file(), "an existing JSON file")
+
+    @property
+    def controller_names(self) -> tuple[str, ...]:
+        return tuple(n.strip() for n in self.controllers.split(",") if n.strip())
+
+    @property
+    def detection_modes(self) -> tuple[str, ...]:
+        return tuple(m.strip() for m in self.detection.split(",") if m.strip())

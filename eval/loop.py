@@ -1,0 +1,171 @@
+"""Closed-loop episodes with the real detector: per control step the controller acts, the camera
+makes the SAE of the read window (`eval.camera`), the YOLOv5s finds the box, and the env steps
+with that detection (`jaxnav.detection.ExternalDetector`: the depth read at the box's column,
+the LIDAR, reward and termination are the env's own code).
+
+Every controller's episodes run side by side in one batch: one vmapped render and one batched
+detector call per step serve them all.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from eval import camera as cam
+from jaxnav import robot
+from jaxnav.detection import Given
+from jaxnav.reward import Cause
+from jaxnav.rollout import Episodes
+from jaxnav.wrappers import OneEpisode
+
+STAGES = ("render", "events", "sae", "detector", "video", "rest")
+
+
+class Record(NamedTuple):
+    """Per step of the batch (T, B, ...), beside the env's `Episodes`."""
+
+    true_box: np.ndarray  # (T, B, 4) the renderer's box of the person at the read window's end; -1 if unseen
+    det_box: np.ndarray  # (T, B, 4) the detector's best box; nan if none
+    called: np.ndarray  # (T, B) bool, the detector ran on this step's window
+    active: np.ndarray  # (T, B) pixels with an event in the read window
+
+
+class Run(NamedTuple):
+    episodes: Episodes  # (T, B) the batch's episodes (numpy)
+    record: Record
+    seconds: dict  # per stage (STAGES), wall time over the whole run, compilation excluded
+    compile_s: float  # compiling the stages and warming the detector up, before the run
+    detector_calls: int  # frames the detector ran on
+    detector_batches: int  # its batched calls
+
+
+def starts(env, key: jax.Array, episodes: int, copies: int):
+    """The same `episodes` starts (OneEpisode's, from `key`) repeated for `copies` controllers:
+    a brax State batch (copies * episodes, ...), controller-major."""
+    key_reset, _ = jax.random.split(key)
+    state = OneEpisode(env, episodes).reset(key_reset)
+    return jax.tree.map(lambda x: jnp.concatenate([x] * copies), state)
+
+
+def run(env, act: Callable, state, camera, detect: Callable | None, *, window: str = "time",
+        adaptive_change: float = 0.3, adaptive_hold: int = 5, max_steps: int, key: jax.Array,
+        on_step: Callable | None = None, progress: bool = True) -> Run:
+    """Steps the batch `state` until every episode ends (at most `max_steps`).
+
+    Args:
+      env: the env with an `ExternalDetector`.
+      act: (obs (B, 6)) -> action (B, 2), traceable.
+      camera: the stages of `eval.camera.make_camera` (frames, events, shot, power_on).
+      detect: (SAE frames (N, 2, H, W) numpy) -> list of `detector.detector.Boxes`.
+      window: "time" or "count" run the detector on every step; "adaptive" only where the read
+        window's active pixels changed by more than `adaptive_change` (relative) since the
+        episode's last call, or `adaptive_hold` steps have passed; otherwise the last box stays.
+      on_step: called as on_step(t, sae (B, 2, H, W), true_box, det_box, pose, ped_xy, alive).
+    """
+    frames, events, shot, power_on, history = camera
+    batch = OneEpisode(env, 1)  # stepping only; the batch size comes from `state`
+    step_fn = jax.jit(lambda s, a, g: batch.step(
+        s.replace(pipeline_state=s.pipeline_state.replace(tracker=g)), a))
+
+    @jax.jit
+    def prepare(s):  # the controller's action and the step's motion, in one call
+        sim = s.pipeline_state
+        a = act(s.obs)
+        vel = jax.vmap(lambda v, u: robot.apply_action(v, u, env.params))(sim.vel, a)
+        return a, cam.Step(sim.pose, sim.vel, vel, sim.ped_s), sim.cause == Cause.RUNNING
+
+    size = state.obs.shape[0]
+    seconds = dict.fromkeys(STAGES, 0.0)
+    sim0 = state.pipeline_state
+    start_obs, start_pose, start_ped_s = (np.asarray(x) for x in (state.obs, sim0.pose, sim0.ped_s))
+    pixels = None
+    if history == "full":
+        key, key_on = jax.random.split(key)
+        zero = jnp.zeros((size, 2))
+        pixels = power_on(cam.Step(sim0.pose, zero, zero, sim0.ped_s), jax.random.split(key_on, size))
+    # Compile every stage and warm the detector up before the clock starts.
+    t_compile = time.perf_counter()
+    action, step, _ = prepare(state)
+    intensity, boxes = frames(step)
+    _, dense = events(pixels, intensity, jax.random.split(key, size))
+    warm = np.asarray(shot(dense, boxes).sae)
+    if detect is not None:
+        detect(warm[:1])
+    jax.block_until_ready(step_fn(state, action, Given(jnp.zeros(size, bool), jnp.zeros(size))))
+    compile_s = time.perf_counter() - t_compile
+    last_det = np.zeros(size, bool)
+    last_x = np.zeros(size, np.float32)
+    last_box = np.full((size, 4), np.nan, np.float32)
+    last_active = np.full(size, -1.0)
+    since = np.zeros(size, np.int64)
+    rows, calls, batches = [], 0, 0
+    t_start = time.perf_counter()
+    for t in range(max_steps):
+        t0 = time.perf_counter()
+        action, step, alive = prepare(state)
+        alive = np.asarray(alive)
+        if not alive.any():
+            break
+        key, key_dvs = jax.random.split(key)
+        t1 = time.perf_counter()
+        intensity, boxes = jax.block_until_ready(frames(step))
+        t2 = time.perf_counter()
+        pixels_next, dense = jax.block_until_ready(events(pixels, intensity, jax.random.split(key_dvs, size)))
+        t3 = time.perf_counter()
+        got = jax.block_until_ready(shot(dense, boxes))
+        sae_np, true_box, active = (np.asarray(x) for x in got)
+        t4 = time.perf_counter()
+        if window == "adaptive":
+            change = np.abs(active - last_active) > adaptive_change * np.maximum(last_active, 1.0)
+            run_now = alive & ((last_active < 0) | change | (since + 1 >= adaptive_hold))
+        else:
+            run_now = alive
+        found = detect(sae_np[run_now]) if run_now.any() else []
+        t5 = time.perf_counter()
+        for i, boxes_i in zip(np.flatnonzero(run_now), found):
+            hit = len(boxes_i.score) > 0
+            last_det[i], last_box[i] = hit, boxes_i.xyxy[0] if hit else np.nan
+            last_x[i] = 0.5 * (boxes_i.xyxy[0, 0] + boxes_i.xyxy[0, 2]) if hit else 0.0
+            last_active[i], since[i] = active[i], 0
+        since[~run_now] += 1
+        calls += int(run_now.sum())
+        batches += int(run_now.any())
+        given = Given(jnp.asarray(last_det), jnp.asarray(last_x))
+        state = step_fn(state, action, given)
+        if history == "full":
+            pixels = pixels_next
+        sim = state.pipeline_state
+        rows.append((state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s,
+                     true_box, last_box.copy(), run_now, active))
+        t6 = time.perf_counter()
+        if on_step is not None:
+            on_step(t, sae_np, true_box, last_box, np.asarray(sim.pose), np.asarray(sim.ped_xy), alive)
+        t7 = time.perf_counter()
+        for name, dt in zip(STAGES, (t2 - t1, t3 - t2, t4 - t3, t5 - t4, t7 - t6, (t1 - t0) + (t6 - t5))):
+            seconds[name] += dt
+        if progress and (t + 1) % 50 == 0:
+            elapsed = time.perf_counter() - t_start
+            print(f"\r  step {t + 1:5d}  {int(alive.sum()):3d} of {size} running  {elapsed:6.1f} s  "
+                  f"({1e3 * elapsed / (t + 1):5.1f} ms per step of the batch)", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    cols = [np.stack([np.asarray(r[i]) for r in rows]) for i in range(len(rows[0]))]
+    obs, action, reward, detected, alive, pose, ped_s, true_box, det_box, called, active = cols
+    sim = state.pipeline_state
+    episodes = Episodes(obs, action, reward, detected, alive, pose, ped_s, start_obs, start_pose, start_ped_s,
+                        np.asarray(sim.cause), np.asarray(sim.steps))
+    return Run(episodes, Record(true_box, det_box, called, active), seconds, compile_s, calls, batches)
+
+
+def take(episodes: Episodes, record: Record, rows: slice) -> tuple[Episodes, Record]:
+    """The episodes `rows` of a batch (one controller's)."""
+    per_step = ("obs", "action", "reward", "detected", "alive", "pose", "ped_s")
+    ep = Episodes(**{name: (getattr(episodes, name)[:, rows] if name in per_step else getattr(episodes, name)[rows])
+                     for name in Episodes._fields})
+    return ep, Record(*(x[:, rows] for x in record))

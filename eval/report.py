@@ -1,0 +1,106 @@
+"""The evaluation's numbers: the shared metrics per controller, the detector's figures, the
+paper's Table 2 beside ours, and the fidelity of the noise model to the detector in the loop."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxnav.rollout import Episodes
+from train.evaluate import STATS, summarize
+
+QUANTITIES = ("v_r", "w_r", "x_box", "d_ped")
+NAMES = {"pd": "PD", "il": "IL", "rl": "RL"}
+
+# The paper's Table 2 (../shared/SPEC.md, Evaluation): controller -> stat -> (v_r, w_r, x_box, d_ped).
+PAPER_TABLE2 = {
+    "pd": {"mean": (0.6923, 0.0328, 167.0698, 2.5889), "median": (0.6923, 0.0318, 167.0000, 2.6414),
+           "std": (0.1782, 0.2711, 46.9139, 0.2587), "min": (0.0000, -0.5000, 83.0000, 1.9580),
+           "max": (1.0000, 0.5000, 260.0000, 3.1453)},
+    "il": {"mean": (0.6704, 0.0349, 172.2215, 2.0846), "median": (0.6977, 0.0093, 172.0000, 2.0737),
+           "std": (0.1778, 0.3795, 34.3104, 0.1853), "min": (0.0740, -0.5000, 96.0000, 1.6653),
+           "max": (1.0000, 0.5000, 255.0000, 2.6043)},
+    "rl": {"mean": (0.6568, 0.0376, 171.2376, 2.0756), "median": (0.6692, 0.0279, 172.0000, 2.0696),
+           "std": (0.2407, 0.3603, 27.4392, 0.1982), "min": (0.0000, -0.5000, 112.0000, 1.6754),
+           "max": (1.0000, 0.5000, 253.0000, 2.7543)},
+}
+
+FIDELITY = (("success_rate", "success"), ("mean_abs_e_x_px", "mean |e_x| px"), ("mean_abs_e_d_m", "mean |e_d| m"),
+            ("detection_rate", "detection rate"), ("lost_s_per_episode", "lost s per episode"))
+
+
+def metrics(episodes: Episodes, params) -> dict:
+    """The shared evaluation's metrics (`train.evaluate.summarize`) plus jerk and the detection rate
+    (detected steps among the episodes' steps)."""
+    out = summarize(episodes, params)
+    alive = episodes.alive
+    out["detection_rate"] = float(episodes.detected[alive].mean())
+    v = episodes.obs[..., 0]
+    # Jerk of the forward motion: the second difference of v over dt^2, inside each episode.
+    ok = alive[2:] & alive[1:-1] & alive[:-2]
+    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.dt**2
+    out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk[ok] ** 2))) if ok.any() else 0.0
+    return out
+
+
+def detector_figures(episodes: Episodes, record, params, detector_s: float, calls: int, batches: int) -> dict:
+    """What the detector did: rate on steps with the person in view, false positives (a box with
+    nobody in view, or whose centre is outside the person's true box), lost time, calls, time."""
+    alive = episodes.alive
+    true, det = record.true_box, record.det_box
+    in_view = (true[..., 0] >= 0) & (true[..., 2] - true[..., 0] >= 4) & alive
+    found = np.isfinite(det[..., 0]) & alive
+    centre = 0.5 * (det[..., 0] + det[..., 2])
+    on_person = found & in_view & (centre >= true[..., 0]) & (centre <= true[..., 2])
+    steps = int(alive.sum())
+    return {
+        "steps": steps,
+        "steps_in_view": int(in_view.sum()),
+        "detection_rate_in_view": float((found & in_view).sum() / max(in_view.sum(), 1)),
+        "on_person_rate_in_view": float(on_person.sum() / max(in_view.sum(), 1)),
+        "false_positives_per_step": float((found & ~on_person).sum() / max(steps, 1)),
+        "lost_s_per_episode": float(((~episodes.detected) & alive).sum(0).mean() * params.dt),
+        "detector_calls": int(calls),
+        "calls_saved": float(1.0 - calls / max(steps, 1)),
+        "detector_ms_per_call": float(1e3 * detector_s / max(calls, 1)),
+        "detector_ms_per_batch": float(1e3 * detector_s / max(batches, 1)),
+    }
+
+
+def table2(results: dict) -> str:
+    """Markdown in the paper's Table 2 layout: per controller and statistic, ours | paper."""
+    lines = ["| controller | stat | " + " | ".join(f"{q} ours | {q} paper" for q in QUANTITIES) + " |",
+             "| --- | --- | " + " | ".join("---: | ---:" for _ in QUANTITIES) + " |"]
+    for name, m in results.items():
+        for i, stat in enumerate(STATS):
+            ours = [m["table2"][q][stat] for q in QUANTITIES]
+            paper = PAPER_TABLE2.get(name, {}).get(stat)
+            cells = [f"{o:.4f} | {paper[j]:.4f}" if paper else f"{o:.4f} | -" for j, o in enumerate(ours)]
+            lines.append(f"| {NAMES.get(name, name)} | {stat} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def relative(a: float, b: float) -> float:
+    """(a - b) / |b|, 0 when both are 0, inf when only b is."""
+    if b == 0:
+        return 0.0 if a == 0 else float("inf")
+    return (a - b) / abs(b)
+
+
+def fidelity(loop: dict, model: dict, tolerance: float = 0.1) -> tuple[str, dict]:
+    """Per controller, the noise model's figures beside the detector-in-the-loop ones, the relative
+    difference (model - loop) / |loop| and whether it is within `tolerance`; as markdown and data."""
+    lines = ["| controller | metric | detector in the loop | noise model | difference | within 10% |",
+             "| --- | --- | ---: | ---: | ---: | --- |"]
+    data = {}
+    for name in loop:
+        if name not in model:
+            continue
+        data[name] = {}
+        for key, label in FIDELITY:
+            a, b = loop[name][key], model[name][key]
+            diff = relative(b, a)
+            ok = abs(diff) <= tolerance
+            data[name][key] = {"loop": a, "model": b, "relative": diff, "within": ok}
+            lines.append(f"| {NAMES.get(name, name)} | {label} | {a:.4g} | {b:.4g} | {100 * diff:+.1f}% | "
+                         f"{'yes' if ok else 'no'} |")
+    return "\n".join(lines) + "\n", data

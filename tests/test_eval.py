@@ -1,0 +1,145 @@
+"""eval: config errors before work, the external detection in the env, Table 2 and fidelity on
+hand-made episodes, the whole pipeline with the shipped weights, the outputs, adaptive inference."""
+
+import json
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from eval import camera as cam
+from eval import loop, report
+from eval.config import EvalConfig
+from jaxnav.detection import ExternalDetector, Given
+from jaxnav.env import make_env
+from jaxnav.rollout import Episodes
+
+pytestmark = pytest.mark.xdist_group("eval")
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"controllers": "pd,mpc"}, "controllers: expected a comma-separated list of pd, il, rl, got 'pd,mpc'"),
+    ({"rl": "/no/such/actor"}, "rl: expected an actor checkpoint directory .* got '/no/such/actor'"),
+    ({"weights": "/no/such.pt"}, "weights: expected an existing weights file, got '/no/such.pt'"),
+    ({"detection": "oracle"}, "detection: expected a comma-separated list of yolo, noise-model"),
+    ({"window": "sliding"}, "window: expected one of time, count, adaptive"),
+    ({"episodes": 0}, "episodes: expected a positive integer"),
+])
+def test_bad_config_names_the_field_before_any_work(changes, match):
+    with pytest.raises(ValueError, match=match):
+        EvalConfig(**changes)
+
+
+def test_a_missing_checkpoint_is_fine_when_its_controller_is_not_asked_for():
+    EvalConfig(controllers="pd", rl="/no/such/actor", detection="noise-model", weights="/no/such.pt")
+
+
+def test_external_detection_is_what_the_step_uses():
+    env = make_env("paper", detector=ExternalDetector())
+    state = env.reset(jax.random.key(0))
+    assert not bool(state.pipeline_state.detected)  # nothing given at the start: the truth is held
+    held = np.asarray(state.obs[2:4])
+    given = state.replace(pipeline_state=state.pipeline_state.replace(tracker=Given(jnp.array(True), jnp.array(100.0))))
+    after = env.step(given, jnp.zeros(2))
+    assert bool(after.pipeline_state.detected) and float(after.obs[2]) == 100.0
+    missed = state.replace(pipeline_state=state.pipeline_state.replace(tracker=Given(jnp.array(False), jnp.array(5.0))))
+    after = env.step(missed, jnp.zeros(2))
+    assert not bool(after.pipeline_state.detected)
+    np.testing.assert_allclose(np.asarray(after.obs[2:4]), held)  # hold-last-value
+
+
+def _episodes(obs, alive, detected, reward=None, cause=(1,)):
+    t, n = alive.shape
+    reward = np.zeros((t, n)) if reward is None else reward
+    return Episodes(obs, np.zeros((t, n, 2)), reward, detected, alive, np.zeros((t, n, 3)), np.zeros((t, n)),
+                    obs[0], np.zeros((n, 3)), np.zeros(n), np.asarray(cause), alive.sum(0))
+
+
+def test_table2_statistics_on_a_hand_made_episode():
+    obs = np.zeros((5, 1, 6))
+    obs[:, 0, 0] = [0.1, 0.2, 0.3, 0.4, 9.0]  # the last step is past the episode's end
+    obs[:, 0, 2] = [170.0, 180.0, 160.0, 174.0, 0.0]
+    obs[:, 0, 3] = 2.0
+    alive = np.array([[True], [True], [True], [True], [False]])
+    m = report.metrics(_episodes(obs, alive, alive.copy()), make_env("paper").params)
+    v = m["table2"]["v_r"]
+    assert v["mean"] == pytest.approx(0.25) and v["median"] == pytest.approx(0.25)
+    assert v["std"] == pytest.approx(np.std([0.1, 0.2, 0.3, 0.4])) and v["max"] == pytest.approx(0.4)
+    assert m["table2"]["x_box"]["min"] == 160.0 and m["mean_abs_e_x_px"] == pytest.approx((3 + 7 + 13 + 1) / 4)
+    assert m["detection_rate"] == 1.0
+    assert m["rms_jerk_mps3"] == pytest.approx(0.0, abs=1e-6)  # v grows linearly: no jerk
+    text = report.table2({"pd": m})
+    assert "| PD | mean | 0.2500 | 0.6923 |" in text and "| PD | max | 0.4000 | 1.0000 |" in text
+
+
+def test_fidelity_relative_differences():
+    keys = [k for k, _ in report.FIDELITY]
+    loop_m = {"pd": dict.fromkeys(keys, 10.0)}
+    model_m = {"pd": {**dict.fromkeys(keys, 10.0), "mean_abs_e_x_px": 11.5, "success_rate": 9.5}}
+    text, data = report.fidelity(loop_m, model_m)
+    assert data["pd"]["mean_abs_e_x_px"]["relative"] == pytest.approx(0.15)
+    assert not data["pd"]["mean_abs_e_x_px"]["within"]
+    assert data["pd"]["success_rate"]["relative"] == pytest.approx(-0.05) and data["pd"]["success_rate"]["within"]
+    assert "+15.0%" in text and "-5.0%" in text
+    assert report.relative(0.0, 0.0) == 0.0 and report.relative(1.0, 0.0) == float("inf")
+
+
+@pytest.fixture(scope="module")
+def evaluated(tmp_path_factory):
+    from eval.run import evaluate
+
+    out = tmp_path_factory.mktemp("eval")
+    config = EvalConfig(controllers="pd,rl", episodes=1, max_steps=20, out=str(out), detection="yolo,noise-model")
+    return out, evaluate(config, log=lambda line: None)
+
+
+def test_the_pipeline_finds_the_person_near_the_true_box(evaluated):
+    _, summary = evaluated
+    for name in ("pd", "rl"):
+        d = summary["controllers"][name]["detector"]
+        assert d["steps_in_view"] >= 15, d
+        assert d["on_person_rate_in_view"] >= 0.7, d  # the box's centre inside the true box
+        assert d["detector_calls"] == d["steps"]  # time windows: one call per step
+
+
+def test_the_outputs_exist_and_open(evaluated):
+    out, summary = evaluated
+    saved = json.loads((out / "summary.json").read_text())
+    assert set(saved["controllers"]) == {"pd", "rl"} and set(saved["noise_model"]) == {"pd", "rl"}
+    assert saved["timing"]["wall_s_per_100_s_episode"] > 0
+    for name in ("trajectories.png", "timeseries_pd.png", "timeseries_rl.png"):
+        image = cv2.imread(str(out / name))
+        assert image is not None and image.shape[0] > 100, name
+    for name in ("pd", "rl"):
+        video = cv2.VideoCapture(str(out / f"{name}.mp4"))
+        frames = int(video.get(cv2.CAP_PROP_FRAME_COUNT))
+        ok, frame = video.read()
+        assert ok and frame.shape == (520, 692, 3)
+        assert frames == summary["controllers"][name]["detector"]["steps"]
+    assert "| PD | mean |" in (out / "table.md").read_text()
+    assert "| RL | success |" in (out / "fidelity.md").read_text()
+
+
+def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
+    env = make_env("paper", detector=ExternalDetector(), ped_speed=0.0)
+    camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), window="time")
+    calls = []
+
+    def detect(frames):
+        calls.append(len(frames))
+        return [type("B", (), {"score": np.ones(1), "xyxy": np.array([[160.0, 50.0, 186.0, 200.0]])})()
+                for _ in frames]
+
+    still = lambda obs: jnp.zeros((obs.shape[0], 2))  # noqa: E731  (v and w stay 0)
+    runs = {}
+    for window in ("time", "adaptive"):
+        state = loop.starts(env, jax.random.key(0), 2, 1)
+        calls.clear()
+        runs[window] = loop.run(env, still, state, camera, detect, window=window, adaptive_hold=5, max_steps=12,
+                                key=jax.random.key(1), progress=False)
+        assert runs[window].detector_calls == sum(calls) - 1  # the warm-up call is not counted
+    assert runs["time"].detector_calls == 24
+    assert runs["adaptive"].detector_calls < 12, runs["adaptive"].detector_calls
+    assert runs["adaptive"].record.called[0].all()  # the first step always runs it
