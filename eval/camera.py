@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import dataset, dvs, render, sae
+from detector import dataset, dvs, render
 from jaxnav import pedestrian, robot
 from jaxnav.scenario import build_world
 
@@ -69,6 +69,31 @@ class Shot(NamedTuple):
     active: jnp.ndarray  # () pixels with an event in the read window (the adaptive trigger's measure)
 
 
+def count_window(dense, count: int, steps: int = 32) -> jnp.ndarray:
+    """(2, H, W) SAE of the latest `count` events of `dense` (every event kept), as
+    `detector.sae.fixed_count` makes it from a sorted list: each pixel's latest event after the
+    window's start, scaled from the start to the last event. Instead of a sort: events per
+    sub-frame interval find the interval where the window starts, and `steps` thresholds inside
+    it place the start to 1/steps of an interval."""
+    valid = dense.dt >= 0  # (S, K + 1, H, W)
+    per = jnp.sum(valid, axis=(1, 2, 3))
+    later = jnp.cumsum(per[::-1])[::-1]  # events in interval s or after it
+    s = jnp.clip(jnp.sum(later > count) - 1, 0, per.shape[0] - 1)  # the interval holding the start
+    after = later[s] - per[s]  # events after interval s
+    slab = dense.dt[s]
+    lo = jnp.max(jnp.where(jnp.arange(per.shape[0]) < s, jnp.max(dense.dt, axis=(1, 2, 3)), 0.0))
+    hi = jnp.max(slab)
+    candidates = lo + (hi - lo) * jnp.arange(steps + 1) / steps
+    inside = jnp.sum(slab[None] > candidates[:, None, None, None], axis=(1, 2, 3))
+    start = jnp.where(later[0] <= count, 0.0, candidates[jnp.argmax(after + inside <= count)])
+    last = jnp.max(dense.dt)
+
+    def channel(latest):
+        return jnp.where((latest >= start) & (latest >= 0), 255.0 * (latest - start) / jnp.maximum(last - start, 1.0), 0.0)
+
+    return jnp.stack([channel(dense.last_off), channel(dense.last_on)])
+
+
 class Camera(NamedTuple):
     frames: Callable  # (Step batch) -> (intensity (B, N, H, W), boxes (B, N, 4))
     events: Callable  # (Pixels batch or None, intensity, keys (B,)) -> (Pixels, Dense)
@@ -85,7 +110,7 @@ def _scene_at(params, world, step: Step, t):
 
 
 def make_camera(params, world, scene: Scene, preset: str = "clean", history: str = "shortcut",
-                window: str = "time", count: int = 20_000, latency_s: float = 0.0, warmup: int = dataset.WARMUP):
+                window: str = "time", count: int = 2_500, latency_s: float = 0.0, warmup: int = dataset.WARMUP):
     """The jitted, batched stages of the camera (a `Camera`) for `params` (the env's) and `world`
     (its `World`): the renders of each step (N = 13 or 40 per step), the DVS over them (pixels
     carried between steps in "full"), the read window's SAE with the true box and the activity,
@@ -106,7 +131,6 @@ def make_camera(params, world, scene: Scene, preset: str = "clean", history: str
         times = end - params.dt + sub * np.arange(1, windows * SUBFRAMES + 1)
     times = jnp.asarray(times, jnp.float32)
     every_event = window == "count"
-    capacity = 4 * count
 
     def frames_one(step: Step):
         def one(t):
@@ -124,22 +148,26 @@ def make_camera(params, world, scene: Scene, preset: str = "clean", history: str
             intensity = intensity[1:]
         else:  # times restart at 0 each step: float32 microseconds stay exact over any episode
             pixels = pixels.replace(t=jnp.zeros_like(pixels.t), last_event=pixels.last_event - pixels.t)
+        t_us = sub * 1e6 * jnp.arange(1, windows * SUBFRAMES + 1, dtype=jnp.float32)
+        if every_event:  # a count window may reach back over every simulated window
+            return dvs.simulate(dvs_params, pixels, intensity, t_us, key, True)
         per = intensity.reshape(windows, SUBFRAMES, *intensity.shape[1:])
-        t_us = (sub * 1e6 * jnp.arange(1, windows * SUBFRAMES + 1, dtype=jnp.float32)).reshape(windows, SUBFRAMES)
+        t_us = t_us.reshape(windows, SUBFRAMES)
         keys = jax.random.split(key, windows)
         # Every window but the read one only moves the pixels on; the read one keeps its events.
         pixels, _ = jax.lax.scan(lambda p, xs: (dvs.simulate(dvs_params, p, xs[0], xs[1], xs[2], False)[0], None),
                                  pixels, (per[:-1], t_us[:-1], keys[:-1]))
-        return dvs.simulate(dvs_params, pixels, per[-1], t_us[-1], keys[-1], every_event)
+        return dvs.simulate(dvs_params, pixels, per[-1], t_us[-1], keys[-1], False)
 
     def shot_one(dense, boxes):
-        t_end = dense.t0 + dataset.WINDOW_US
-        if window == "count":
-            events, _ = dvs.events_of(dense, capacity)
-            image = sae.fixed_count(events, t_end, count)
+        span = (windows if every_event else 1) * dataset.WINDOW_US  # us that `dense` covers
+        t_read = dense.t0 + span - dataset.WINDOW_US  # the read window's start
+        if every_event:
+            image = count_window(dense, count)
         else:
-            image = dvs.sae_of(dense, dense.t0, float(dataset.WINDOW_US))
-        active = jnp.sum((dense.last_on >= 0) | (dense.last_off >= 0))
+            image = dvs.sae_of(dense, t_read, float(dataset.WINDOW_US))
+        recent = lambda latest: (latest >= 0) & (latest + dense.t0 > t_read)  # noqa: E731
+        active = jnp.sum(recent(dense.last_on) | recent(dense.last_off))
         return Shot(image, boxes[-1], active)
 
     def power_on_one(step: Step, key):

@@ -45,11 +45,12 @@ class EvalConfig:
     score: float = 0.25
     """Score threshold of a detection."""
     window: str = "time"
-    """time (the SAE of the 10 ms window), count (of the last --count events, from that window),
+    """time (the SAE of the 10 ms window), count (of the last --count events),
     adaptive (time windows; the detector runs only when the activity changed, else the last box
     is kept)."""
-    count: int = 20_000
-    """Events in a fixed-count window (window count)."""
+    count: int = 2_500
+    """Events in a fixed-count window (window count): about the median of a 10 ms window along a
+    PD episode (2400; 220-11000). The window reaches back over the simulated 30 ms at most."""
     adaptive_change: float = 0.3
     """Adaptive: run the detector when the window's active pixels differ from those at the last
     call by more than this fraction."""

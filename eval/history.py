@@ -2,8 +2,9 @@
 
 One PD episode (noise-model env, evaluation stream) gives the robot's and the pedestrian's
 motion. Along it, at every control step, the read window's SAE is made by the full simulation
-(the pixels run through every 10 ms window of the episode) and by the shortcut with 0, 1, 2 and
-4 warm-up windows after power-on; each goes through the detector. Printed per variant: the
+(the pixels run through every 10 ms window of the episode), by a second full simulation with
+other random pixel thresholds (how far two equally right simulations differ), and by the
+shortcut with 0, 1, 2 and 4 warm-up windows after power-on; each goes through the detector. Printed per variant: the
 active-pixel IoU with the full simulation's read window, the detector's rate and on-person rate
 with the person in view, and how often it agrees with the detector on the full simulation's
 frame (both find the person within 10 px, or both miss), with the time per step.
@@ -46,28 +47,31 @@ def compare(steps: int = 300, seed: int = 0, weights: str | None = None, log=pri
     track = motion(ep, steps)
     latency = default_detector().latency_s
     scene = cam.scene_of(env.scenario)
-    variants = {"full": cam.make_camera(env.params, env.params.world, scene, history="full", latency_s=latency)}
+    full = cam.make_camera(env.params, env.params.world, scene, history="full", latency_s=latency)
+    variants = {"full": full, "full, another seed": full}
     for w in WARMUPS:
         variants[f"shortcut, {w} warm-up"] = cam.make_camera(env.params, env.params.world, scene, latency_s=latency,
                                                            warmup=w)
     detector = Detector(yolo.load_weights(weights or str(WEIGHTS), expect_classes=("person",)), 256, threads=2)
     key = jax.random.key(seed)
     first = jax.tree.map(lambda x: x[0], track)
-    pixels = variants["full"].power_on(first, jax.random.split(key, 1))
+    pixels = {name: full.power_on(first, jax.random.split(jax.random.fold_in(key, i), 1))
+              for i, name in enumerate(("full", "full, another seed"))}
     stats = {name: {"iou": [], "found": [], "x": [], "seconds": 0.0} for name in variants}
     in_view, true_x = [], []
     for t in range(track.pose.shape[0]):
         step = jax.tree.map(lambda x: x[t], track)
         key, k = jax.random.split(key)
         actives, frames_sae = {}, {}
-        for name, camera in variants.items():
+        for i, (name, camera) in enumerate(variants.items()):
             t0 = time.perf_counter()
             intensity, boxes = camera.frames(step)
-            p, dense = camera.events(pixels if name == "full" else None, intensity, jax.random.split(k, 1))
+            p, dense = camera.events(pixels.get(name), intensity, jax.random.split(jax.random.fold_in(k, i), 1))
             shot = jax.block_until_ready(camera.shot(dense, boxes))
             stats[name]["seconds"] += time.perf_counter() - t0 if t else 0.0
+            if name in pixels:
+                pixels[name] = p
             if name == "full":
-                pixels = p
                 box = np.asarray(shot.box[0])
                 in_view.append(box[0] >= 0 and box[2] - box[0] >= 4)
                 true_x.append((box[0], box[2]))

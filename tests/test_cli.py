@@ -35,7 +35,7 @@ def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
 
 
 @pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "detector.events", "train.ddpg",
-                                    "jaxnav.plot"])
+                                    "jaxnav.plot", "eval.run"])
 def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
     import importlib
 

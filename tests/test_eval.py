@@ -143,3 +143,39 @@ def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
     assert runs["time"].detector_calls == 24
     assert runs["adaptive"].detector_calls < 12, runs["adaptive"].detector_calls
     assert runs["adaptive"].record.called[0].all()  # the first step always runs it
+
+
+def test_the_count_window_matches_the_sorted_events_fixed_count_sae():
+    from detector import dvs, sae
+
+    preset, key = dvs.PRESETS["clean"], jax.random.key(0)
+    h, w, s = 20, 30, 8
+    base = jax.random.uniform(key, (h, w), minval=0.1, maxval=1.0)
+    images = jnp.stack([base * (1 + 0.5 * jnp.sin(0.7 * i + 0.3 * jnp.arange(w)[None, :])) for i in range(1, s + 1)])
+    _, dense = dvs.simulate(preset, dvs.power_on(preset, key, base, 0.0), images, 2500.0 * jnp.arange(1, s + 1), key)
+    events, made = dvs.events_of(dense, 100_000)
+    assert int(made) > 2000
+    for count in (500, 5000):
+        sorted_sae = np.asarray(sae.fixed_count(events, jnp.int32(s * 2500), count, w, h))
+        ours = np.asarray(cam.count_window(dense, count))
+        assert ((sorted_sae > 0) != (ours > 0)).sum() <= 0.02 * (sorted_sae > 0).sum(), count
+        assert np.abs(sorted_sae - ours).max() < 12  # of 255: the start placed to 1/32 of a sub-frame
+
+
+@pytest.mark.parametrize("history", ["shortcut", "full"])
+def test_both_histories_make_an_sae_with_events_on_the_person(history):
+    env = make_env("paper", detector=ExternalDetector())
+    camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), history=history)
+    state = loop.starts(env, jax.random.key(0), 1, 1)
+    sim = state.pipeline_state
+    step = cam.Step(sim.pose, sim.vel, sim.vel + jnp.array([[0.7, 0.2]]), sim.ped_s)
+    pixels = camera.power_on(step, jax.random.split(jax.random.key(1), 1)) if history == "full" else None
+    intensity, boxes = camera.frames(step)
+    assert intensity.shape[1] == (40 if history == "full" else 13)
+    _, dense = camera.events(pixels, intensity, jax.random.split(jax.random.key(2), 1))
+    shot = camera.shot(dense, boxes)
+    box = np.asarray(shot.box[0]).astype(int)
+    image = np.asarray(shot.sae[0])
+    assert image.shape == (2, 260, 346) and 0 <= image.min() and image.max() <= 255
+    inside = (image[:, box[1]:box[3], box[0]:box[2]] > 0).sum()
+    assert inside > 100 and int(shot.active[0]) > inside / 2
