@@ -1,11 +1,13 @@
 """Env throughput: `python -m jaxnav.bench [--batch 1 256 4096 16384] [--json PATH]`.
 
-Three cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
+Four cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
 cheap proportional follower as the policy:
 - `policy-obs`: what training needs each step (d_obs and theta_obs, box, depth), with the default
   detection model (the distilled YOLOv5s table);
 - `policy-ideal`: the same with the ideal-plus-Gaussian detector (the table's cost is the gap);
-- `full-scan`: the 683-beam scan computed every step as well (default detection model).
+- `full-scan`: the 683-beam scan computed every step as well (default detection model);
+- `policy-maps`: `policy-obs` with domain randomisation: each episode on its own map of the 64
+  procedural training maps (padded to common shapes) with its own walking-speed profile.
 Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
 is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`).
 """
@@ -28,7 +30,8 @@ from jaxnav.wrappers import AutoReset
 
 CASES = {"policy-obs": {"lidar_mode": "nearest"},
          "policy-ideal": {"lidar_mode": "nearest", "detector": GaussianDetector()},
-         "full-scan": {"lidar_mode": "scan"}}
+         "full-scan": {"lidar_mode": "scan"},
+         "policy-maps": {"lidar_mode": "nearest", "scenario": "procedural"}}
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -37,7 +40,8 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
     split evenly over the devices (at most `max_devices`)."""
     mesh = parallel.env_mesh(num_envs, max_devices)
     n = mesh.devices.size
-    env = AutoReset(make_env(scenario, **CASES[case]), num_envs // n)
+    options = dict(CASES[case])
+    env = AutoReset(make_env(options.pop("scenario", scenario), **options), num_envs // n)
 
     def steps(batch):  # one device's block: collection only, nothing leaves the device
         def one(batch, _):

@@ -20,7 +20,7 @@ from flax import struct
 
 from jaxnav import camera, lidar, pedestrian, reward, robot
 from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
-from jaxnav.scenario import Scenario, World, build_world, load_scenario
+from jaxnav.scenario import Scenario, ScenarioError, World, build_world, load_scenario, pick, pooled, stack_worlds
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
     from brax.envs import base as brax_base
@@ -94,6 +94,11 @@ class Params:
     start_lateral: tuple = (-0.3, 0.3)  # m
     start_heading: tuple = (-0.2, 0.2)  # rad
     start_fraction: tuple = (0.0, 0.6)
+    # Pedestrian motion when EnvConfig.motion is "varied" (jaxnav.pedestrian.sample_walk)
+    ped_speed_range: tuple = (0.3, 1.4)  # m/s, the episode's base speed
+    ped_swing: float = 0.3  # the speed swings by up to this fraction of the base, over 8-20 s
+    ped_pause_prob: float = 0.5  # each of the pedestrian.PAUSES pauses happens with this probability
+    ped_pause_s: tuple = (1.0, 4.0)  # s, a pause's length
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,8 +108,11 @@ class EnvConfig:
     num_beams: int = 683  # LIDAR beams over lidar_fov
     lidar_mode: str = "nearest"  # "nearest": closest return only; "scan": every beam each step
     band: str = "true"  # which distance ends an episode outside [d_ped_min, d_ped_max]: "true" or "measured"
+    motion: str = "constant"  # the pedestrian's speed: "constant" (ped_speed, the paper) or "varied" (per episode)
 
     def __post_init__(self):
+        if self.motion not in ("constant", "varied"):
+            raise ValueError(f"motion: expected 'constant' or 'varied', got {self.motion!r}")
         if self.band not in ("true", "measured"):
             raise ValueError(f"band: expected 'true' or 'measured' (the distance that ends an episode), got {self.band!r}")
         if self.lidar_mode not in ("nearest", "scan"):
@@ -128,6 +136,9 @@ class Sim:
     steps: jnp.ndarray  # () int32, steps since the episode began
     cause: jnp.ndarray  # () int32, a jaxnav.reward.Cause
     key: jax.Array  # the episode's random stream
+    world_id: jnp.ndarray  # () int32, the episode's map in a pool of worlds (0 for one map)
+    walk: pedestrian.Walk  # the episode's walking-speed profile ("varied" motion)
+    ped_v: jnp.ndarray  # () m/s, the pedestrian's speed over the last step
 
 
 def _lerp(lo_hi, u):
@@ -213,26 +224,51 @@ def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> b
     return brax_base.State(sim, sensed.obs, reward_value, done, dict(metrics or {}), info)
 
 
+def _on_map(params: Params, world_id) -> Params:
+    return params.replace(world=pick(params.world, world_id)) if pooled(params.world) else params
+
+
+def _walk_speed(params: Params, config: EnvConfig, walk: pedestrian.Walk, t) -> jnp.ndarray:
+    if config.motion == "constant":
+        return jnp.asarray(params.ped_speed, jnp.float32)
+    return pedestrian.walk_speed(walk, t)
+
+
 def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
-    """A fresh episode from a random start; the first detection is initialised to the truth."""
+    """A fresh episode from a random start (on a random map of a pool, with a random walk when
+    the motion is "varied"); the first detection is initialised to the truth."""
     key, key_start, key_obs = jax.random.split(key, 3)
+    if pooled(params.world):
+        world_id = jax.random.randint(jax.random.fold_in(key_start, 1), (), 0, params.world.size.shape[0])
+    else:
+        world_id = jnp.zeros((), jnp.int32)
+    if config.motion == "varied":
+        walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), params.ped_speed_range, params.ped_swing,
+                                      params.ped_pause_prob, params.ped_pause_s, params.time_limit)
+    else:
+        walk = pedestrian.constant_walk(params.ped_speed)
+    params = _on_map(params, world_id)
     pose, s0 = sample_start(params, key_start)
-    ped = pedestrian.locate(params.world, s0, params.ped_speed, params.ped_stride)
+    v0 = _walk_speed(params, config, walk, 0.0)
+    ped = pedestrian.locate(params.world, s0, v0, params.ped_stride)
     vel = jnp.zeros(2)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs)
     zero = jnp.zeros((), jnp.int32)
-    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, sensed.tracker, zero, zero, key)
+    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, sensed.tracker, zero, zero, key,
+              world_id.astype(jnp.int32), walk, v0)
     return _state(sim, sensed, 0.0)
 
 
 def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.ndarray) -> brax_base.State:
     """One control period: apply the action, move robot and pedestrian, sense, reward, terminate."""
     sim = state.pipeline_state
+    params = _on_map(params, sim.world_id)
     key, key_obs = jax.random.split(sim.key)
     vel = robot.apply_action(sim.vel, action, params)
     pose = robot.integrate(sim.pose, vel, params.dt)
-    ped_s = sim.ped_s + params.ped_speed * params.dt
-    ped = pedestrian.locate(params.world, ped_s, params.ped_speed, params.ped_stride)
+    ped_v = _walk_speed(params, config, sim.walk, sim.steps * params.dt)
+    ped_s = sim.ped_s + ped_v * params.dt
+    ped = pedestrian.locate(params.world, ped_s, ped_v, params.ped_stride)
     sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs)
     lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
@@ -241,7 +277,7 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
         ped.at_end, sensed.true_distance if config.band == "true" else None,
     )
     sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, sensed.tracker, steps, cause,
-              key)
+              key, sim.world_id, sim.walk, ped_v)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 
@@ -286,14 +322,41 @@ _PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
+POOLS = {"procedural": (0, 64), "heldout": (1_000_000, 1_000_100)}  # seed ranges [low, high) of map pools
+_RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s")
+
+
+def scenarios_of(spec) -> tuple[Scenario, ...] | None:
+    """The maps of a pool spec: "procedural" (the training maps, seeds 0-63), "heldout" (seeds
+    1000000-1000099, never trained on) or "procedural:LOW-HIGH" (seeds LOW to HIGH - 1); None for
+    any other spec (one map)."""
+    if not isinstance(spec, str):
+        return None
+    if spec in POOLS:
+        low, high = POOLS[spec]
+    elif spec.startswith("procedural:") and "-" in spec:
+        parts = spec.split(":", 1)[1].split("-")
+        if len(parts) != 2 or not all(x.isdigit() for x in parts) or int(parts[0]) >= int(parts[1]):
+            raise ScenarioError(f"{spec}: expected procedural:LOW-HIGH with integer seeds, LOW < HIGH")
+        low, high = int(parts[0]), int(parts[1])
+    else:
+        return None
+    from jaxnav.procedural import generate
+
+    return tuple(generate(seed) for seed in range(low, high))
+
+
 def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
-    """The human-following env on a scenario.
+    """The human-following env on a scenario or a pool of them.
 
     Args:
-      scenario: a built-in name (`paper`), a scenario JSON path, or a `Scenario`.
+      scenario: a built-in name (`paper`), `procedural:SEED` (one generated map), a scenario JSON
+        path, a `Scenario`; or a pool (`scenarios_of`: "procedural", "heldout",
+        "procedural:LOW-HIGH"), where each episode draws its map at reset and the pedestrian's
+        motion is "varied" unless `motion="constant"` is given.
       **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
-        or `EnvConfig` field (`num_beams`, `lidar_mode`). Without `detector`, the distilled
-        YOLOv5s (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
+        or `EnvConfig` field (`num_beams`, `lidar_mode`, `motion`). Without `detector`, the
+        distilled YOLOv5s (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
     Raises:
       TypeError: an override that is neither; ValueError: a value of the wrong kind.
     """
@@ -302,14 +365,20 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         raise TypeError(
             f"make_env: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(_PARAM_FIELDS | _CONFIG_FIELDS))}"
         )
-    config = EnvConfig(**{k: v for k, v in overrides.items() if k in _CONFIG_FIELDS})
-    if not isinstance(scenario, Scenario):
+    pool = scenarios_of(scenario)
+    config_values = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
+    if pool is not None:
+        config_values.setdefault("motion", "varied")
+        scenario = pool
+    elif not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    config = EnvConfig(**config_values)
+    first = scenario[0] if pool is not None else scenario
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
     if "detector" not in values:
         values["detector"] = default_detector()
-    start = scenario.start
-    values.setdefault("ped_speed", scenario.speed)
+    start = first.start
+    values.setdefault("ped_speed", first.speed)
     values.setdefault("start_distance", start.distance)
     values.setdefault("start_lateral", start.lateral)
     values.setdefault("start_heading", start.heading)
@@ -321,7 +390,7 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
                     f"detector: expected a detection model with num_uniforms, initial() and "
                     f"sample(u, target, state), got {value!r}"
                 )
-        elif name.startswith("start_"):
+        elif name in _RANGES:
             if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):
                 raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")
         elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -330,6 +399,9 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     # Cull obstacles beyond what the LIDAR or the camera can be asked about (+ one step's motion).
     sensor_radius = max(values.get("lidar_range_max", defaults.lidar_range_max),
                         values.get("d_ped_max", defaults.d_ped_max)) + 0.5
-    world = build_world(scenario, sensor_radius=sensor_radius)
+    if pool is not None:
+        world = stack_worlds([build_world(s, sensor_radius=sensor_radius) for s in pool])
+    else:
+        world = build_world(scenario, sensor_radius=sensor_radius)
     params = Params(world=world, **values)
     return FollowEnv(params, config, scenario)

@@ -22,6 +22,8 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from jaxnav import scenario
+
 _TINY = 1e-9
 
 
@@ -57,10 +59,10 @@ def to_frame(x, y, pose: jnp.ndarray):
 
 def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -> Local:
     """The obstacles the sensor at `pose` may see, in its frame, pedestrian last."""
-    gx, gy = world.cell_segments.shape[:2]
+    gx, gy = world.cell_segments.shape[-4:-2]
     ix = jnp.clip((pose[0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip((pose[1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
-    seg = world.cell_segments[ix, iy]  # (K, 4)
+    seg, circ = scenario.cells(world, ix, iy)  # (K, 4), (Kc, 3)
     px, py = to_frame(seg[:, 0], seg[:, 1], pose)
     qx, qy = to_frame(seg[:, 2], seg[:, 3], pose)
     area = px * qy - py * qx
@@ -70,7 +72,6 @@ def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -
     area = jnp.abs(area)
     ok = area > _TINY  # a segment on a line through the sensor has no inverse range
     inv_area = jnp.where(ok, 1.0 / jnp.where(ok, area, 1.0), 0.0)
-    circ = world.cell_circles[ix, iy]  # (Kc, 3)
     cx, cy = to_frame(jnp.append(circ[:, 0], ped_xy[0]), jnp.append(circ[:, 1], ped_xy[1]), pose)
     cr = jnp.append(circ[:, 2], ped_radius)
     return Local(ax, ay, bx, by, (by - ay) * inv_area, (ax - bx) * inv_area, cx, cy, cr)

@@ -1,8 +1,12 @@
-"""The pedestrian walks the scenario's smoothed path by arc length (SPEC: Scenario)."""
+"""The pedestrian walks the scenario's smoothed path by arc length (SPEC: Scenario), at the
+paper's constant speed or by a per-episode speed profile (`Walk`)."""
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
+
+from jaxnav.scenario import path_rows
 
 
 class Pedestrian(NamedTuple):
@@ -17,14 +21,59 @@ def locate(world, s: jnp.ndarray, speed: float, stride: float) -> Pedestrian:
     """The pedestrian at arc length s [m] along the path (clamped to the path's ends)."""
     s = jnp.clip(s, 0.0, world.path_length)
     f = s / world.path_ds
-    last = world.path_xy.shape[0] - 1
+    last = world.path_xy.shape[-2] - 1
     i = jnp.clip(jnp.floor(f).astype(jnp.int32), 0, last - 1)
     frac = jnp.clip(f - i, 0.0, 1.0)
-    xy = world.path_xy[i] * (1 - frac) + world.path_xy[i + 1] * frac
-    dh = (world.path_heading[i + 1] - world.path_heading[i] + jnp.pi) % (2 * jnp.pi) - jnp.pi
-    heading = world.path_heading[i] + frac * dh
+    xy, heads = path_rows(world, jnp.stack([i, i + 1]))
+    xy = xy[0] * (1 - frac) + xy[1] * frac
+    dh = (heads[1] - heads[0] + jnp.pi) % (2 * jnp.pi) - jnp.pi
+    heading = heads[0] + frac * dh
     at_end = s >= world.path_length
     moving = jnp.where(at_end, 0.0, speed)
     velocity = moving * jnp.stack([jnp.cos(heading), jnp.sin(heading)])
     phase = (2 * jnp.pi * s / stride) % (2 * jnp.pi)
     return Pedestrian(xy, heading, velocity, phase, at_end)
+
+
+PAUSES = 3  # pause slots per episode (each used or not)
+RAMP_S = 1.0  # s to slow down to a stop, and as long to get going again
+_NEVER = 1e9  # s, the start of an unused pause
+
+
+class Walk(NamedTuple):
+    """One episode's walking speed over time: a base speed with a slow sinusoidal swing, and up to
+    PAUSES pauses, each ramped down and up over RAMP_S (slowing, stopping, starting again)."""
+
+    base: jnp.ndarray  # () m/s
+    swing: jnp.ndarray  # () relative amplitude of the swing (0: none)
+    period: jnp.ndarray  # () s, of the swing
+    phase: jnp.ndarray  # () rad
+    pause_at: jnp.ndarray  # (PAUSES,) s, when each pause starts (_NEVER: unused)
+    pause_len: jnp.ndarray  # (PAUSES,) s
+
+
+def constant_walk(speed) -> Walk:
+    """The paper's walk: `speed` m/s throughout."""
+    return Walk(jnp.asarray(speed, jnp.float32), jnp.zeros(()), jnp.ones(()), jnp.zeros(()),
+                jnp.full(PAUSES, _NEVER), jnp.zeros(PAUSES))
+
+
+def sample_walk(key, speed_range, swing_max, pause_prob, pause_s, horizon_s) -> Walk:
+    """A random walk profile: base speed uniform in `speed_range` (m/s), swing uniform up to
+    `swing_max`, period 8-20 s; each pause slot used with probability `pause_prob`, starting
+    uniformly in [5 s, horizon_s], lasting uniformly in `pause_s` (s)."""
+    u = jax.random.uniform(key, (4 + 3 * PAUSES,))
+    base = speed_range[0] + (speed_range[1] - speed_range[0]) * u[0]
+    used = u[4:4 + PAUSES] < pause_prob
+    at = 5.0 + (horizon_s - 5.0) * u[4 + PAUSES:4 + 2 * PAUSES]
+    length = pause_s[0] + (pause_s[1] - pause_s[0]) * u[4 + 2 * PAUSES:]
+    return Walk(base, swing_max * u[1], 8.0 + 12.0 * u[2], 2 * jnp.pi * u[3], jnp.where(used, at, _NEVER), length)
+
+
+def walk_speed(walk: Walk, t) -> jnp.ndarray:
+    """() m/s at time t [s] since the episode began: a pure function of t and the profile."""
+    v = walk.base * (1.0 + walk.swing * jnp.sin(2 * jnp.pi * t / walk.period + walk.phase))
+    before = (walk.pause_at - t) / RAMP_S  # > 1: more than a ramp before the pause
+    after = (t - walk.pause_at - walk.pause_len) / RAMP_S  # > 1: more than a ramp after it
+    gate = jnp.prod(jnp.clip(jnp.maximum(before, after), 0.0, 1.0))
+    return jnp.maximum(v, 0.0) * gate

@@ -13,6 +13,7 @@ import math
 import pathlib
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -80,13 +81,21 @@ def save_scenario(scenario: Scenario, path: str | pathlib.Path) -> None:
 
 
 def load_scenario(name_or_path: str | pathlib.Path) -> Scenario:
-    """A built-in scenario by name (`paper`) or a scenario JSON file.
+    """A built-in scenario by name (`paper`), a generated one (`procedural:SEED`, see
+    `jaxnav.procedural`) or a scenario JSON file.
 
     Raises:
       ScenarioError: the file is missing, is not JSON, or a field is wrong (named in the message).
     """
     if isinstance(name_or_path, str) and name_or_path in BUILTIN:
         return BUILTIN[name_or_path]()
+    if isinstance(name_or_path, str) and name_or_path.startswith("procedural:"):
+        from jaxnav.procedural import generate
+
+        seed = name_or_path.split(":", 1)[1]
+        if not seed.isdigit():
+            raise ScenarioError(f"{name_or_path}: expected procedural:SEED with a non-negative integer seed")
+        return generate(int(seed))
     path = pathlib.Path(name_or_path)
     if not path.is_file():
         raise ScenarioError(
@@ -178,10 +187,87 @@ def scenario_from_dict(data: Any) -> Scenario:
         raise ScenarioError(f"field 'start.path_fraction': expected within [0, 1], got {(lo, hi)}")
     if start.distance[0] <= 0:
         raise ScenarioError(f"field 'start.distance': must be positive, got {start.distance}")
-    return Scenario(
+    scenario = Scenario(
         name=data["name"], size=size, walls=walls, boxes=boxes, circles=circles, path=path,
         corner_radius=corner_radius, speed=speed, start=start,
     )
+    check_route(scenario)
+    return scenario
+
+
+# ----------------------------------------------------------------------------------------------
+# The route against the map
+
+ROUTE_CLEARANCE = 0.25  # m: the pedestrian's radius; a route closer to a wall or obstacle goes through it
+ROBOT_RADIUS = 0.30  # m: the robot must fit beside the route where it may start (plus the lateral offset)
+
+
+def clearance(scenario: Scenario, points: np.ndarray) -> np.ndarray:
+    """(N,) distance [m] from each point (N, 2) to the nearest wall, box or circle; negative
+    inside a box or circle."""
+    p = np.asarray(points, np.float64).reshape(-1, 2)
+    best = np.full(len(p), np.inf)
+    segments = [list(w) for w in scenario.walls] + [e for b in scenario.boxes for e in box_segments(b)]
+    if segments:
+        segs = np.asarray(segments, np.float64)
+        a, e = segs[:, :2], segs[:, 2:] - segs[:, :2]
+        t = np.clip(((p[:, None] - a) * e).sum(-1) / np.maximum((e * e).sum(-1), 1e-12), 0.0, 1.0)
+        best = np.linalg.norm(a + t[..., None] * e - p[:, None], axis=-1).min(1)
+    for x0, y0, x1, y1 in scenario.boxes:
+        inside = (p[:, 0] > x0) & (p[:, 0] < x1) & (p[:, 1] > y0) & (p[:, 1] < y1)
+        best = np.where(inside, -best, best)
+    for x, y, r in scenario.circles:
+        best = np.minimum(best, np.hypot(p[:, 0] - x, p[:, 1] - y) - r)
+    return best
+
+
+def _nearest_leg(path: np.ndarray, point: np.ndarray) -> int:
+    """Index i of the route leg (waypoint i to i + 1) nearest to `point`."""
+    a, e = path[:-1], path[1:] - path[:-1]
+    t = np.clip(((point - a) * e).sum(-1) / np.maximum((e * e).sum(-1), 1e-12), 0.0, 1.0)
+    return int(np.argmin(np.linalg.norm(a + t[:, None] * e - point, axis=-1)))
+
+
+def check_route(scenario: Scenario) -> None:
+    """The route must be walkable: distinct consecutive waypoints inside the map, a smoothed path
+    at least ROUTE_CLEARANCE from every wall and obstacle, longer than the start distance, and,
+    where the robot may start, room for it (ROBOT_RADIUS plus the start's lateral offset).
+
+    Raises:
+      ScenarioError: naming the field and the waypoint.
+    """
+    path = np.asarray(scenario.path, np.float64)
+    w, h = scenario.size
+    for i, (x, y) in enumerate(path):
+        if not (0 <= x <= w and 0 <= y <= h):
+            raise ScenarioError(f"field 'path[{i}]': waypoint ({x:g}, {y:g}) is outside the {w:g} x {h:g} m map")
+        if i and np.array_equal(path[i], path[i - 1]):
+            raise ScenarioError(f"field 'path[{i}]': waypoint ({x:g}, {y:g}) repeats path[{i - 1}]")
+    xy, _, ds = smooth_path(path, scenario.corner_radius, 0.05)
+    length = ds * (len(xy) - 1)
+    gap = clearance(scenario, xy)
+    worst = int(np.argmin(gap))
+    if gap[worst] < ROUTE_CLEARANCE:
+        i = _nearest_leg(path, xy[worst])
+        where = "through an obstacle" if gap[worst] < 0 else f"{gap[worst]:.2f} m from a wall or obstacle"
+        raise ScenarioError(
+            f"field 'path[{i}]': the route from waypoint {i} ({path[i][0]:g}, {path[i][1]:g}) to {i + 1} passes "
+            f"{where} at ({xy[worst][0]:.2f}, {xy[worst][1]:.2f}); it needs {ROUTE_CLEARANCE} m of clearance")
+    start = scenario.start
+    if length <= start.distance[1]:
+        raise ScenarioError(f"field 'path': the route is {length:.2f} m long, not longer than the start distance "
+                            f"{start.distance[1]:g} m (no room for the robot behind the pedestrian)")
+    need = ROBOT_RADIUS + max(abs(start.lateral[0]), abs(start.lateral[1]))
+    robot_s = np.arange(len(xy)) * ds
+    may_start = robot_s <= start.path_fraction[1] * (length - start.distance[0])
+    tight = may_start & (gap < need)
+    if tight.any():
+        k = int(np.flatnonzero(tight)[0])
+        i = _nearest_leg(path, xy[k])
+        raise ScenarioError(
+            f"field 'path[{i}]': the robot may start at ({xy[k][0]:.2f}, {xy[k][1]:.2f}), on the leg from waypoint "
+            f"{i}, {gap[k]:.2f} m from a wall or obstacle; it needs {need:.2f} m (robot radius {ROBOT_RADIUS} m plus "
+            f"the start's lateral offset)")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -198,11 +284,14 @@ class World:
     path_heading: jnp.ndarray  # (P,) [rad] walking direction at those points
     path_ds: float  # m between path table points
     path_length: float  # m
-    cell_size: float  # m, side of a visibility-grid cell
+    cell_size: float = struct.field(pytree_node=False)  # m, side of a visibility-grid cell
     cell_segments: jnp.ndarray  # (Gx, Gy, K, 4) the segments a sensor in that cell may see
     cell_circles: jnp.ndarray  # (Gx, Gy, Kc, 3) the circles a sensor in that cell may see
     size: jnp.ndarray  # (2,) map width, height [m]
     noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
+    # In a map picked from a pool (`pick`): its index; the tables above keep the pool's leading
+    # axis and are read with it (`cells`, `path_rows`), one gather per read instead of a copy.
+    index: Any = None
 
 
 def box_segments(box: tuple[float, float, float, float]) -> list[tuple[float, float, float, float]]:
@@ -355,3 +444,74 @@ def build_world(
         size=jnp.asarray(scenario.size, jnp.float32),
         noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
     )
+
+
+def stack_worlds(worlds: list[World]) -> World:
+    """A pool of worlds as one World whose arrays have a leading (W,) axis, every map padded to
+    the largest shapes so that one compiled step serves them all (`pick` takes one out). Padding
+    changes no sensor reading: cell lists repeat their own first entry, grids and path tables
+    repeat their edge, a map without pillars gets one 10 km away. The noise table is shared."""
+    far_circle = np.array([1e4, 1e4, 1e-3], np.float32)
+
+    def cells(a: np.ndarray, gx: int, gy: int, k: int, filler) -> np.ndarray:
+        if a.shape[2] == 0:
+            a = np.broadcast_to(filler, a.shape[:2] + (1, a.shape[3]))
+        a = np.concatenate([a, np.repeat(a[:, :, :1], k - a.shape[2], 2)], 2)
+        return np.pad(a, ((0, gx - a.shape[0]), (0, gy - a.shape[1]), (0, 0), (0, 0)), mode="edge")
+
+    def rows(a: np.ndarray, n: int, filler=None) -> np.ndarray:
+        if a.shape[0] == 0:
+            a = filler[None]
+        return np.pad(a, ((0, n - a.shape[0]),) + ((0, 0),) * (a.ndim - 1), mode="edge")
+
+    arrays = [jax.tree.map(np.asarray, w) for w in worlds]
+    gx = max(a.cell_segments.shape[0] for a in arrays)
+    gy = max(a.cell_segments.shape[1] for a in arrays)
+    k = max(a.cell_segments.shape[2] for a in arrays)
+    kc = max(1, max(a.cell_circles.shape[2] for a in arrays))
+    m = max(a.segments.shape[0] for a in arrays)
+    c = max(1, max(a.circles.shape[0] for a in arrays))
+    p = max(a.path_xy.shape[0] for a in arrays)
+    if len({a.cell_size for a in arrays}) != 1:
+        raise ValueError("stack_worlds: every world needs the same cell size")
+    if any(not np.array_equal(a.noise_table, arrays[0].noise_table) for a in arrays):
+        raise ValueError("stack_worlds: every world needs the same noise table (build_world's seed)")
+    stacked = {
+        "segments": [rows(a.segments, m) for a in arrays],
+        "circles": [rows(a.circles, c, far_circle) for a in arrays],
+        "path_xy": [rows(a.path_xy, p) for a in arrays],
+        "path_heading": [rows(a.path_heading, p) for a in arrays],
+        "path_ds": [np.float32(a.path_ds) for a in arrays],
+        "path_length": [np.float32(a.path_length) for a in arrays],
+        "cell_segments": [cells(a.cell_segments, gx, gy, k, None) for a in arrays],
+        "cell_circles": [cells(a.cell_circles, gx, gy, kc, far_circle) for a in arrays],
+        "size": [a.size for a in arrays],
+    }
+    return World(**{name: jnp.asarray(np.stack(v)) for name, v in stacked.items()}, cell_size=arrays[0].cell_size,
+                 noise_table=jnp.asarray(arrays[0].noise_table))
+
+
+def pooled(world: World) -> bool:
+    """Whether `world` is a pool of maps (`stack_worlds`) rather than one map or a picked one."""
+    return world.index is None and world.size.ndim == 2
+
+
+def pick(world: World, index) -> World:
+    """Map `index` of a pool made by `stack_worlds`: its scalars taken out, its tables left
+    pooled and read through `index`."""
+    return world.replace(path_ds=world.path_ds[index], path_length=world.path_length[index],
+                         size=world.size[index], index=index)
+
+
+def cells(world: World, ix, iy) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The segments (K, 4) and circles (Kc, 3) of grid cell (ix, iy)."""
+    if world.index is None:
+        return world.cell_segments[ix, iy], world.cell_circles[ix, iy]
+    return world.cell_segments[world.index, ix, iy], world.cell_circles[world.index, ix, iy]
+
+
+def path_rows(world: World, i) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The path table's points (..., 2) and headings (...) at indices `i`."""
+    if world.index is None:
+        return world.path_xy[i], world.path_heading[i]
+    return world.path_xy[world.index, i], world.path_heading[world.index, i]

@@ -17,7 +17,8 @@ from train.checkpoint import load_actor
 from train.config import DDPGConfig
 
 # A run small enough for a test: 3 calls of 10 steps of 16 envs, checkpoints after every call.
-TINY = dict(init_actor="random", num_envs=16, shards=2, steps_per_call=10, updates_per_step=2, batch_size=16,
+TINY = dict(scenario="paper", final_scenario="", init_actor="random", num_envs=16, shards=2, steps_per_call=10,
+            updates_per_step=2, batch_size=16,
             buffer_size=2000, learning_starts=64, total_env_steps=480, critic_warmup=5, eval_episodes=4,
             eval_every=320, checkpoint_every=160, final_episodes=0)
 
@@ -80,7 +81,8 @@ def test_learning_on_an_easy_setting(ideal_env, td3, calls):
     from train.evaluate import evaluate
 
     switches = dict(twin_critics=True, target_noise=0.2, policy_delay=2) if td3 else {}
-    config = DDPGConfig(init_actor="random", num_envs=256, steps_per_call=200, updates_per_step=4, batch_size=256,
+    config = DDPGConfig(scenario="paper", anchor=0.0, init_actor="random", num_envs=256, steps_per_call=200,
+                        updates_per_step=4, batch_size=256,
                         buffer_size=200_000, learning_starts=5000, critic_warmup=500, actor_lr=1e-3, critic_lr=1e-3,
                         tau=0.005, ou_sigma=(0.05, 0.1), **switches)
     learner = _learner(ideal_env, config)
@@ -210,8 +212,8 @@ def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
     least as often as the BC actor it started from."""
     from train.evaluate import evaluate
 
-    config = DDPGConfig(out=str(tmp_path / "default"), total_env_steps=2_048_000, eval_every=2_048_000,
-                        final_episodes=0)
+    config = DDPGConfig(out=str(tmp_path / "default"), scenario="paper", final_scenario="", anchor=0.0,
+                        total_env_steps=2_048_000, eval_every=2_048_000, final_episodes=0)
     ddpg.train(config, log=lambda line: None)
     rows = [json.loads(x) for x in (tmp_path / "default" / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 8 and all(np.isfinite([r["critic_loss"], r["actor_loss"], r["q"]]).all() for r in rows)

@@ -34,7 +34,8 @@ class BCConfig:
     out: str = "runs/bc"
     """Run directory: the actor's orbax checkpoint, network.json and metrics.json."""
     scenario: str = "paper"
-    """Built-in scenario name or scenario JSON path."""
+    """Built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a pool of maps
+    (procedural: the 64 training maps; heldout: 100 others; procedural:LOW-HIGH), one per episode."""
     pd_gains: str = ""
     """The expert's gains: a JSON file of python -m train.pd ('' for the built-in gains)."""
     expert_episodes: int = 1000

@@ -17,8 +17,14 @@ class DDPGConfig:
 
     out: str = "runs/ddpg"
     """Run directory: checkpoints, metrics.jsonl, the trained actor, the BC actor if trained here."""
-    scenario: str = "paper"
-    """Built-in scenario name or scenario JSON path."""
+    scenario: str = "procedural"
+    """Where it trains: built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a
+    pool of maps (procedural: the 64 training maps with randomised walks; heldout: 100 others;
+    procedural:LOW-HIGH), one per episode. Ours: across maps; the actor then beats the PD on the
+    held-out maps and on the paper map as well (README)."""
+    final_scenario: str = "heldout"
+    """Where the final comparison runs ('' for the training scenario): by default the 100 held-out
+    maps, never trained on."""
     pd_gains: str = ""
     """The PD expert's gains (BC's teacher and the reference): a JSON file of python -m train.pd,
     '' for the built-in gains."""
@@ -32,7 +38,7 @@ class DDPGConfig:
 
     num_envs: int = 512
     """Envs stepped in parallel; each step of the batch adds num_envs transitions."""
-    total_env_steps: int = 12_000_000
+    total_env_steps: int = 24_000_000
     """Length of the run: env-steps collected after the prefill, rounded up to whole calls."""
     updates_per_step: int = 4
     """Gradient updates per step of the env batch (per num_envs transitions)."""
@@ -59,13 +65,16 @@ class DDPGConfig:
     """Updates of the critic alone before the actor learns, so a warm-started actor is not pushed
     by an untrained critic."""
 
-    anchor: float = 0.1
+    anchor: float = 0.03
     """Pull of the actor toward the initial (BC) actor's actions: the actor loss adds anchor x
     mean|Q| x the mean squared action difference (TD3+BC's term; its alpha = 2.5 is 0.4 here).
     0 is the paper's DDPG. Ours: with the distilled detector, plain DDPG (0) leaves the BC actor
-    for a far worse one within 1M env-steps and has not come back to the PD by 12M; from the
-    same BC actor, 12M env-steps, 1000 episodes: 0.02 return 8748, 0.1 18244, 0.4 17859 (PD
-    17615)."""
+    for a far worse one within 1M env-steps and has not come back to the PD by 12M. On the paper
+    map, from the same BC actor, 12M env-steps, 1000 episodes: 0.02 return 8748, 0.1 18244, 0.4
+    17859 (PD 17615). Across maps: 0.1 (12M env-steps) stays at the BC actor (on the training
+    pool: 61.0 % / 3381 against the PD's 61.4 % / 3649); 0.03 (24M) moves off it and beats the
+    PD on the held-out maps and the paper map. With --init-actor random the pull is toward that random
+    start: use --anchor 0 there."""
 
     ou_mu: tuple[float, ...] = (0.0, 0.0)
     """Ornstein-Uhlenbeck mean per action (dv, dw), in normalised action units [-1, 1]."""

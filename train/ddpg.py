@@ -128,6 +128,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     out = pathlib.Path(config.out).resolve()
     _check_run_dir(config, out)
     env = make_env(config.scenario)
+    final_env = make_env(config.final_scenario) if config.final_scenario else env
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
@@ -218,7 +219,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager.close()
     save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
                {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
-    return _final_report(config, env, pd, out, host, actor_source, log)
+    return _final_report(config, final_env, pd, out, host, actor_source, log)
 
 
 def _save(manager, state, host) -> None:
@@ -228,7 +229,8 @@ def _save(manager, state, host) -> None:
 
 
 def _final_report(config: DDPGConfig, env, pd, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
-    """The kept actor beside the PD and the initial (BC) actor on the final evaluation episodes."""
+    """The kept actor beside the PD and the initial (BC) actor on the final evaluation episodes
+    (on `config.final_scenario`, by default the held-out maps)."""
     report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
               "training_s": round(host["elapsed_s"], 1)}
     if config.final_episodes == 0:
@@ -240,7 +242,8 @@ def _final_report(config: DDPGConfig, env, pd, out: pathlib.Path, host: dict, ac
         controllers["BC" if config.init_actor == "bc" else "initial actor"] = load_actor(actor_source)[0]
     controllers["DDPG" if not config.twin_critics else "TD3"] = policy
     results = {name: evaluate(env, p, config.final_episodes, seed=0) for name, p in controllers.items()}
-    log(f"final comparison, {config.final_episodes} evaluation episodes (seed 0):")
+    where = config.final_scenario or config.scenario
+    log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0):")
     log(f"  {'controller':<14}{'success':>9}{'return':>10}{'mean |e_x| px':>15}{'mean |e_d| m':>14}"
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
     for name, r in results.items():

@@ -113,7 +113,9 @@ def main(argv=None) -> None:
     parser.add_argument("--policy", required=True, help="'pd' (the PD expert) or a checkpoint directory")
     parser.add_argument("--gains", help="with --policy pd: a PD gains JSON file (python -m train.pd --out); "
                                         "default: the built-in gains")
-    parser.add_argument("--scenario", default="paper", help="built-in scenario name or scenario JSON path")
+    parser.add_argument("--scenario", default="paper",
+                        help="built-in scenario name (paper), procedural:SEED, a JSON path, or a pool of maps: "
+                             "procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH")
     parser.add_argument("--episodes", type=int, default=1000, help="episodes, one per env (default: 1000)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation stream (default: 0)")
     parser.add_argument("--json", help="write the metrics to this file")

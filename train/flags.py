@@ -32,7 +32,7 @@ def parse(cls, argv, prog: str, description: str):
     docs = field_docs(cls)
     for field in dataclasses.fields(cls):
         flag = "--" + field.name.replace("_", "-")
-        default, doc = field.default, docs.get(field.name, "")
+        default, doc = field.default, docs.get(field.name, "").replace("%", "%%")  # argparse formats help
         if isinstance(default, bool):
             parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default, help=doc)
         elif isinstance(default, tuple):

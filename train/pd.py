@@ -63,7 +63,9 @@ def tune(env, grid: dict[str, tuple[float, ...]], num_episodes: int = 256, seed:
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="python -m train.pd", description="Tune the PD expert's gains.")
-    parser.add_argument("--scenario", default="paper", help="built-in scenario name or scenario JSON path")
+    parser.add_argument("--scenario", default="paper",
+                        help="built-in scenario name (paper), procedural:SEED, a JSON path, or a pool of maps: "
+                             "procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH")
     parser.add_argument("--episodes", type=int, default=256, help="episodes per candidate (default: 256)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the tuning stream (default: 0)")
     parser.add_argument("--out", default="runs/pd_gains.json", help="where the tuned gains go (JSON)")

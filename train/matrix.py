@@ -1,0 +1,81 @@
+"""Controllers against scenarios: `python -m train.matrix --policy NAME=pd|DIR ... --scenario S ...`.
+
+Each policy runs `--episodes` episodes (the evaluation stream of `--seed`) on each scenario; a pool
+of maps (`heldout`: 100 procedural maps never trained on, randomised walking speeds) spreads the
+episodes over its maps. Printed: success, mean return, mean |e_x|, mean |e_d| and the causes of
+failure per pair; `--json FILE` keeps the metrics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+from jaxnav.env import make_env
+from jaxnav.policies import make_pd_policy
+from jaxnav.scenario import ScenarioError
+from train.checkpoint import CheckpointError, load_actor
+from train.evaluate import evaluate
+
+FAILURES = ("too_far", "too_close", "collision", "lost", "time_limit")
+
+
+def parse_policies(items: list[str]) -> dict:
+    """NAME=pd or NAME=DIR -> name -> policy (obs, key) factory of an env's params; checkpoints read now."""
+    out = {}
+    for item in items:
+        name, sep, source = item.partition("=")
+        if not sep or not name or not source:
+            raise ValueError(f"--policy: expected NAME=pd or NAME=CHECKPOINT_DIR, got {item!r}")
+        if source == "pd":
+            out[name] = lambda params: make_pd_policy(params)
+        else:
+            try:
+                actor = load_actor(source)[0]
+            except CheckpointError as e:
+                raise CheckpointError(f"--policy {name}: {e}") from e
+            out[name] = lambda params, actor=actor: actor
+    return out
+
+
+def run(policies: dict, envs: dict, episodes: int, seed: int, log=print) -> dict:
+    """policy name -> scenario -> `train.evaluate` metrics, for envs (scenario -> env)."""
+    results = {}
+    for scenario, env in envs.items():
+        log(f"{scenario}: {episodes} episodes per policy")
+        log("  policy        success    return  mean |e_x| px  mean |e_d| m  failures")
+        for name, make in policies.items():
+            m = evaluate(env, make(env.params), episodes, seed)
+            results.setdefault(name, {})[scenario] = m
+            failures = ", ".join(f"{c} {m['causes'][c]}" for c in FAILURES if m["causes"].get(c))
+            log(f"  {name:12s} {m['success_rate']:7.1%}  {m['mean_return']:8.0f}  {m['mean_abs_e_x_px']:13.2f}  "
+                f"{m['mean_abs_e_d_m']:12.4f}  {failures or '-'}")
+    return results
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m train.matrix", description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", nargs="+", required=True, help="NAME=pd or NAME=CHECKPOINT_DIR")
+    parser.add_argument("--scenario", nargs="+", default=["paper", "heldout"], help="scenarios or pools")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", help="write the metrics to this file")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes: expected a positive integer, got {args.episodes}")
+    try:
+        policies = parse_policies(args.policy)
+        envs = {scenario: make_env(scenario) for scenario in args.scenario}  # all load before any work
+    except (CheckpointError, ScenarioError) as e:
+        sys.exit(f"error: {e}")
+    except ValueError as e:
+        parser.error(str(e))
+    results = run(policies, envs, args.episodes, args.seed)
+    if args.json:
+        pathlib.Path(args.json).write_text(json.dumps(results, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
