@@ -68,6 +68,8 @@ class EvalConfig:
     """Steps per episode at most; 0: the env's time limit."""
     video: bool = True
     """Write CONTROLLER.mp4 of each controller's first episode."""
+    mcap: bool = False
+    """Write CONTROLLER.mcap of each controller's first episode for Foxglove (jaxnav.record)."""
     threads: int = 2
     """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
 

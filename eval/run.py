@@ -7,7 +7,7 @@ goes through the shipped YOLOv5s, the best box's centre column is x_box, the dep
 at that column, the LIDAR scans, and the controller acts (`eval.loop`). `--detection
 noise-model` runs the same starts with the distilled noise model instead; with both, fidelity.md
 compares them. Outputs (in `--out`): summary.json, table.md, trajectories.png,
-timeseries_CONTROLLER.png, CONTROLLER.mp4, fidelity.md.
+timeseries_CONTROLLER.png, CONTROLLER.mp4, fidelity.md (and CONTROLLER.mcap with `--mcap`).
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import sys
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from eval import camera as cam
 from eval import loop, plots, report
@@ -26,6 +27,7 @@ from eval.config import EvalConfig
 from jaxnav.detection import ExternalDetector
 from jaxnav.env import default_detector, make_env
 from jaxnav.policies import PDGains, make_pd_policy
+from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
 from train import seeds
 from train.checkpoint import CheckpointError, load_actor
@@ -75,10 +77,15 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
         videos = {i * e: plots.Video(out / f"{name}.mp4", env.scenario, fps=1.0 / env.params.dt)
                   for i, name in enumerate(names)}
 
+    frames = {i * e: [] for i in range(len(names))} if config.mcap else {}
+
     def on_step(t, sae, true_box, det_box, pose, ped_xy, alive):
         for row, video in videos.items():
             if alive[row]:
                 video.add(sae[row], true_box[row], det_box[row], pose[row], ped_xy[row])
+        for row, kept in frames.items():
+            if alive[row]:
+                kept.append(np.clip(0.5 * sae[row, 0] + 0.5 * sae[row, 1], 0, 255).astype(np.uint8))
 
     max_steps = config.max_steps or int(round(env.params.time_limit / env.params.dt))
     log(f"detector in the loop: {', '.join(names)} x {e} episodes side by side ({len(names) * e} in the batch), "
@@ -100,6 +107,12 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
         results[name] = m
         plots.timeseries(out / f"timeseries_{name}.png", name, env.params, ep)
         results[name]["_episodes"] = ep
+        if config.mcap:
+            alive = ep.alive[:, 0]
+            record_episode(out / f"{name}.mcap", env.scenario, env.params.world, env.params.dt, ep.pose[alive, 0],
+                           plots.pedestrian_xy(env.params, ep.ped_s[alive, 0]), ep.obs[alive, 0],
+                           ep.detected[alive, 0], ep.reward[alive, 0], sae=np.stack(frames[i * e]),
+                           det_box=rec.det_box[alive, 0], true_box=rec.true_box[alive, 0])
     simulated = result.episodes.alive.sum() * env.params.dt
     timing = {
         "wall_s": round(wall, 2),

@@ -65,6 +65,7 @@ def plot_trajectory(scenario: Scenario, traj, env_index: int = 0, ax=None, title
 def main(argv=None) -> None:
     import jax
 
+    from jaxnav import pedestrian
     from jaxnav.env import make_env
     from jaxnav.policies import follower
     from jaxnav.rollout import rollout
@@ -75,6 +76,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", required=True, help="PNG file to write")
     parser.add_argument("--steps", type=int, default=1200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--mcap", help="also write the episode as an MCAP file for Foxglove (jaxnav.record)")
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error(f"--steps: expected a positive number of steps, got {args.steps}")
@@ -90,6 +92,20 @@ def main(argv=None) -> None:
     fig.tight_layout()
     fig.savefig(args.out, dpi=110)
     print(f"wrote {args.out}")
+    if args.mcap:
+        from jaxnav.record import RecordError, record_episode
+        from jaxnav.rollout import episodes
+
+        ep = episodes(env, follower, jax.random.key(args.seed), 1, args.steps)
+        alive = np.asarray(ep.alive[:, 0])
+        ped = jax.vmap(lambda s: pedestrian.locate(env.params.world, s, env.params.ped_speed, env.params.ped_stride).xy)
+        try:
+            record_episode(args.mcap, env.scenario, env.params.world, env.params.dt, np.asarray(ep.pose[alive, 0]),
+                           np.asarray(ped(ep.ped_s[alive, 0])), np.asarray(ep.obs[alive, 0]),
+                           np.asarray(ep.detected[alive, 0]), np.asarray(ep.reward[alive, 0]))
+        except RecordError as e:
+            parser.error(f"--mcap: {e}")
+        print(f"wrote {args.mcap}")
 
 
 if __name__ == "__main__":

@@ -61,3 +61,24 @@ def quiet_env():
     return jaxnav.make_env(
         lidar_noise=0.0, depth_noise_2m=0.0, detector=jaxnav.GaussianDetector(sigma_px=0.0)
     )
+
+
+def read_scalars(logdir) -> dict:
+    """TensorBoard scalars written under `logdir`: tag -> [(step, value)], read from the event
+    files' TFRecords (length, crc, Event proto, crc) with tensorboardX's proto classes."""
+    import pathlib
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    out = {}
+    for path in sorted(pathlib.Path(logdir).glob("events.out.tfevents.*")):
+        data = path.read_bytes()
+        i = 0
+        while i < len(data):
+            (length,) = struct.unpack("<Q", data[i:i + 8])
+            event = event_pb2.Event.FromString(data[i + 12:i + 12 + length])
+            i += 12 + length + 4
+            for value in event.summary.value:
+                out.setdefault(value.tag, []).append((event.step, value.simple_value))
+    return out

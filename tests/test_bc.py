@@ -69,5 +69,10 @@ def test_train_bc_end_to_end_writes_a_loadable_checkpoint(tmp_path, capsys):
     result = train(BCConfig(out=str(out), expert_episodes=8, eval_episodes=8, max_epochs=3, patience=3))
     assert result["expert"]["kept"] >= 6 and len(result["history"]) == 3
     assert (out / "metrics.json").is_file() and (out / "network.json").is_file()
+    from conftest import read_scalars
+
+    scalars = read_scalars(out / "tensorboard")  # the same numbers as metrics.json
+    assert [v for _, v in scalars["val_mse"]] == pytest.approx([h["val_mse"] for h in result["history"]])
+    assert scalars["evaluation/success_rate"] == [(3, pytest.approx(result["evaluation"]["success_rate"]))]
     evaluate.main(["--policy", str(out), "--episodes", "8", "--json", str(tmp_path / "eval.json")])
     assert "checkpoint" in capsys.readouterr().out and (tmp_path / "eval.json").is_file()

@@ -152,6 +152,19 @@ def whole(tmp_path_factory):
     return pathlib.Path(config.out)
 
 
+@pytest.mark.xdist_group("whole")
+def test_tensorboard_holds_the_metrics_rows(whole, tmp_path):
+    from conftest import read_scalars
+
+    rows = [json.loads(x) for x in (whole / "metrics.jsonl").read_text().splitlines()]
+    scalars = read_scalars(whole / "tensorboard")
+    assert scalars["critic_loss"] == [(r["env_steps"], pytest.approx(r["critic_loss"])) for r in rows]
+    assert [s for s, _ in scalars["eval/success_rate"]] == [r["env_steps"] for r in rows if "eval" in r]
+    off = _tiny(tmp_path, "off", tensorboard=False)
+    ddpg.train(off, log=lambda line: None)
+    assert not (tmp_path / "off" / "tensorboard").exists()
+
+
 @pytest.mark.xdist_group("whole")  # one worker builds the shared run
 def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     cut = _tiny(tmp_path, "cut")

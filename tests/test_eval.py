@@ -91,7 +91,8 @@ def evaluated(tmp_path_factory):
     from eval.run import evaluate
 
     out = tmp_path_factory.mktemp("eval")
-    config = EvalConfig(controllers="pd,rl", episodes=1, max_steps=20, out=str(out), detection="yolo,noise-model")
+    config = EvalConfig(controllers="pd,rl", episodes=1, max_steps=20, out=str(out), detection="yolo,noise-model",
+                        mcap=True)
     return out, evaluate(config, log=lambda line: None)
 
 
@@ -118,6 +119,12 @@ def test_the_outputs_exist_and_open(evaluated):
         ok, frame = video.read()
         assert ok and frame.shape == (520, 692, 3)
         assert frames == summary["controllers"][name]["detector"]["steps"]
+    from mcap.reader import make_reader
+
+    with open(out / "rl.mcap", "rb") as f:
+        summary_mcap = make_reader(f).get_summary()
+    counts = {summary_mcap.channels[i].topic: n for i, n in summary_mcap.statistics.channel_message_counts.items()}
+    assert counts["/camera/sae"] == counts["/tracking"] == summary["controllers"]["rl"]["detector"]["steps"]
     assert "| PD | mean |" in (out / "table.md").read_text()
     assert "| RL | success |" in (out / "fidelity.md").read_text()
 

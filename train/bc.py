@@ -25,6 +25,7 @@ from train import flags, seeds
 from train.checkpoint import save_actor
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
+from train.scalars import Scalars
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,8 @@ class BCConfig:
     """Fraction of the kept episodes held out for validation (split by episode)."""
     eval_episodes: int = 1000
     """Episodes of the shared evaluation of the trained actor (evaluation stream, seed 0)."""
+    tensorboard: bool = True
+    """Also write the epochs' losses and the evaluation as TensorBoard events in OUT/tensorboard."""
 
     def __post_init__(self):
         for name in ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes"):
@@ -163,6 +166,11 @@ def train(config: BCConfig, log=print) -> dict:
                     "total": round(time.perf_counter() - t_start, 2)},
     }
     (out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
+    scalars = Scalars(out / "tensorboard", config.tensorboard)
+    for row in history:
+        scalars.add(row, row["epoch"], skip=("epoch",))
+    scalars.add({"evaluation": metrics}, history[-1]["epoch"])
+    scalars.close()
     log(f"wrote {config.out} in {result['seconds']['total']:.1f} s")
     return result
 

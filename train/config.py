@@ -113,6 +113,8 @@ class DDPGConfig:
     (0 skips it)."""
     resume: bool = False
     """Continue the run in OUT from its last checkpoint (the config must match)."""
+    tensorboard: bool = True
+    """Also write the metrics.jsonl scalars as TensorBoard events in OUT/tensorboard."""
 
     def __post_init__(self):
         positive = ("num_envs", "total_env_steps", "updates_per_step", "batch_size", "buffer_size",

@@ -28,6 +28,7 @@ from train.checkpoint import CheckpointError, load_actor, save_actor
 from train.config import DDPGConfig
 from train.evaluate import evaluate
 from train.learner import make_learner
+from train.scalars import Scalars
 from train.networks import Actor
 
 HIDDEN = (30, 30)
@@ -166,6 +167,7 @@ def train(config: DDPGConfig, log=print) -> dict:
         f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
         f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
 
+    scalars = Scalars(out / "tensorboard", config.tensorboard, purge_step=int(state.env_steps) if config.resume else None)
     eval_calls, checkpoint_calls = config.every(config.eval_every), config.every(config.checkpoint_every)
     t_session = time.perf_counter()
     elapsed0 = host["elapsed_s"]
@@ -213,10 +215,12 @@ def train(config: DDPGConfig, log=print) -> dict:
         log(line)
         with metrics_file.open("a") as f:
             f.write(json.dumps(row) + "\n")
+        scalars.add(row, env_steps, skip=("env_steps",))
         host.update(call=call, metrics_lines=host["metrics_lines"] + 1, elapsed_s=elapsed)
         if call % checkpoint_calls == 0 or call == config.num_calls:
             _save(manager, state, host)
     manager.close()
+    scalars.close()
     save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
                {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
     return _final_report(config, final_env, pd, out, host, actor_source, log)
