@@ -6,7 +6,6 @@ from __future__ import annotations
 import pathlib
 
 import cv2
-import jax
 import matplotlib
 import numpy as np
 
@@ -21,9 +20,7 @@ from jaxnav.reward import Cause  # noqa: E402
 
 def pedestrian_xy(params, ped_s: np.ndarray) -> np.ndarray:
     """(..., 2) positions on the path for arc lengths `ped_s` (...)."""
-    flat = np.asarray(ped_s, np.float32).reshape(-1)
-    locate = jax.vmap(lambda s: pedestrian.locate(params.world, s, params.ped_speed, params.ped_stride).xy)
-    return np.asarray(locate(flat)).reshape(*np.shape(ped_s), 2)
+    return np.asarray(pedestrian.positions(params.world, ped_s))
 
 
 def trajectories(path: pathlib.Path, scenario, params, runs: dict) -> None:

@@ -48,6 +48,10 @@ def load_controllers(config: EvalConfig, params) -> dict:
     return out
 
 
+def _max_steps(config: EvalConfig, env) -> int:
+    return config.max_steps or int(round(env.params.time_limit / env.params.dt))
+
+
 def batched_policy(policies: list, episodes: int):
     """One traceable (obs (B, 6)) -> action (B, 2) for B = len(policies) x episodes, controller-major."""
     which = jnp.repeat(jnp.arange(len(policies)), episodes)
@@ -87,7 +91,7 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
             if alive[row]:
                 kept.append(np.clip(0.5 * sae[row, 0] + 0.5 * sae[row, 1], 0, 255).astype(np.uint8))
 
-    max_steps = config.max_steps or int(round(env.params.time_limit / env.params.dt))
+    max_steps = _max_steps(config, env)
     log(f"detector in the loop: {', '.join(names)} x {e} episodes side by side ({len(names) * e} in the batch), "
         f"window {config.window}, history {config.history}, latency {1e3 * latency:.1f} ms")
     result = loop.run(env, batched_policy(list(policies.values()), e), state, camera, detector,
@@ -131,7 +135,7 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
 def with_noise_model(config: EvalConfig, scenario, policies: dict) -> dict:
     """The same starts with the distilled noise model (the training env), per controller."""
     env = make_env(scenario)
-    max_steps = config.max_steps or int(round(env.params.time_limit / env.params.dt))
+    max_steps = _max_steps(config, env)
     results = {}
     for name, policy in policies.items():
         ep = run_episodes(env, policy, seeds.stream(config.seed, "evaluation"), config.episodes, max_steps)

@@ -77,3 +77,10 @@ def walk_speed(walk: Walk, t) -> jnp.ndarray:
     after = (t - walk.pause_at - walk.pause_len) / RAMP_S  # > 1: more than a ramp after it
     gate = jnp.prod(jnp.clip(jnp.maximum(before, after), 0.0, 1.0))
     return jnp.maximum(v, 0.0) * gate
+
+
+def positions(world, s) -> jnp.ndarray:
+    """(..., 2) positions on the path at arc lengths `s` (...) [m] (speed and gait play no part)."""
+    s = jnp.asarray(s, jnp.float32)
+    flat = jax.vmap(lambda x: locate(world, x, 0.0, 1.0).xy)(s.reshape(-1))
+    return flat.reshape(*s.shape, 2)

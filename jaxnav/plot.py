@@ -98,10 +98,10 @@ def main(argv=None) -> None:
 
         ep = episodes(env, follower, jax.random.key(args.seed), 1, args.steps)
         alive = np.asarray(ep.alive[:, 0])
-        ped = jax.vmap(lambda s: pedestrian.locate(env.params.world, s, env.params.ped_speed, env.params.ped_stride).xy)
         try:
             record_episode(args.mcap, env.scenario, env.params.world, env.params.dt, np.asarray(ep.pose[alive, 0]),
-                           np.asarray(ped(ep.ped_s[alive, 0])), np.asarray(ep.obs[alive, 0]),
+                           np.asarray(pedestrian.positions(env.params.world, ep.ped_s[alive, 0])),
+                           np.asarray(ep.obs[alive, 0]),
                            np.asarray(ep.detected[alive, 0]), np.asarray(ep.reward[alive, 0]))
         except RecordError as e:
             parser.error(f"--mcap: {e}")
