@@ -26,6 +26,7 @@ pytestmark = pytest.mark.xdist_group("eval")
     ({"detection": "oracle"}, "detection: expected a comma-separated list of yolo, noise-model"),
     ({"window": "sliding"}, "window: expected one of time, count, adaptive"),
     ({"episodes": 0}, "episodes: expected a positive integer"),
+    ({"scenario": "heldout"}, "scenario: expected one map .* not a pool, got 'heldout'"),
 ])
 def test_bad_config_names_the_field_before_any_work(changes, match):
     with pytest.raises(ValueError, match=match):
