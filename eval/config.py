@@ -7,7 +7,7 @@ import pathlib
 
 from detector import dvs
 from eval.camera import HISTORIES, WINDOWS
-from jaxnav.env import POOLS
+from jaxnav.env import pool_seeds
 from train.flags import finite, integer, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
@@ -91,8 +91,8 @@ class EvalConfig:
                 "a positive number")
         require("latency_ms", self.latency_ms, finite(self.latency_ms) and (self.latency_ms >= 0 or
                 self.latency_ms == -1.0) and self.latency_ms < 60, "-1 or a number in [0, 60)")
-        one_map = self.scenario not in POOLS and not (self.scenario.startswith("procedural:") and "-" in self.scenario)
-        require("scenario", self.scenario, one_map, "one map (paper, procedural:SEED or a JSON path), not a pool")
+        require("scenario", self.scenario, pool_seeds(self.scenario) is None,
+                "one map (paper, procedural:SEED or a JSON path), not a pool")
         require("window", self.window, self.window in WINDOWS, f"one of {', '.join(WINDOWS)}")
         require("history", self.history, self.history in HISTORIES, f"one of {', '.join(HISTORIES)}")
         require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(dvs.PRESETS)}")

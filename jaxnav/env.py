@@ -326,24 +326,30 @@ POOLS = {"procedural": (0, 64), "heldout": (1_000_000, 1_000_100)}  # seed range
 _RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s")
 
 
-def scenarios_of(spec) -> tuple[Scenario, ...] | None:
-    """The maps of a pool spec: "procedural" (the training maps, seeds 0-63), "heldout" (seeds
-    1000000-1000099, never trained on) or "procedural:LOW-HIGH" (seeds LOW to HIGH - 1); None for
-    any other spec (one map)."""
+def pool_seeds(spec) -> range | None:
+    """The generator seeds of a pool spec: "procedural" (the training maps, seeds 0-63),
+    "heldout" (seeds 1000000-1000099, never trained on) or "procedural:LOW-HIGH" (seeds LOW to
+    HIGH - 1); None for any other spec (one map). Parses only: no map is generated."""
     if not isinstance(spec, str):
         return None
     if spec in POOLS:
-        low, high = POOLS[spec]
-    elif spec.startswith("procedural:") and "-" in spec:
+        return range(*POOLS[spec])
+    if spec.startswith("procedural:") and "-" in spec:
         parts = spec.split(":", 1)[1].split("-")
         if len(parts) != 2 or not all(x.isdigit() for x in parts) or int(parts[0]) >= int(parts[1]):
             raise ScenarioError(f"{spec}: expected procedural:LOW-HIGH with integer seeds, LOW < HIGH")
-        low, high = int(parts[0]), int(parts[1])
-    else:
+        return range(int(parts[0]), int(parts[1]))
+    return None
+
+
+def scenarios_of(spec) -> tuple[Scenario, ...] | None:
+    """The maps of a pool spec (`pool_seeds`), or None for one map."""
+    seeds = pool_seeds(spec)
+    if seeds is None:
         return None
     from jaxnav.procedural import generate
 
-    return tuple(generate(seed) for seed in range(low, high))
+    return tuple(generate(seed) for seed in seeds)
 
 
 def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
