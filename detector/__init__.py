@@ -1,2 +1,4 @@
-"""detector: the event camera (rendering, DVS pixels, SAE), real recordings (PEDRo, AEDAT4); the
-YOLOv5s detector and its distillation are the next issues."""
+"""detector: the torch side of the event camera. YOLOv5s on SAE frames (`yolo`, `loss`,
+`metrics`, `boxes`, `detector.Detector`), its synthetic data set (`dataset`), training, card,
+inference and benchmark, and its distillation into the training env's noise model (`distill`,
+`noise_fit`). The JAX event camera it is trained on is `jaxnav.eventcam`."""

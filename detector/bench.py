@@ -10,9 +10,10 @@ timed: latency does not depend on the weights.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import io
 import statistics
+import sys
 import time
 
 import numpy as np
@@ -20,6 +21,8 @@ import torch
 
 from detector import boxes as box_ops
 from detector import yolo
+from jaxnav import flags
+from jaxnav.flags import integer, require
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -82,20 +85,32 @@ def bench(model: yolo.Yolo, sizes=(256, 352), threads: int = 2, repeats: int = 3
     return rows
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Settings of `python -m detector.bench` (each is a flag of the same name, `_` written `-`)."""
+
+    weights: str = ""
+    """A weights file; empty: a randomly initialised YOLOv5s (the same speed)."""
+    sizes: tuple[int, ...] = (256, 352)
+    """Network inputs' longest sides [px], multiples of 32."""
+    threads: int = 2
+    """CPU threads of torch, onnxruntime and OpenCV."""
+    repeats: int = 30
+    """Timed calls per runtime and size; the median is reported [ms]."""
+
+    def __post_init__(self):
+        for s in self.sizes:
+            require("sizes", s, isinstance(s, int) and s >= 32 and s % 32 == 0, "multiples of 32")
+        integer("threads", self.threads, 1)
+        integer("repeats", self.repeats, 1)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m detector.bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--weights", help="a weights file (default: a randomly initialised YOLOv5s)")
-    parser.add_argument("--sizes", type=int, nargs="+", default=[256, 352], help="input longest sides [px]")
-    parser.add_argument("--threads", type=int, default=2, help="CPU threads (default: 2)")
-    parser.add_argument("--repeats", type=int, default=30)
-    args = parser.parse_args(argv)
-    for s in args.sizes:
-        if s < 32 or s % 32:
-            parser.error(f"--sizes: expected multiples of 32, got {s}")
+    args = flags.parse(BenchConfig, argv, "python -m detector.bench", __doc__.splitlines()[0])
     try:
         model = yolo.load_weights(args.weights) if args.weights else yolo.Yolo()
     except yolo.WeightsError as e:
-        parser.error(f"--weights: {e}")
+        sys.exit(f"error: --weights: {e}")
     print(f"detector.bench: batch 1, one 346 x 260 frame, {args.threads} threads, median of {args.repeats}")
     bench(model.eval(), args.sizes, args.threads, args.repeats)
 

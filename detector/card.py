@@ -11,7 +11,7 @@ Those tables are what the distilled noise model learns from.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -21,6 +21,8 @@ import numpy as np
 
 from detector import metrics, yolo
 from detector.detector import Detector
+from jaxnav import flags
+from jaxnav.flags import require
 
 DISTANCE_BINS = (0.8, 2.0, 3.0, 4.5, 6.0)  # m
 ACTIVITY_BINS = (0, 50, 200, 1000, 10**9)  # events in the box per window
@@ -95,22 +97,37 @@ def format_card(c: dict, min_events: int = 200) -> str:
     return "\n".join(lines)
 
 
+@dataclasses.dataclass(frozen=True)
+class CardConfig:
+    """Settings of `python -m detector.card` (each is a flag of the same name, `_` written `-`)."""
+
+    weights: str
+    """A weights file (detector.yolo.save_weights)."""
+    data: str
+    """A data set of python -m detector.dataset (its manifest.json)."""
+    split: str = "test"
+    """Which split to score: train, val or test."""
+    image_size: int = 256
+    """Network input's longest side [px], a multiple of 32."""
+    json: str = ""
+    """Also write the figures to this JSON file; empty: none."""
+
+    def __post_init__(self):
+        require("split", self.split, self.split in ("train", "val", "test"), "one of train, val, test")
+        require("image_size", self.image_size, isinstance(self.image_size, int) and self.image_size >= 32
+                and self.image_size % 32 == 0, "a multiple of 32")
+        require("data", self.data, (pathlib.Path(self.data) / "manifest.json").is_file(),
+                "a data set directory with a manifest.json (python -m detector.dataset writes one)")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m detector.card", description=__doc__.splitlines()[0])
-    parser.add_argument("--weights", required=True, help="a weights file (detector.yolo.save_weights)")
-    parser.add_argument("--data", required=True, help="a data set of python -m detector.dataset")
-    parser.add_argument("--split", default="test", choices=("train", "val", "test"))
-    parser.add_argument("--image-size", type=int, default=256, help="network input's longest side [px]")
-    parser.add_argument("--json", help="also write the figures to this file")
-    args = parser.parse_args(argv)
-    root = pathlib.Path(args.data)
-    if not (root / "manifest.json").is_file():
-        parser.error(f"--data: {root} has no manifest.json (python -m detector.dataset writes one)")
+    args = flags.parse(CardConfig, argv, "python -m detector.card", __doc__.splitlines()[0])
     try:
         model = yolo.load_weights(args.weights, expect_classes=("person",))
     except yolo.WeightsError as e:
         sys.exit(f"error: {e}")
-    c = card(Detector(model, args.image_size, score_threshold=0.001, iou_threshold=0.6), root, args.split)
+    c = card(Detector(model, args.image_size, score_threshold=0.001, iou_threshold=0.6), pathlib.Path(args.data),
+             args.split)
     print(format_card(c))
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(c, indent=1) + "\n")

@@ -5,8 +5,8 @@ pillars, its wall and floor shades and contrast), a person (height 1.5-1.95 m, b
 shades, gait speed 0-1.5 m/s with standing still included, walking direction), where the person
 stands relative to the robot (0.8-6 m, bearings across the field of view and past its edges;
 one clip in ten with nobody in view), the robot's motion (still, driving up to 1 m/s, turning up
-to 0.5 rad/s) and the DVS preset (`clean` or `noisy`). The clip is rendered (`detector.render`),
-turned into events (`detector.dvs`) and SAE frames (paper Eq. 1, 10 ms windows); after
+to 0.5 rad/s) and the DVS preset (`clean` or `noisy`). The clip is rendered,
+turned into events and SAE frames (`jaxnav.eventcam`, paper Eq. 1, 10 ms windows); after
 `WARMUP` windows each of the next `frames_per_clip` windows is a frame.
 
 A frame's label is the renderer's tight box of the person wherever at least half the body's
@@ -21,7 +21,7 @@ test frame shares a clip with a training frame.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -34,15 +34,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import dvs, render, sae
-from jaxnav import robot
+from jaxnav import eventcam, flags, robot
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
-from jaxnav.scenario import build_world, paper_scenario
+from jaxnav.eventcam import dvs, render, sae
+from jaxnav.flags import integer, require
+from jaxnav.scenario import paper_scenario
+from jaxnav.world import build_world
 
-WINDOW_US = sae.WINDOW_US
-SUBFRAMES = 4  # rendered sub-frames per window
-WARMUP = 2  # windows rendered before the first kept one (the pixels settle after power-on)
+WINDOW_US, SUBFRAMES, WARMUP = eventcam.WINDOW_US, eventcam.SUBFRAMES, eventcam.WARMUP
 MAX_SEGMENTS, MAX_CIRCLES = 64, 8  # scenes are padded to these, so one compiled clip serves all
 SPLITS = {"train": 0.8, "val": 0.1, "test": 0.1}
 _FAR = 1e4  # m, where padding segments and circles sit
@@ -143,51 +143,59 @@ def draw_clip(seed: int, frames_per_clip: int) -> Clip:
                 person.astype(np.float32), heading, speed, preset, conditions)
 
 
+class Line(NamedTuple):
+    """A clip's motion: the robot at constant (v, w), the person walking straight, from the clip's
+    start (t0 s into that motion)."""
+
+    pose: jnp.ndarray  # (3,) robot x, y, theta at the clip's start
+    vel: jnp.ndarray  # (2,) v [m/s], w [rad/s]
+    xy: jnp.ndarray  # (2,) the person at the clip's start, m
+    heading: jnp.ndarray  # () rad, walking direction
+    speed: jnp.ndarray  # () m/s
+    t0: jnp.ndarray  # () s
+
+
+def line_scene(params) -> eventcam.SceneAt:
+    """Where a `Line`'s robot and person are `t` s after its origin."""
+    def at(line: Line, t):
+        t = line.t0 + t
+        direction = jnp.stack([jnp.cos(line.heading), jnp.sin(line.heading)])
+        person = eventcam.Person(line.xy + line.speed * t * direction, line.heading,
+                                 2 * jnp.pi * line.speed * t / params.ped_stride)
+        return robot.integrate(line.pose, line.vel, t), person
+
+    return at
+
+
 def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.DVSParams] = dvs.PRESETS,
                        jit: bool = True):
     """A jitted function of a clip's arrays -> SAE frames (F, 2, H, W), tight boxes (F, 4), the
     body's unclipped width [px] (F,) and the events inside each box (F,); one per preset. Its
     last argument `t0` [s] (default 0) starts the clip that far into the same straight motion
     (the pixels power on at t0). `jit=False` returns the plain functions (to vmap)."""
-    windows = WARMUP + frames_per_clip
-    times = (WINDOW_US / SUBFRAMES * np.arange(1, windows * SUBFRAMES + 1)).astype(np.float32)
+    scene_at = line_scene(params)
+    end = (WARMUP + frames_per_clip) * WINDOW_US * 1e-6  # s after power-on
 
     def build(preset: dvs.DVSParams):
         def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key, t0=0.0):
-            t_s = t0 + jnp.concatenate([jnp.zeros(1), jnp.asarray(times) * 1e-6])
-            poses = jax.vmap(lambda t: robot.integrate(pose0, vel, t))(t_s)
-            direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-            person = xy0[None] + speed * t_s[:, None] * direction[None]
-            phase = 2 * jnp.pi * speed * t_s / params.ped_stride
-
-            def frame(pose, xy, ph):
-                return render.render(params, view, segments, circles, pose, render.figure(xy, heading, ph, look))
-
-            frames = jax.vmap(frame)(poses, person, phase)
-            key_on, key_w = jax.random.split(key)
-            pixels = dvs.power_on(preset, key_on, frames.intensity[0], 0.0)
-            intensity = frames.intensity[1:].reshape(windows, SUBFRAMES, *frames.intensity.shape[1:])
-            window_times = jnp.asarray(times).reshape(windows, SUBFRAMES)
-
-            def one(pixels, xs):
-                image, t, k = xs
-                pixels, dense = dvs.simulate(preset, pixels, image, t, k, True)
-                return pixels, (dvs.sae_of(dense, t[-1] - WINDOW_US, float(WINDOW_US)),
-                                jnp.sum(dense.dt >= 0, axis=(0, 1)))
-
-            _, (images, counts) = jax.lax.scan(one, pixels, (intensity, window_times, jax.random.split(key_w, windows)))
-            last = jnp.arange(windows) * SUBFRAMES + SUBFRAMES  # each window's last sub-frame (index in frames)
-            boxes = frames.box[last]
-            x_local = jax.vmap(lambda pose, xy: jnp.cos(pose[2]) * (xy[0] - pose[0]) + jnp.sin(pose[2]) *
-                               (xy[1] - pose[1]))(poses[last], person[last])
+            motion = Line(pose0, vel, xy0, heading, speed, t0)
+            camera = eventcam.make_camera(params, eventcam.Scene(segments, circles, view, look), scene_at, end,
+                                          reads=frames_per_clip, preset=preset, every_event=True)
+            intensity, boxes = camera.frames(motion)
+            _, dense = camera.events(None, intensity, key)
+            shot = camera.shot(dense, boxes)
+            pose, person = jax.vmap(lambda t: scene_at(motion, t))(jnp.asarray(camera.ends, jnp.float32))
+            x_local = jnp.cos(pose[:, 2]) * (person.xy[:, 0] - pose[:, 0]) + \
+                jnp.sin(pose[:, 2]) * (person.xy[:, 1] - pose[:, 1])
             width = params.cam_fx * 2 * params.ped_half_width * look.build / jnp.maximum(x_local, params.cam_near)
+            counts = jnp.sum(dense.dt >= 0, axis=(1, 2))  # (F, H, W) events per pixel
             u = jnp.arange(counts.shape[-1])[None, None, :]
             v = jnp.arange(counts.shape[-2])[None, :, None]
-            inside = (u >= boxes[:, 0, None, None]) & (u < boxes[:, 2, None, None]) & \
-                     (v >= boxes[:, 1, None, None]) & (v < boxes[:, 3, None, None])
+            b = shot.box
+            inside = (u >= b[:, 0, None, None]) & (u < b[:, 2, None, None]) & \
+                     (v >= b[:, 1, None, None]) & (v < b[:, 3, None, None])
             in_box = jnp.sum(jnp.where(inside, counts, 0), axis=(1, 2))
-            keep = slice(WARMUP, None)
-            return images[keep], boxes[keep], jnp.where(x_local > 0, width, 0.0)[keep], in_box[keep]
+            return shot.sae, b, jnp.where(x_local > 0, width, 0.0), in_box
 
         return jax.jit(run) if jit else run
 
@@ -255,22 +263,32 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
     return manifest
 
 
+@dataclasses.dataclass(frozen=True)
+class DatasetConfig:
+    """Settings of `python -m detector.dataset` (each is a flag of the same name, `_` written `-`)."""
+
+    out: str
+    """Output directory (ultralytics layout); one that holds a data set is refused."""
+    images: int
+    """Frames to write."""
+    frames_per_clip: int = 2
+    """Frames kept per clip (consecutive 10 ms windows after the warm-up)."""
+    seed: int = 0
+    """Seeds the clips (clip seeds start at seed x 1,000,003)."""
+
+    def __post_init__(self):
+        integer("images", self.images, 1)
+        integer("frames_per_clip", self.frames_per_clip, 1)
+        integer("seed", self.seed, 0)
+        out = pathlib.Path(self.out)
+        require("out", self.out, not (out.exists() and not out.is_dir()), "a directory, not a file")
+        require("out", self.out, not (out / "manifest.json").exists(),
+                "a new directory (this one holds a data set already; choose another)")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m detector.dataset", description=__doc__.splitlines()[0])
-    parser.add_argument("--out", required=True, help="output directory (ultralytics layout)")
-    parser.add_argument("--images", type=int, required=True, help="frames to write")
-    parser.add_argument("--frames-per-clip", type=int, default=2, help="frames kept per clip (default: 2)")
-    parser.add_argument("--seed", type=int, default=0, help="seeds the clips (default: 0)")
-    args = parser.parse_args(argv)
-    if args.images < 1:
-        parser.error(f"--images: expected a positive number, got {args.images}")
-    if args.frames_per_clip < 1:
-        parser.error(f"--frames-per-clip: expected a positive number, got {args.frames_per_clip}")
+    args = flags.parse(DatasetConfig, argv, "python -m detector.dataset", __doc__.splitlines()[0])
     out = pathlib.Path(args.out)
-    if out.exists() and not out.is_dir():
-        parser.error(f"--out: expected a directory, got the file {out}")
-    if (out / "manifest.json").exists():
-        parser.error(f"--out: {out} holds a data set already; choose another directory")
     manifest = write(out, args.images, args.frames_per_clip, args.seed)
     labelled = sum(f["box"] is not None for f in manifest["frames"])
     print(f"wrote {len(manifest['frames'])} frames ({labelled} with a person; splits {manifest['splits']}) "

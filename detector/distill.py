@@ -26,11 +26,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import dataset, dvs, metrics, noise_fit, yolo
+from detector import dataset, metrics, noise_fit, yolo
 from detector.detector import Detector
-from jaxnav import camera, detection, robot
+from jaxnav import camera, detection
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
+from jaxnav.eventcam import dvs
 
 SEED_BASE = 10**9  # sequence seeds start here: the data set's clip seeds are below 10**8
 WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
@@ -94,19 +95,18 @@ def make_sequence_renderer(params, steps: int, preset: str):
     conditions (x_true, offset, range, image speed, walk speed) at that instant."""
     clip = dataset.make_clip_renderer(params, 1, {preset: dvs.PRESETS[preset]}, jit=False)[preset]
     lead = (dataset.WARMUP + 1) * dataset.WINDOW_US * 1e-6  # s from power-on to the window's end
-    ends = params.dt * np.arange(1, steps + 1)
+    ends = jnp.asarray(params.dt * np.arange(1, steps + 1), jnp.float32)
+    scene_at = dataset.line_scene(params)
 
     def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key):
         keys = jax.random.split(key, steps)
         images, boxes, body, _ = jax.vmap(
-            lambda k, t0: clip(segments, circles, view, look, pose0, vel, xy0, heading, speed, k, t0))(
-            keys, jnp.asarray(ends - lead, jnp.float32))
-        pose = jax.vmap(lambda t: robot.integrate(pose0, vel, t))(jnp.asarray(ends, jnp.float32))
-        direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
-        person = xy0[None] + speed * jnp.asarray(ends, jnp.float32)[:, None] * direction[None]
+            lambda k, t0: clip(segments, circles, view, look, pose0, vel, xy0, heading, speed, k, t0))(keys, ends - lead)
+        pose, person = jax.vmap(lambda t: scene_at(dataset.Line(pose0, vel, xy0, heading, speed, 0.0), t))(ends)
         c, s = jnp.cos(pose[:, 2]), jnp.sin(pose[:, 2])
-        dx, dy = person[:, 0] - pose[:, 0], person[:, 1] - pose[:, 1]
+        dx, dy = person.xy[:, 0] - pose[:, 0], person.xy[:, 1] - pose[:, 1]
         x, y = c * dx + s * dy, c * dy - s * dx
+        direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)])
         ped_vel = speed * jnp.stack([c * direction[0] + s * direction[1], c * direction[1] - s * direction[0]], 1)
         box, _ = jax.vmap(lambda a, b: camera.project_body(params, a, b))(x, y)
         x_true = 0.5 * (box[:, 0] + box[:, 2])
@@ -364,7 +364,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
 
 
 def main(argv=None) -> None:
-    from train import flags
+    from jaxnav import flags
 
     argv = sys.argv[1:] if argv is None else argv
     config = flags.parse(DistillConfig, argv, "python -m detector.distill", __doc__.splitlines()[0])

@@ -1,6 +1,6 @@
 """Detections drawn on SAE frames: `python -m detector.infer FILE [--weights W] [--out DIR]`.
 
-FILE is an SAE picture (a PNG of the composite, as `detector.dataset` and `detector.events`
+FILE is an SAE picture (a PNG of the composite, as `detector.dataset` and `python -m jaxnav.eventcam`
 write), a PEDRo `.npy` sample (its last 10 ms window) or an AEDAT4 recording (every 10 ms
 window). The frames with the detected boxes (green, with scores) go to `--out` as PNGs, and as an
 MP4 for a recording. Without `--weights` the shipped weights are used.
@@ -8,33 +8,34 @@ MP4 for a recording. Without `--weights` the shipped weights are used.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import pathlib
 import sys
 
 import cv2
 import numpy as np
 
-from detector import recordings, sae, yolo
+from detector import yolo
 from detector.detector import Boxes, Detector, network_input
+from jaxnav import flags
+from jaxnav.eventcam import recordings, sae
+from jaxnav.flags import require
 
 WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
 
 
 def frames_of(path: pathlib.Path) -> np.ndarray:
     """Network-ready grey frames (F, H, W) in [0, 1] of an SAE PNG, a PEDRo sample or a recording."""
-    from detector.events import last_window, windows_of
-
     if path.suffix.lower() == ".png":
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
             raise recordings.EventFileError(f"{path}: not a readable PNG image")
         return image[None].astype(np.float32) / 255.0
     if path.suffix.lower() == ".npy":
-        sae_frames = last_window(recordings.read_pedro_events(path), sae.WIDTH, sae.HEIGHT)[None]
+        sae_frames = recordings.last_window(recordings.read_pedro_events(path), sae.WIDTH, sae.HEIGHT)[None]
     elif path.suffix.lower() == ".aedat4":
         events, (width, height) = recordings.read_aedat4(path)
-        sae_frames = windows_of(events, width, height)
+        sae_frames = recordings.windows_of(events, width, height)
     else:
         raise recordings.EventFileError(f"{path}: expected a .png, .npy (PEDRo) or .aedat4 file")
     return network_input(sae_frames)[:, 0]
@@ -49,14 +50,31 @@ def draw(frame: np.ndarray, found: Boxes) -> np.ndarray:
     return picture
 
 
+@dataclasses.dataclass(frozen=True)
+class InferConfig:
+    """Settings of `python -m detector.infer` (FILE is given without its flag)."""
+
+    file: str
+    """An SAE .png, a PEDRo .npy sample or an .aedat4 recording."""
+    weights: str = str(WEIGHTS)
+    """Weights file (the shipped weights by default)."""
+    out: str = "runs/infer"
+    """Output directory: FILE_00000.png ..., and FILE.mp4 for a recording."""
+    image_size: int = 256
+    """Network input's longest side [px], a multiple of 32."""
+    score: float = 0.25
+    """Score threshold of a drawn box, in (0, 1)."""
+
+    def __post_init__(self):
+        require("image_size", self.image_size, isinstance(self.image_size, int) and self.image_size >= 32
+                and self.image_size % 32 == 0, "a multiple of 32")
+        require("score", self.score, flags.finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
+        out = pathlib.Path(self.out)
+        require("out", self.out, not (out.exists() and not out.is_dir()), "a directory, not a file")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m detector.infer", description=__doc__.splitlines()[0])
-    parser.add_argument("file", help="an SAE .png, a PEDRo .npy sample or an .aedat4 recording")
-    parser.add_argument("--weights", default=str(WEIGHTS), help="weights file (default: the shipped weights)")
-    parser.add_argument("--out", default="runs/infer", help="output directory")
-    parser.add_argument("--image-size", type=int, default=256, help="network input's longest side [px]")
-    parser.add_argument("--score", type=float, default=0.25, help="score threshold (default: 0.25)")
-    args = parser.parse_args(argv)
+    args = flags.parse(InferConfig, argv, "python -m detector.infer", __doc__.splitlines()[0], positional=("file",))
     path, out = pathlib.Path(args.file), pathlib.Path(args.out)
     try:
         model = yolo.load_weights(args.weights, expect_classes=("person",))

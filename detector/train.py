@@ -324,7 +324,7 @@ def train(config: TrainConfig, log=print) -> dict:
 
 
 def parse_config(argv=None) -> TrainConfig:
-    from train import flags
+    from jaxnav import flags
 
     return flags.parse(TrainConfig, argv, "python -m detector.train", __doc__.splitlines()[0])
 

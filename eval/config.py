@@ -5,10 +5,10 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
-from detector import dvs
+from jaxnav.eventcam import dvs
 from eval.camera import HISTORIES, WINDOWS
-from jaxnav.env import pool_seeds
-from train.flags import finite, integer, require
+from jaxnav.maps import pool_seeds
+from jaxnav.flags import finite, integer, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
 WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
@@ -25,7 +25,7 @@ class EvalConfig:
     episodes: int = 3
     """Episodes per controller, from the evaluation stream's starts (the same for every controller)."""
     seed: int = 0
-    """Seeds the starts (train.seeds' evaluation stream), the DVS pixels and the sensor noise."""
+    """Seeds the starts (jaxnav.seeds' evaluation stream), the DVS pixels and the sensor noise."""
     scenario: str = "paper"
     """Built-in scenario name or scenario JSON path."""
     out: str = "runs/eval/default"
@@ -61,7 +61,7 @@ class EvalConfig:
     """shortcut: the pixels power on 20 ms before the read window (13 renders per step, as the
     detector's data and the noise model); full: every 10 ms window of the episode (40 renders)."""
     preset: str = "clean"
-    """DVS pixel preset (detector.dvs.PRESETS)."""
+    """DVS pixel preset (jaxnav.eventcam.dvs.PRESETS)."""
     latency_ms: float = -1.0
     """The read window ends this long before the control instant; -1: the shipped noise model's
     measured detector latency."""

@@ -12,7 +12,7 @@ frame (both find the person within 10 px, or both miss), with the time per step.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import sys
 import time
 
@@ -20,9 +20,10 @@ import jax
 import numpy as np
 
 from eval import camera as cam
+from jaxnav import flags, seeds
 from jaxnav.env import default_detector, make_env
+from jaxnav.flags import integer
 from jaxnav.policies import make_pd_policy
-from train import seeds
 from train.evaluate import run_episodes
 
 WARMUPS = (0, 1, 2, 4)
@@ -107,13 +108,22 @@ def compare(steps: int = 300, seed: int = 0, weights: str | None = None, log=pri
     return result
 
 
+@dataclasses.dataclass(frozen=True)
+class HistoryConfig:
+    """Settings of `python -m eval.history` (each is a flag of the same name, `_` written `-`)."""
+
+    steps: int = 300
+    """Control steps (0.1 s) of the PD episode whose read windows are compared."""
+    seed: int = 0
+    """Seeds the episode (evaluation stream) and the pixels."""
+
+    def __post_init__(self):
+        integer("steps", self.steps, 2)
+        integer("seed", self.seed, 0)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m eval.history", description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=300, help="control steps of the episode to compare")
-    parser.add_argument("--seed", type=int, default=0)
-    args = parser.parse_args(argv)
-    if args.steps < 2:
-        parser.error(f"--steps: expected at least 2, got {args.steps}")
+    args = flags.parse(HistoryConfig, argv, "python -m eval.history", __doc__.splitlines()[0])
     compare(args.steps, args.seed)
 
 

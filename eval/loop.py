@@ -61,14 +61,14 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     Args:
       env: the env with an `ExternalDetector`.
       act: (obs (B, 6)) -> action (B, 2), traceable.
-      camera: the stages of `eval.camera.make_camera` (frames, events, shot, power_on).
+      camera: the batched stages of `eval.camera.make_camera` (frames, events, shot, power_on).
       detect: (SAE frames (N, 2, H, W) numpy) -> list of `detector.detector.Boxes`.
       window: "time" or "count" run the detector on every step; "adaptive" only where the read
         window's active pixels changed by more than `adaptive_change` (relative) since the
         episode's last call, or `adaptive_hold` steps have passed; otherwise the last box stays.
       on_step: called as on_step(t, sae (B, 2, H, W), true_box, det_box, pose, ped_xy, alive).
     """
-    frames, events, shot, power_on, history = camera
+    frames, events, shot, power_on, history = camera.frames, camera.events, camera.shot, camera.power_on, camera.history
     batch = OneEpisode(env, 1)  # stepping only; the batch size comes from `state`
     step_fn = jax.jit(lambda s, a, g: batch.step(
         s.replace(pipeline_state=s.pipeline_state.replace(tracker=g)), a))

@@ -11,7 +11,7 @@ from train.evaluate import STATS, summarize
 QUANTITIES = ("v_r", "w_r", "x_box", "d_ped")
 NAMES = {"pd": "PD", "il": "IL", "rl": "RL"}
 
-# The paper's Table 2 (../shared/SPEC.md, Evaluation): controller -> stat -> (v_r, w_r, x_box, d_ped).
+# The paper's Table 2: controller -> stat -> (v_r, w_r, x_box, d_ped).
 PAPER_TABLE2 = {
     "pd": {"mean": (0.6923, 0.0328, 167.0698, 2.5889), "median": (0.6923, 0.0318, 167.0000, 2.6414),
            "std": (0.1782, 0.2711, 46.9139, 0.2587), "min": (0.0000, -0.5000, 83.0000, 1.9580),

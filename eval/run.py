@@ -29,7 +29,7 @@ from jaxnav.env import default_detector, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
-from train import seeds
+from jaxnav import seeds
 from train.checkpoint import CheckpointError, load_actor
 from train.evaluate import run_episodes
 
@@ -206,7 +206,7 @@ def summary_lines(summary: dict) -> list[str]:
 
 
 def main(argv=None) -> None:
-    from train import flags
+    from jaxnav import flags
 
     argv = sys.argv[1:] if argv is None else argv
     config = flags.parse(EvalConfig, argv, "python -m eval", __doc__.splitlines()[0])

@@ -9,7 +9,8 @@ from jaxnav.detection import (Detection, ExternalDetector, GaussianDetector, Noi
 from jaxnav.env import OBS_NAMES, EnvConfig, FollowEnv, Params, make_env
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes, Trajectory, episodes, rollout
-from jaxnav.scenario import Scenario, ScenarioError, StartRegion, load_scenario, save_scenario
+from jaxnav.maps import load_scenario
+from jaxnav.scenario import Scenario, ScenarioError, StartRegion, save_scenario
 from jaxnav.wrappers import AutoReset
 
 __all__ = [

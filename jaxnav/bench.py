@@ -14,7 +14,7 @@ is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`)
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -22,9 +22,10 @@ import time
 
 import jax
 
-from jaxnav import parallel
+from jaxnav import flags, parallel
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
+from jaxnav.flags import integer, require
 from jaxnav.policies import follower
 from jaxnav.wrappers import AutoReset
 
@@ -69,22 +70,37 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
     }
 
 
+@dataclasses.dataclass(frozen=True)
+class BenchConfig:
+    """Settings of `python -m jaxnav.bench` (each is a flag of the same name, `_` written `-`)."""
+
+    batch: tuple[int, ...] = (1, 256, 4096, 16384)
+    """Numbers of parallel envs, each timed on its own."""
+    cases: tuple[str, ...] = tuple(CASES)
+    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks)."""
+    env_steps: int = 2_000_000
+    """Env-steps per timed run, per batch size (50 to 20,000 steps each)."""
+    repeats: int = 3
+    """Timed runs per case and batch; the best is reported."""
+    json: str = ""
+    """Also write the results to this JSON file; empty: none."""
+    devices: int | None = None
+    """At most this many XLA devices; on a CPU, one device per core by default."""
+
+    def __post_init__(self):
+        for b in self.batch:
+            integer("batch", b, 1)
+        for c in self.cases:
+            require("cases", c, c in CASES, f"one of {', '.join(CASES)}")
+        integer("env_steps", self.env_steps, 1)
+        integer("repeats", self.repeats, 1)
+        if self.devices is not None:
+            integer("devices", self.devices, 1)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m jaxnav.bench", description=__doc__.splitlines()[0])
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 256, 4096, 16384], help="numbers of parallel envs")
-    parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
-    parser.add_argument("--env-steps", type=int, default=2_000_000, help="env-steps per timed run (per batch size; 50 to 20,000 steps each)")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", help="also write the results to this JSON file")
-    parser.add_argument("--devices", type=int, default=None,
-                        help="at most this many devices; on a CPU, one device per core by default")
-    args = parser.parse_args(argv)
-    if args.devices is not None and args.devices < 1:
-        parser.error(f"--devices: expected a positive number, got {args.devices}")
+    args = flags.parse(BenchConfig, argv, "python -m jaxnav.bench", __doc__.splitlines()[0])
     parallel.use_cpu_cores(args.devices)  # only takes effect if jax has not started yet
-    for b in args.batch:
-        if b < 1:
-            parser.error(f"--batch: expected positive numbers of envs, got {b}")
     device = jax.devices()[0]
     print(f"jaxnav.bench on {jax.device_count()} {device.platform} device(s) "
           f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")

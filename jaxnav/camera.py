@@ -1,4 +1,4 @@
-"""DAVIS346 event-camera geometry and the co-located RealSense depth read (SPEC: Sensors).
+"""DAVIS346 event-camera geometry and the co-located RealSense depth read (docs/world.md: Camera, Depth).
 
 The camera sits at the robot's centre, `cam_mount` metres above the floor, looking forward. Its
 image frame has u to the right and v down; a robot-frame point (x forward, y left, z up) lands at

@@ -1,4 +1,4 @@
-"""Detection models: what the policy observes of the true target (SPEC: Detection in training).
+"""Detection models: what the policy observes of the true target (docs/noise_model.md, docs/world.md: Detection).
 
 A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with
 `num_uniforms` (how many U(0, 1) variates it needs per step), `initial()` (its state at an
@@ -145,7 +145,7 @@ class TableDetector:
         b = self.bin_of(target)
         p = jnp.where(state.detected, self.p_stay[b], self.p_recover[b])
         found = target.visible & (u[0] < p)
-        z = self.rho * state.z + math.sqrt(1.0 - self.rho**2) * _normal(u[1])
+        z = self.rho * state.z + jnp.sqrt(1.0 - self.rho**2) * _normal(u[1])  # jnp: rho may be traced (vmapped Params)
         spread = jnp.where(u[2] < self.p_wide[b], self.wide * _normal(u[3]), z)
         seen = target.x_box - target.image_speed * self.latency_s  # where the body was when the window ended
         on_body = seen + self.bias_px[b] + self.scale_px[b] * spread

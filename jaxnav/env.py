@@ -20,7 +20,9 @@ from flax import struct
 
 from jaxnav import camera, lidar, pedestrian, reward, robot
 from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
-from jaxnav.scenario import Scenario, ScenarioError, World, build_world, load_scenario, pick, pooled, stack_worlds
+from jaxnav.maps import resolve
+from jaxnav.scenario import Scenario
+from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
     from brax.envs import base as brax_base
@@ -31,7 +33,7 @@ OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s
 @struct.dataclass
 class Params:
     """Everything physical: constants, noise scales, reward weights, the map. A pytree, so a batch
-    of Params can be vmapped for domain randomisation. Defaults from SPEC.md and paper Table 1."""
+    of Params can be vmapped for domain randomisation. Defaults from the paper (Table 1) and docs/world.md."""
 
     world: World
     detector: Any = GaussianDetector()  # a detection model (jaxnav.detection); make_env's default: the shipped table
@@ -322,34 +324,7 @@ _PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
-POOLS = {"procedural": (0, 64), "heldout": (1_000_000, 1_000_100)}  # seed ranges [low, high) of map pools
 _RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s")
-
-
-def pool_seeds(spec) -> range | None:
-    """The generator seeds of a pool spec: "procedural" (the training maps, seeds 0-63),
-    "heldout" (seeds 1000000-1000099, never trained on) or "procedural:LOW-HIGH" (seeds LOW to
-    HIGH - 1); None for any other spec (one map). Parses only: no map is generated."""
-    if not isinstance(spec, str):
-        return None
-    if spec in POOLS:
-        return range(*POOLS[spec])
-    if spec.startswith("procedural:") and "-" in spec:
-        parts = spec.split(":", 1)[1].split("-")
-        if len(parts) != 2 or not all(x.isdigit() for x in parts) or int(parts[0]) >= int(parts[1]):
-            raise ScenarioError(f"{spec}: expected procedural:LOW-HIGH with integer seeds, LOW < HIGH")
-        return range(int(parts[0]), int(parts[1]))
-    return None
-
-
-def scenarios_of(spec) -> tuple[Scenario, ...] | None:
-    """The maps of a pool spec (`pool_seeds`), or None for one map."""
-    seeds = pool_seeds(spec)
-    if seeds is None:
-        return None
-    from jaxnav.procedural import generate
-
-    return tuple(generate(seed) for seed in seeds)
 
 
 def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
@@ -357,7 +332,7 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
 
     Args:
       scenario: a built-in name (`paper`), `procedural:SEED` (one generated map), a scenario JSON
-        path, a `Scenario`; or a pool (`scenarios_of`: "procedural", "heldout",
+        path, a `Scenario`; or a pool (`jaxnav.maps`: "procedural", "heldout",
         "procedural:LOW-HIGH"), where each episode draws its map at reset and the pedestrian's
         motion is "varied" unless `motion="constant"` is given.
       **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
@@ -371,15 +346,12 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         raise TypeError(
             f"make_env: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(_PARAM_FIELDS | _CONFIG_FIELDS))}"
         )
-    pool = scenarios_of(scenario)
+    maps, is_pool = resolve(scenario)
     config_values = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
-    if pool is not None:
+    if is_pool:
         config_values.setdefault("motion", "varied")
-        scenario = pool
-    elif not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
     config = EnvConfig(**config_values)
-    first = scenario[0] if pool is not None else scenario
+    first = maps[0]
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
     if "detector" not in values:
         values["detector"] = default_detector()
@@ -405,9 +377,9 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     # Cull obstacles beyond what the LIDAR or the camera can be asked about (+ one step's motion).
     sensor_radius = max(values.get("lidar_range_max", defaults.lidar_range_max),
                         values.get("d_ped_max", defaults.d_ped_max)) + 0.5
-    if pool is not None:
-        world = stack_worlds([build_world(s, sensor_radius=sensor_radius) for s in pool])
+    if is_pool:
+        world = stack_worlds([build_world(s, sensor_radius=sensor_radius) for s in maps])
     else:
-        world = build_world(scenario, sensor_radius=sensor_radius)
+        world = build_world(first, sensor_radius=sensor_radius)
     params = Params(world=world, **values)
-    return FollowEnv(params, config, scenario)
+    return FollowEnv(params, config, maps if is_pool else first)

@@ -14,6 +14,7 @@ reward 0 and both flags False, and ignores that env's action.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium
@@ -23,7 +24,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
 
+from jaxnav import flags
 from jaxnav.env import FollowEnv, make_env
+from jaxnav.flags import integer
 from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset
 
@@ -131,19 +134,27 @@ class FollowGymEnv(gymnasium.Env):
         return np.asarray(self._state.obs), reward, terminated, truncated, {"cause": Cause(cause).name.lower()}
 
 
+@dataclasses.dataclass(frozen=True)
+class GymBenchConfig:
+    """Settings of `python -m jaxnav.gym` (each is a flag of the same name, `_` written `-`)."""
+
+    envs: int = 256
+    """Envs in the vector env and in the native rollout it is compared with."""
+    steps: int = 1000
+    """Timed steps of random actions."""
+
+    def __post_init__(self):
+        integer("envs", self.envs, 1)
+        integer("steps", self.steps, 2)
+
+
 def main(argv=None) -> None:
     """`python -m jaxnav.gym`: the vector adapter's throughput beside the native jitted path."""
-    import argparse
     import time
 
     from jaxnav.rollout import rollout
 
-    parser = argparse.ArgumentParser(prog="python -m jaxnav.gym", description=main.__doc__)
-    parser.add_argument("--envs", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=1000)
-    args = parser.parse_args(argv)
-    if args.envs < 1 or args.steps < 2:
-        parser.error(f"expected --envs >= 1 and --steps >= 2, got {args.envs} and {args.steps}")
+    args = flags.parse(GymBenchConfig, argv, "python -m jaxnav.gym", main.__doc__)
     vec = FollowVectorEnv(args.envs)
     rng = np.random.default_rng(0)
     vec.reset(seed=0)

@@ -1,4 +1,4 @@
-"""2D LIDAR against segments and circles (SPEC: Sensors; Hokuyo URG-04LX class).
+"""2D LIDAR against segments and circles (docs/world.md: LIDAR; Hokuyo URG-04LX class).
 
 Both paths start from `local_obstacles`: the few segments and circles that the sensor's grid cell
 can see (`World.cell_segments`), moved into the sensor frame (x forward, y left), with the
@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from jaxnav import scenario
+from jaxnav import world as worlds
 
 _TINY = 1e-9
 
@@ -62,7 +62,7 @@ def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -
     gx, gy = world.cell_segments.shape[-4:-2]
     ix = jnp.clip((pose[0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip((pose[1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
-    seg, circ = scenario.cells(world, ix, iy)  # (K, 4), (Kc, 3)
+    seg, circ = worlds.cells(world, ix, iy)  # (K, 4), (Kc, 3)
     px, py = to_frame(seg[:, 0], seg[:, 1], pose)
     qx, qy = to_frame(seg[:, 2], seg[:, 3], pose)
     area = px * qy - py * qx

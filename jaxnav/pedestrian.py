@@ -1,4 +1,4 @@
-"""The pedestrian walks the scenario's smoothed path by arc length (SPEC: Scenario), at the
+"""The pedestrian walks the scenario's smoothed path by arc length (docs/world.md: Pedestrian), at the
 paper's constant speed or by a per-episode speed profile (`Walk`)."""
 
 from typing import NamedTuple
@@ -6,7 +6,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxnav.scenario import path_rows
+from jaxnav.world import path_rows
 
 
 class Pedestrian(NamedTuple):

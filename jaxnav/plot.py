@@ -6,7 +6,8 @@ follower from the scenario's nominal start.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
+import sys
 
 import matplotlib
 
@@ -15,8 +16,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
+from jaxnav import flags  # noqa: E402
+from jaxnav.flags import integer, require  # noqa: E402
 from jaxnav.reward import Cause  # noqa: E402
-from jaxnav.scenario import Scenario, build_world  # noqa: E402
+from jaxnav.scenario import Scenario  # noqa: E402
+from jaxnav.world import build_world  # noqa: E402
 
 
 def draw_map(scenario: Scenario, ax=None, path: bool = True):
@@ -62,6 +66,27 @@ def plot_trajectory(scenario: Scenario, traj, env_index: int = 0, ax=None, title
     return ax
 
 
+@dataclasses.dataclass(frozen=True)
+class PlotConfig:
+    """Settings of `python -m jaxnav.plot` (each is a flag of the same name, `_` written `-`)."""
+
+    out: str
+    """PNG file to write (.png)."""
+    scenario: str = "paper"
+    """Built-in scenario name, procedural:SEED, or a scenario JSON path."""
+    steps: int = 1200
+    """Control steps of the demo episode (0.1 s each)."""
+    seed: int = 0
+    """Seeds the episode's sensor noise."""
+    mcap: str = ""
+    """Also write the episode as an MCAP file for Foxglove (jaxnav.record); empty: none."""
+
+    def __post_init__(self):
+        require("out", self.out, self.out.lower().endswith(".png"), "a .png file name")
+        integer("steps", self.steps, 1)
+        integer("seed", self.seed, 0)
+
+
 def main(argv=None) -> None:
     import jax
 
@@ -71,41 +96,33 @@ def main(argv=None) -> None:
     from jaxnav.rollout import rollout
     from jaxnav.scenario import ScenarioError
 
-    parser = argparse.ArgumentParser(prog="python -m jaxnav.plot", description="Draw a map with one demo episode.")
-    parser.add_argument("--scenario", default="paper", help="built-in name or JSON file")
-    parser.add_argument("--out", required=True, help="PNG file to write")
-    parser.add_argument("--steps", type=int, default=1200)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--mcap", help="also write the episode as an MCAP file for Foxglove (jaxnav.record)")
-    args = parser.parse_args(argv)
-    if args.steps < 1:
-        parser.error(f"--steps: expected a positive number of steps, got {args.steps}")
+    config = flags.parse(PlotConfig, argv, "python -m jaxnav.plot", "Draw a map with one demo episode.")
     # Nominal start: the robot at the path's start facing the pedestrian, 2 m ahead of it on the path.
     try:
-        env = make_env(args.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
+        env = make_env(config.scenario, start_distance=(2.0, 2.0), start_lateral=(0.0, 0.0),
                        start_heading=(0.0, 0.0), start_fraction=(0.0, 0.0))
     except ScenarioError as e:
-        parser.error(f"--scenario: {e}")
-    traj = rollout(env, follower, jax.random.key(args.seed), num_envs=1, num_steps=args.steps)
+        sys.exit(f"error: --scenario: {e}")
+    traj = rollout(env, follower, jax.random.key(config.seed), num_envs=1, num_steps=config.steps)
     fig, ax = plt.subplots(figsize=(8, 5))
     plot_trajectory(env.scenario, traj, 0, ax)
     fig.tight_layout()
-    fig.savefig(args.out, dpi=110)
-    print(f"wrote {args.out}")
-    if args.mcap:
+    fig.savefig(config.out, dpi=110)
+    print(f"wrote {config.out}")
+    if config.mcap:
         from jaxnav.record import RecordError, record_episode
         from jaxnav.rollout import episodes
 
-        ep = episodes(env, follower, jax.random.key(args.seed), 1, args.steps)
+        ep = episodes(env, follower, jax.random.key(config.seed), 1, config.steps)
         alive = np.asarray(ep.alive[:, 0])
         try:
-            record_episode(args.mcap, env.scenario, env.params.world, env.params.dt, np.asarray(ep.pose[alive, 0]),
+            record_episode(config.mcap, env.scenario, env.params.world, env.params.dt, np.asarray(ep.pose[alive, 0]),
                            np.asarray(pedestrian.positions(env.params.world, ep.ped_s[alive, 0])),
                            np.asarray(ep.obs[alive, 0]),
                            np.asarray(ep.detected[alive, 0]), np.asarray(ep.reward[alive, 0]))
         except RecordError as e:
-            parser.error(f"--mcap: {e}")
-        print(f"wrote {args.mcap}")
+            sys.exit(f"error: --mcap: {e}")
+        print(f"wrote {config.mcap}")
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ plus a margin) from every wall and obstacle, is at least `min_length` long, and 
 scenario validation (`jaxnav.scenario.check_route`); a draw that fails is redrawn from the same
 seed's stream, at most `attempts` times, then `ScenarioError` says which condition failed.
 
-`load_scenario("procedural:SEED")` and every command's `--scenario procedural:SEED` use it.
+`jaxnav.load_scenario("procedural:SEED")` (`jaxnav.maps`) and every command's `--scenario procedural:SEED` use it.
 """
 
 from __future__ import annotations

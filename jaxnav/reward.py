@@ -1,4 +1,4 @@
-"""Reward and termination (paper Sec. 4.6 and 4.8; SPEC: Observation, reward, termination)."""
+"""Reward and termination (paper Sec. 4.6 and 4.8; docs/world.md: Reward, Termination)."""
 
 import enum
 
@@ -20,7 +20,7 @@ class Cause(enum.IntEnum):
 def tracking_reward(params, x_box, d_ped, detected) -> jnp.ndarray:
     """r_eq = -k_dist e_d^2 - k_x / (1 + alpha e_d^2) e_x^2 (paper Eq. 6), or +r_success when
     |e_x| < success_px and |e_d| < success_m (paper Eq. 5, first case) on a step where the
-    pedestrian is detected: held (stale) values never earn it (SPEC: Observation, reward)."""
+    pedestrian is detected: held (stale) values never earn it (docs/world.md: Reward)."""
     e_x = x_box - params.x_target
     e_d = d_ped - params.d_target
     r_eq = -params.k_dist * e_d**2 - params.k_x / (1 + params.alpha * e_d**2) * e_x**2

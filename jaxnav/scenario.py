@@ -1,8 +1,9 @@
 """Scenarios as data: walls, obstacles, the pedestrian's path and the robot's start region.
 
-A `Scenario` is plain, JSON-serialisable data (SPEC: Scenario). `build_world` turns it into the
-arrays the simulator reads under jit (`World`): line segments, circles, a dense arc-length table
-of the smoothed path, and a grid of the obstacles each map cell can see within sensor range.
+A `Scenario` is plain, JSON-serialisable data (docs/world.md), checked where it is made: every
+field's type and range, and the route itself (`check_route`). `jaxnav.world` compiles it into
+the arrays the simulator reads; `jaxnav.maps` resolves a spec (a name, a file, a generated map
+or a pool) into scenarios.
 """
 
 from __future__ import annotations
@@ -13,10 +14,7 @@ import math
 import pathlib
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from flax import struct
 
 SCENARIO_DIR = pathlib.Path(__file__).parent / "scenarios"
 
@@ -66,7 +64,7 @@ def paper_scenario() -> Scenario:
     them, 6 m between), four cabinets against the walls and two pillars beside the path; the
     pedestrian walks one figure-eight from the crossing at (10.5, 6), then on to the top corridor:
     about 70 m."""
-    return load_scenario(SCENARIO_DIR / "paper.json")
+    return read_scenario(SCENARIO_DIR / "paper.json")
 
 
 BUILTIN = {"paper": paper_scenario}
@@ -80,22 +78,15 @@ def save_scenario(scenario: Scenario, path: str | pathlib.Path) -> None:
     pathlib.Path(path).write_text(json.dumps(scenario.to_json(), indent=1) + "\n")
 
 
-def load_scenario(name_or_path: str | pathlib.Path) -> Scenario:
-    """A built-in scenario by name (`paper`), a generated one (`procedural:SEED`, see
-    `jaxnav.procedural`) or a scenario JSON file.
+def read_scenario(name_or_path: str | pathlib.Path) -> Scenario:
+    """A built-in scenario by name (`BUILTIN`: `paper`) or a scenario JSON file
+    (`jaxnav.maps.load_scenario` also takes generated maps).
 
     Raises:
       ScenarioError: the file is missing, is not JSON, or a field is wrong (named in the message).
     """
     if isinstance(name_or_path, str) and name_or_path in BUILTIN:
         return BUILTIN[name_or_path]()
-    if isinstance(name_or_path, str) and name_or_path.startswith("procedural:"):
-        from jaxnav.procedural import generate
-
-        seed = name_or_path.split(":", 1)[1]
-        if not seed.isdigit():
-            raise ScenarioError(f"{name_or_path}: expected procedural:SEED with a non-negative integer seed")
-        return generate(int(seed))
     path = pathlib.Path(name_or_path)
     if not path.is_file():
         raise ScenarioError(
@@ -270,30 +261,6 @@ def check_route(scenario: Scenario) -> None:
             f"the start's lateral offset)")
 
 
-# ----------------------------------------------------------------------------------------------
-# Arrays for the simulator
-
-
-@struct.dataclass
-class World:
-    """A scenario as arrays (static per env; a pytree so maps can be batched later)."""
-
-    segments: jnp.ndarray  # (M, 4) x0, y0, x1, y1 [m]: walls and box edges
-    circles: jnp.ndarray  # (C, 3) x, y, radius [m]
-    path_xy: jnp.ndarray  # (P, 2) [m] path points every `path_ds` metres of arc length
-    path_heading: jnp.ndarray  # (P,) [rad] walking direction at those points
-    path_ds: float  # m between path table points
-    path_length: float  # m
-    cell_size: float = struct.field(pytree_node=False)  # m, side of a visibility-grid cell
-    cell_segments: jnp.ndarray  # (Gx, Gy, K, 4) the segments a sensor in that cell may see
-    cell_circles: jnp.ndarray  # (Gx, Gy, Kc, 3) the circles a sensor in that cell may see
-    size: jnp.ndarray  # (2,) map width, height [m]
-    noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
-    # In a map picked from a pool (`pick`): its index; the tables above keep the pool's leading
-    # axis and are read with it (`cells`, `path_rows`), one gather per read instead of a copy.
-    index: Any = None
-
-
 def box_segments(box: tuple[float, float, float, float]) -> list[tuple[float, float, float, float]]:
     x0, y0, x1, y1 = box
     return [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
@@ -345,173 +312,3 @@ def smooth_path(
     grad = np.gradient(xy, axis=0)
     heading = np.arctan2(grad[:, 1], grad[:, 0])
     return xy, heading, float(s_table[1])
-
-
-def _cell_lists(
-    size: tuple[float, float],
-    segs: np.ndarray,
-    one_sided: np.ndarray,
-    circles: np.ndarray,
-    cell: float,
-    radius: float,
-) -> tuple[np.ndarray, np.ndarray]:
-    """For each grid cell, the obstacles that a sensor anywhere in the cell can reach.
-
-    Conservative: a segment is kept if it comes within `radius` of the cell and the cell is not
-    wholly on its back side (box edges face outwards; walls are seen from both sides). Lists are
-    padded by repeating an entry, which changes no minimum.
-    """
-    gx, gy = max(1, math.ceil(size[0] / cell)), max(1, math.ceil(size[1] / cell))
-    half = cell * math.sqrt(0.5)
-    reach = radius + half
-    seg_lists, circ_lists = [], []
-    for ix in range(gx):
-        for iy in range(gy):
-            c = np.array([(ix + 0.5) * cell, (iy + 0.5) * cell])
-            a, b = segs[:, :2], segs[:, 2:4]
-            e = b - a
-            t = np.clip(((c - a) * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
-            dist = np.linalg.norm(a + t[:, None] * e - c, axis=1)
-            # A box edge seen from its inner side is hidden behind the box's other edges.
-            outward = np.stack([e[:, 1], -e[:, 0]], -1)
-            corners = c + 0.5 * cell * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
-            front = (((corners[:, None, :] - a[None]) * outward[None]).sum(-1) > 0).any(0)
-            keep = (dist <= reach) & (front | ~one_sided)
-            seg_lists.append(np.nonzero(keep)[0])
-            if len(circles):
-                cd = np.linalg.norm(circles[:, :2] - c, axis=1) - circles[:, 2]
-                circ_lists.append(np.nonzero(cd <= reach)[0])
-            else:
-                circ_lists.append(np.zeros(0, np.int64))
-
-    def pad(lists: list[np.ndarray], fallback: np.ndarray) -> np.ndarray:
-        k = max(1, max(len(x) for x in lists))
-        out = np.zeros((len(lists), k), np.int32)
-        for i, x in enumerate(lists):
-            x = x if len(x) else fallback
-            out[i] = np.resize(x, k)
-        return out.reshape(gx, gy, k)
-
-    seg_grid = pad(seg_lists, np.zeros(1, np.int64))
-    circ_grid = pad(circ_lists, np.zeros(1, np.int64)) if len(circles) else np.zeros((gx, gy, 0), np.int32)
-    return seg_grid, circ_grid
-
-
-def build_world(
-    scenario: Scenario,
-    sensor_radius: float,
-    path_ds: float = 0.05,
-    cell: float = 0.5,
-    noise_table: int = 16384,
-    seed: int = 0,
-) -> World:
-    """Arrays for the simulator.
-
-    Args:
-      scenario: the map and route.
-      sensor_radius: m; obstacles farther than this from a cell are left out of its lists. It
-        must cover the LIDAR range and the farthest pedestrian the camera is asked to see.
-      path_ds: m between entries of the path table.
-      cell: m, side of a visibility-grid cell.
-      noise_table: length of the table of standard normals for per-beam LIDAR noise.
-      seed: for that table.
-    """
-    segs = [list(w) for w in scenario.walls]
-    for box in scenario.boxes:
-        segs += box_segments(box)
-    one_sided = np.arange(len(segs)) >= len(scenario.walls)
-    if not segs:
-        raise ScenarioError(f"scenario '{scenario.name}': no walls or boxes")
-    segs_np = np.asarray(segs, np.float64)
-    circles_np = np.asarray(scenario.circles, np.float64).reshape(-1, 3)
-    xy, heading, ds = smooth_path(
-        np.asarray(scenario.path, np.float64), scenario.corner_radius, path_ds
-    )
-    seg_grid, circ_grid = _cell_lists(
-        scenario.size, segs_np, one_sided, circles_np, cell, sensor_radius
-    )
-    return World(
-        segments=jnp.asarray(segs_np, jnp.float32),
-        circles=jnp.asarray(circles_np, jnp.float32),
-        path_xy=jnp.asarray(xy, jnp.float32),
-        path_heading=jnp.asarray(heading, jnp.float32),
-        path_ds=ds,
-        path_length=ds * (len(xy) - 1),
-        cell_size=float(cell),
-        # Coordinates stored per cell (not indices): one contiguous block to gather per step.
-        cell_segments=jnp.asarray(segs_np[seg_grid], jnp.float32),
-        cell_circles=jnp.asarray(circles_np[circ_grid], jnp.float32),
-        size=jnp.asarray(scenario.size, jnp.float32),
-        noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
-    )
-
-
-def stack_worlds(worlds: list[World]) -> World:
-    """A pool of worlds as one World whose arrays have a leading (W,) axis, every map padded to
-    the largest shapes so that one compiled step serves them all (`pick` takes one out). Padding
-    changes no sensor reading: cell lists repeat their own first entry, grids and path tables
-    repeat their edge, a map without pillars gets one 10 km away. The noise table is shared."""
-    far_circle = np.array([1e4, 1e4, 1e-3], np.float32)
-
-    def cells(a: np.ndarray, gx: int, gy: int, k: int, filler) -> np.ndarray:
-        if a.shape[2] == 0:
-            a = np.broadcast_to(filler, a.shape[:2] + (1, a.shape[3]))
-        a = np.concatenate([a, np.repeat(a[:, :, :1], k - a.shape[2], 2)], 2)
-        return np.pad(a, ((0, gx - a.shape[0]), (0, gy - a.shape[1]), (0, 0), (0, 0)), mode="edge")
-
-    def rows(a: np.ndarray, n: int, filler=None) -> np.ndarray:
-        if a.shape[0] == 0:
-            a = filler[None]
-        return np.pad(a, ((0, n - a.shape[0]),) + ((0, 0),) * (a.ndim - 1), mode="edge")
-
-    arrays = [jax.tree.map(np.asarray, w) for w in worlds]
-    gx = max(a.cell_segments.shape[0] for a in arrays)
-    gy = max(a.cell_segments.shape[1] for a in arrays)
-    k = max(a.cell_segments.shape[2] for a in arrays)
-    kc = max(1, max(a.cell_circles.shape[2] for a in arrays))
-    m = max(a.segments.shape[0] for a in arrays)
-    c = max(1, max(a.circles.shape[0] for a in arrays))
-    p = max(a.path_xy.shape[0] for a in arrays)
-    if len({a.cell_size for a in arrays}) != 1:
-        raise ValueError("stack_worlds: every world needs the same cell size")
-    if any(not np.array_equal(a.noise_table, arrays[0].noise_table) for a in arrays):
-        raise ValueError("stack_worlds: every world needs the same noise table (build_world's seed)")
-    stacked = {
-        "segments": [rows(a.segments, m) for a in arrays],
-        "circles": [rows(a.circles, c, far_circle) for a in arrays],
-        "path_xy": [rows(a.path_xy, p) for a in arrays],
-        "path_heading": [rows(a.path_heading, p) for a in arrays],
-        "path_ds": [np.float32(a.path_ds) for a in arrays],
-        "path_length": [np.float32(a.path_length) for a in arrays],
-        "cell_segments": [cells(a.cell_segments, gx, gy, k, None) for a in arrays],
-        "cell_circles": [cells(a.cell_circles, gx, gy, kc, far_circle) for a in arrays],
-        "size": [a.size for a in arrays],
-    }
-    return World(**{name: jnp.asarray(np.stack(v)) for name, v in stacked.items()}, cell_size=arrays[0].cell_size,
-                 noise_table=jnp.asarray(arrays[0].noise_table))
-
-
-def pooled(world: World) -> bool:
-    """Whether `world` is a pool of maps (`stack_worlds`) rather than one map or a picked one."""
-    return world.index is None and world.size.ndim == 2
-
-
-def pick(world: World, index) -> World:
-    """Map `index` of a pool made by `stack_worlds`: its scalars taken out, its tables left
-    pooled and read through `index`."""
-    return world.replace(path_ds=world.path_ds[index], path_length=world.path_length[index],
-                         size=world.size[index], index=index)
-
-
-def cells(world: World, ix, iy) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """The segments (K, 4) and circles (Kc, 3) of grid cell (ix, iy)."""
-    if world.index is None:
-        return world.cell_segments[ix, iy], world.cell_circles[ix, iy]
-    return world.cell_segments[world.index, ix, iy], world.cell_circles[world.index, ix, iy]
-
-
-def path_rows(world: World, i) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """The path table's points (..., 2) and headings (...) at indices `i`."""
-    if world.index is None:
-        return world.path_xy[i], world.path_heading[i]
-    return world.path_xy[world.index, i], world.path_heading[world.index, i]

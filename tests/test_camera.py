@@ -6,7 +6,8 @@ import pytest
 
 import jaxnav
 from jaxnav import camera, lidar
-from jaxnav.scenario import Scenario, build_world
+from jaxnav.scenario import Scenario
+from jaxnav.world import build_world
 
 ROOM = ((0, 0, 30, 0), (30, 0, 30, 30), (30, 30, 0, 30), (0, 30, 0, 0))
 

@@ -34,13 +34,15 @@ def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
     assert "expected" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "detector.events", "train.ddpg",
+@pytest.mark.parametrize("module", ["train.bc", "train.evaluate", "train.pd", "jaxnav.eventcam.__main__", "train.ddpg",
                                     "jaxnav.plot", "eval.run"])
 def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
     import importlib
 
     main = importlib.import_module(module).main
     argv = ["--scenario", str(tmp_path / "nowhere.json"), "--out", str(tmp_path / "out")]
+    if module == "jaxnav.plot":
+        argv[-1] += ".png"
     if module == "train.evaluate":
         argv = ["--policy", "pd", "--scenario", str(tmp_path / "nowhere.json")]
     with pytest.raises(SystemExit) as exit_info:
@@ -50,20 +52,92 @@ def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
     assert "Traceback" not in message
 
 
-@pytest.mark.parametrize("module, config", [("train.bc", "BCConfig"), ("train.ddpg", "DDPGConfig")])
-def test_help_gives_each_flag_its_meaning_and_default(module, config, capsys):
+COMMANDS = {  # every `python -m` command and the config dataclass its flags come from
+    "jaxnav.bench": "jaxnav.bench.BenchConfig", "jaxnav.plot": "jaxnav.plot.PlotConfig",
+    "jaxnav.gym": "jaxnav.gym.GymBenchConfig", "jaxnav.eventcam.__main__": "jaxnav.eventcam.__main__.EventsConfig",
+    "train.bc": "train.bc.BCConfig", "train.ddpg": "train.config.DDPGConfig", "train.pd": "train.pd.TuneConfig",
+    "train.evaluate": "train.evaluate.EvaluateConfig", "train.matrix": "train.matrix.MatrixConfig",
+    "train.export": "train.export.ExportConfig", "detector.dataset": "detector.dataset.DatasetConfig",
+    "detector.train": "detector.train.TrainConfig", "detector.card": "detector.card.CardConfig",
+    "detector.infer": "detector.infer.InferConfig", "detector.bench": "detector.bench.BenchConfig",
+    "detector.distill": "detector.distill.DistillConfig", "eval.run": "eval.config.EvalConfig",
+    "eval.history": "eval.history.HistoryConfig",
+}
+
+
+def test_every_command_is_listed():
+    import pathlib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    found = {str(p.relative_to(root).with_suffix("")).replace("/", ".") for package in ("jaxnav", "train", "detector", "eval")
+             for p in (root / package).rglob("*.py") if 'if __name__ == "__main__":' in p.read_text()}
+    assert found <= set(COMMANDS), found - set(COMMANDS)
+
+
+@pytest.mark.parametrize("module", COMMANDS)
+def test_help_gives_each_flag_its_meaning_and_default(module, capsys):
     import dataclasses
     import importlib
 
-    from train import flags
+    from jaxnav import flags
 
-    mod = importlib.import_module(module)
-    cls = getattr(mod, config) if hasattr(mod, config) else importlib.import_module("train.config").DDPGConfig
-    with pytest.raises(SystemExit):
-        mod.parse_config(["--help"])
+    path, _, name = COMMANDS[module].rpartition(".")
+    cls = getattr(importlib.import_module(path), name)
+    with pytest.raises(SystemExit) as exit_info:
+        importlib.import_module(module).main(["--help"])
+    assert exit_info.value.code == 0
     text = " ".join(capsys.readouterr().out.split())
     docs = flags.field_docs(cls)
     for field in dataclasses.fields(cls):
-        assert field.name in docs, f"{config}.{field.name} has no docstring"
+        assert field.name in docs, f"{name}.{field.name} has no docstring"
         assert docs[field.name][:40] in text, field.name
-        assert f"(default: {field.default if not isinstance(field.default, tuple) else list(field.default)})" in text
+        if field.default is not dataclasses.MISSING:  # compared without white space: argparse wraps anywhere
+            default = list(field.default) if isinstance(field.default, tuple) else field.default
+            assert "".join(f"(default: {default})".split()) in "".join(text.split()), field.name
+
+
+def test_field_docs_reads_the_literal_below_each_field():
+    import dataclasses
+
+    from jaxnav import flags
+
+    @dataclasses.dataclass(frozen=True)
+    class Example:
+        rate: float = 0.5  # a comment is not a doc
+        """Steps per second [Hz]."""
+        name: str = "x"
+        undocumented: int = 1
+        """Two lines,
+        folded."""
+
+        def method(self):
+            """Not a field's."""
+
+    assert flags.field_docs(Example) == {"rate": "Steps per second [Hz].", "undocumented": "Two lines, folded."}
+
+
+def test_parse_types_flags_by_annotation_and_names_a_bad_field(capsys):
+    import dataclasses
+
+    from jaxnav import flags
+
+    @dataclasses.dataclass(frozen=True)
+    class Example:
+        path: str
+        """Positional."""
+        sizes: tuple[int, ...] = (1, 2)
+        """Several."""
+        limit: int | None = None
+        """Optional."""
+        fast: bool = False
+        """A switch."""
+
+        def __post_init__(self):
+            flags.require("limit", self.limit, self.limit is None or self.limit > 0, "a positive integer")
+
+    got = flags.parse(Example, ["p", "--sizes", "3", "4", "--limit", "5", "--fast"], "x", "", positional=("path",))
+    assert got == Example("p", (3, 4), 5, True)
+    assert flags.parse(Example, ["p"], "x", "", positional=("path",)) == Example("p")
+    with pytest.raises(SystemExit):
+        flags.parse(Example, ["p", "--limit", "0"], "x", "", positional=("path",))
+    assert "limit: expected a positive integer, got 0" in capsys.readouterr().err

@@ -241,3 +241,25 @@ def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie():
     assert _better({"success_rate": 0.99, "mean_return": 16795.0}, kept)  # one episode less: a tie
     assert not _better({"success_rate": 0.97, "mean_return": 16795.0}, kept)  # 5 episodes less: worse
     assert _better({"success_rate": 1.0, "mean_return": 0.0}, {"success_rate": 0.98, "mean_return": 9e4})
+
+
+@pytest.mark.parametrize("overrides, terminal", [({"time_limit": 0.5}, False), ({"d_ped_max": 1.2}, True)],
+                         ids=["time-limit", "failure"])
+def test_the_replay_bootstraps_on_time_limits_only_and_the_noise_restarts_with_each_episode(overrides, terminal):
+    """Known answers: with a 0.5 s time limit every episode is truncated at its 5th step and the
+    replay marks none of its rows terminal (the critic bootstraps there); with the band's far edge
+    at 1.2 m (starts are 1.5-2.5 m away) every episode fails at its first step and every row is
+    terminal. After the 10th step every env has just ended an episode: its OU noise is 0 again."""
+    import jaxnav
+
+    env = jaxnav.make_env("paper", detector=jaxnav.GaussianDetector(), **overrides)
+    config = DDPGConfig(**{**TINY, "learning_starts": 160})  # 10 steps of 16 envs
+    learner = _learner(env, config)
+    state = learner.prefill(learner.init(jax.random.key(0), learner.actor.init(jax.random.key(1), jnp.zeros(6))))
+    shards = jax.device_get(state.shards)
+    rows = int(shards.replay.size[0])
+    assert rows == 80  # per shard: 8 envs x 10 steps
+    assert np.all(shards.replay.data.terminal[:, :rows] == terminal)
+    assert np.all(shards.envs.state.pipeline_state.steps == 0)  # every env restarted at the 10th step
+    assert np.all(shards.noise == 0.0) and np.all(shards.ret == 0.0)
+

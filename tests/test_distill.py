@@ -167,8 +167,15 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     assert any(line.startswith("populated bins") for line in said)
     env = jaxnav.make_env(detector=model)
     assert env.step(env.reset(jax.random.key(0)), jnp.zeros(2)).obs.shape == (6,)
+    # --refit fits what the records file holds: a stand-in with known numbers put in its place.
+    saved = dict(np.load(config.records, allow_pickle=False))
+    stand_in = _stand_in(sequences=500)
+    saved.update(stand_in._asdict(), held_out=np.arange(500) % 5 == 0)
+    np.savez_compressed(config.records, **saved)
     again = distill.distill(dataclasses.replace(config, refit=True), "refit", log=said.append)
-    assert again["p_stay"] == fields["p_stay"] and said[-2].startswith("rho")
+    weights = np.asarray(again["samples_per_bin"])
+    assert abs(np.average(again["p_stay"], weights=weights) - 0.9) < 0.02 and abs(again["rho"] - 0.6) < 0.05
+    assert again["card"]["fit_sequences"] == 400 and said[-2].startswith("rho")
 
 
 @pytest.mark.parametrize("changes, message", [

@@ -1,3 +1,5 @@
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -183,3 +185,51 @@ def test_scan_mode_noise_has_the_stated_spread_and_d_obs_is_the_noisy_minimum():
     assert np.corrcoef(errors[0][:300], errors[1][:300])[0, 1] < 0.2  # each step its own noise
     e = np.concatenate(errors)
     assert len(e) > 5000 and abs(e.mean()) < 0.001 and 0.0095 < e.std() < 0.0105
+
+
+def test_params_vmapped_over_a_batch_give_each_env_its_own_physics():
+    """Domain randomisation: a batch of Params (top speed and walking speed per env) stepped
+    under one vmap gives each env what an env made with its values alone gives, and the top
+    speed each reaches is its own."""
+    from jaxnav import env as env_module
+
+    values = [(0.3, 0.4), (0.6, 0.7), (1.0, 0.9)]  # v_max [m/s], ped_speed [m/s]
+    envs = [jaxnav.make_env("paper", v_max=v, ped_speed=s) for v, s in values]
+    params = envs[0].params
+    batch = params.replace(v_max=jnp.array([v for v, _ in values]), ped_speed=jnp.array([s for _, s in values]))
+    axes = params.replace(**{f.name: None for f in dataclasses.fields(params)}).replace(v_max=0, ped_speed=0)
+    config = envs[0].config
+
+    def run(params, key):
+        def one(state, _):
+            state = env_module.step(params, config, state, jnp.array([1.0, 0.0]))
+            return state, (state.obs, state.pipeline_state.ped_s)
+
+        return jax.lax.scan(one, env_module.reset(params, config, key), None, 30)[1]
+
+    key = jax.random.key(3)
+    obs, ped_s = jax.jit(jax.vmap(run, in_axes=(axes, None)))(batch, key)
+    for i, e in enumerate(envs):
+        alone = e.reset(key)
+        for t in range(30):
+            alone = e.step(alone, jnp.array([1.0, 0.0]))
+            np.testing.assert_allclose(np.asarray(obs[i, t]), np.asarray(alone.obs), rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(obs[:, -1, 0]), [0.3, 0.6, 1.0], atol=1e-6)  # full throttle: v_max
+    walked = np.asarray(ped_s[:, -1] - ped_s[:, 0])  # 29 steps of 0.1 s at each env's walking speed
+    np.testing.assert_allclose(walked, [0.4 * 2.9, 0.7 * 2.9, 0.9 * 2.9], rtol=1e-4)
+
+
+def test_rollout_and_episodes_compile_once_per_shape(env):
+    traces = []
+
+    def policy(obs, key):
+        traces.append(1)  # runs only while jax traces the policy
+        return jnp.zeros(2)
+
+    for run in (jaxnav.rollout, jaxnav.episodes):
+        run(env, policy, jax.random.key(0), 4, 5)
+        traced = len(traces)
+        assert traced >= 1
+        run(env, policy, jax.random.key(1), 4, 5)  # a new key: no new trace
+        assert len(traces) == traced, run.__name__
+

@@ -1,6 +1,7 @@
 """eval: config errors before work, the external detection in the env, Table 2 and fidelity on
 hand-made episodes, the whole pipeline with the shipped weights, the outputs, adaptive inference."""
 
+import dataclasses
 import json
 
 import cv2
@@ -34,7 +35,12 @@ def test_bad_config_names_the_field_before_any_work(changes, match):
 
 
 def test_a_missing_checkpoint_is_fine_when_its_controller_is_not_asked_for():
-    EvalConfig(controllers="pd", rl="/no/such/actor", detection="noise-model", weights="/no/such.pt")
+    config = EvalConfig(controllers="pd", rl="/no/such/actor", detection="noise-model", weights="/no/such.pt")
+    assert config.rl == "/no/such/actor" and config.weights == "/no/such.pt"
+    with pytest.raises(ValueError, match="rl: expected an actor checkpoint directory"):
+        dataclasses.replace(config, controllers="pd,rl")
+    with pytest.raises(ValueError, match="weights: expected an existing weights file"):
+        dataclasses.replace(config, detection="yolo")
 
 
 def test_external_detection_is_what_the_step_uses():
@@ -153,23 +159,6 @@ def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
     assert runs["adaptive"].record.called[0].all()  # the first step always runs it
 
 
-def test_the_count_window_matches_the_sorted_events_fixed_count_sae():
-    from detector import dvs, sae
-
-    preset, key = dvs.PRESETS["clean"], jax.random.key(0)
-    h, w, s = 20, 30, 8
-    base = jax.random.uniform(key, (h, w), minval=0.1, maxval=1.0)
-    images = jnp.stack([base * (1 + 0.5 * jnp.sin(0.7 * i + 0.3 * jnp.arange(w)[None, :])) for i in range(1, s + 1)])
-    _, dense = dvs.simulate(preset, dvs.power_on(preset, key, base, 0.0), images, 2500.0 * jnp.arange(1, s + 1), key)
-    events, made = dvs.events_of(dense, 100_000)
-    assert int(made) > 2000
-    for count in (500, 5000):
-        sorted_sae = np.asarray(sae.fixed_count(events, jnp.int32(s * 2500), count, w, h))
-        ours = np.asarray(cam.count_window(dense, count))
-        assert ((sorted_sae > 0) != (ours > 0)).sum() <= 0.02 * (sorted_sae > 0).sum(), count
-        assert np.abs(sorted_sae - ours).max() < 12  # of 255: the start placed to 1/32 of a sub-frame
-
-
 @pytest.mark.parametrize("history", ["shortcut", "full"])
 def test_both_histories_make_an_sae_with_events_on_the_person(history):
     env = make_env("paper", detector=ExternalDetector())
@@ -187,3 +176,21 @@ def test_both_histories_make_an_sae_with_events_on_the_person(history):
     assert image.shape == (2, 260, 346) and 0 <= image.min() and image.max() <= 255
     inside = (image[:, box[1]:box[3], box[0]:box[2]] > 0).sum()
     assert inside > 100 and int(shot.active[0]) > inside / 2
+
+
+def test_history_compares_every_variant_with_the_full_simulation():
+    """`python -m eval.history` on 4 steps: the full simulation agrees with itself entirely; a
+    second full simulation (other pixel thresholds) and the shortcuts share only part of its
+    active pixels; the person is in view throughout the PD episode's first steps."""
+    from eval import history
+
+    said = []
+    result = history.compare(steps=4, seed=0, log=said.append)
+    assert list(result) == ["full", "full, another seed"] + [f"shortcut, {w} warm-up" for w in history.WARMUPS]
+    assert result["full"]["active_iou"] == 1.0 and result["full"]["agrees_with_full"] == 1.0
+    for name, r in result.items():
+        if name != "full":
+            assert 0.0 < r["active_iou"] < 1.0, name
+        assert 0.0 <= r["detection_rate_in_view"] <= 1.0 and 0.0 <= r["agrees_with_full"] <= 1.0
+    assert said[0] == "4 steps of one PD episode (4 with the person in view), seed 0"
+

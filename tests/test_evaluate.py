@@ -7,7 +7,7 @@ import pytest
 
 from jaxnav.reward import Cause
 from jaxnav.policies import make_pd_policy
-from train import seeds
+from jaxnav import seeds
 from train.evaluate import PAPER_TABLE2, evaluate, format_report, run_episodes, summarize
 
 
@@ -40,8 +40,11 @@ def test_the_pd_on_the_paper_map_follows_the_path_to_its_end(env):
     row as they are."""
     pd = make_pd_policy(env.params)
     episodes = run_episodes(env, pd, seeds.stream(0, "evaluation"), 32)
-    m = summarize(episodes, env.params)
-    assert m == evaluate(env, pd, num_episodes=32, seed=0)  # the same episodes: seeded
+    m = evaluate(env, pd, num_episodes=32, seed=0)
+    # The evaluation of seed 0 is the evaluation stream's episodes: its return is theirs, summed by hand.
+    by_hand = float(np.where(episodes.alive, episodes.reward, 0.0).sum(0).mean())
+    assert m["mean_return"] == pytest.approx(by_hand, rel=1e-6)
+    assert m["mean_return"] != pytest.approx(evaluate(env, pd, num_episodes=32, seed=1)["mean_return"], rel=1e-6)
     assert m["success_rate"] > 0.9 and m["episodes"] == sum(m["causes"].values()) == 32
     ok = episodes.cause == Cause.PATH_END
     remaining = env.params.world.path_length - episodes.start_ped_s[ok]
@@ -65,7 +68,7 @@ def test_each_purpose_draws_its_own_episodes(env):
         return {tuple(p) for p in np.round(np.asarray(array), 5)}
 
     learner = make_learner(DDPGConfig(buffer_size=1024, learning_starts=0), env, Mesh(jax.devices()[:1], (AXIS,)))
-    reset = jax.jit(jax.vmap(env.reset))
+    policy = make_pd_policy(env.params)
     actor = learner.actor.init(jax.random.key(0), np.zeros(6))
     sets = {}
     for seed in (0, 1):
@@ -74,8 +77,8 @@ def test_each_purpose_draws_its_own_episodes(env):
             if purpose == "training":  # the learner's 512 envs at their first step
                 first = learner.init(key, actor).shards.envs.state.pipeline_state
                 sets[purpose, seed] = poses(first.pose.reshape(-1, 3))
-            else:  # run_episodes' starts
-                sets[purpose, seed] = poses(reset(jax.random.split(jax.random.split(key)[0], 1000)).pipeline_state.pose)
+            else:  # run_episodes' starts: one step of 1000 episodes
+                sets[purpose, seed] = poses(run_episodes(env, policy, key, 1000, max_steps=1).start_pose)
     for (purpose, seed), starts in sets.items():
         assert len(starts) == (512 if purpose == "training" else 1000)
         if purpose != "evaluation":

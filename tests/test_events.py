@@ -1,4 +1,5 @@
-"""The event camera: rendering, the DVS pixel model, its two SAE paths, AEDAT4 and the CLI."""
+"""The event camera: rendering, the DVS pixel model, its SAE paths (dense, listed, count window),
+AEDAT4 and the CLI."""
 
 import subprocess
 import sys
@@ -9,7 +10,8 @@ import numpy as np
 import pytest
 
 import jaxnav
-from detector import dvs, events, recordings, render, sae
+from jaxnav import eventcam
+from jaxnav.eventcam import demo, dvs, recordings, render, sae
 
 H, W = 12, 40
 
@@ -136,8 +138,16 @@ def test_aedat4_round_trip(tmp_path):
     back, size = recordings.read_aedat4(path)
     assert size == (346, 260)
     np.testing.assert_array_equal(back, ev)
-    frames = events.windows_of(back, *size)
-    assert frames.shape == (5, 2, 260, 346) and frames.max() <= 255.0
+    frames = recordings.windows_of(back, *size)
+    assert frames.shape == (5, 2, 260, 346)
+    # A reference written another way: window 2 is (20, 30] ms after the first event; each pixel
+    # and polarity holds 255 (t_last - 20 ms) / 10 ms of its latest event there.
+    t = back[:, 0] - back[0, 0]
+    want = np.zeros((2, 260, 346))
+    for (ti, x, y, p) in zip(t, back[:, 1], back[:, 2], back[:, 3]):
+        if 20_000 < ti <= 30_000:
+            want[p, y, x] = 255.0 * (ti - 20_000) / 10_000
+    np.testing.assert_allclose(frames[2], want, atol=1e-3)
 
 
 def test_broken_aedat4_files_are_reported_by_name(tmp_path):
@@ -151,7 +161,7 @@ def test_broken_aedat4_files_are_reported_by_name(tmp_path):
 
 def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
     out = tmp_path / "demo"
-    run = subprocess.run([sys.executable, "-m", "detector.events", "--out", str(out), "--seconds", "0.1"],
+    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--out", str(out), "--seconds", "0.1"],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert "10 windows of 10 ms" in run.stdout
@@ -160,7 +170,7 @@ def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
     assert len(demo_events) > 0
 
     recordings.write_aedat4(tmp_path / "rec.aedat4", demo_events)
-    run = subprocess.run([sys.executable, "-m", "detector.events", "--aedat4", str(tmp_path / "rec.aedat4"),
+    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--aedat4", str(tmp_path / "rec.aedat4"),
                           "--out", str(tmp_path / "real")], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     assert len(list((tmp_path / "real").glob("sae_*.png"))) >= 9
@@ -168,7 +178,7 @@ def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
     bad = tmp_path / "pedro"
     bad.mkdir()
     np.save(bad / "s1.npy", np.zeros((3, 5), np.int64))
-    run = subprocess.run([sys.executable, "-m", "detector.events", "--pedro", str(bad), "--out", str(tmp_path / "p")],
+    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--pedro", str(bad), "--out", str(tmp_path / "p")],
                          capture_output=True, text=True, timeout=600)
     assert run.returncode != 0 and "s1.npy: expected an (N, 4) array" in run.stderr
 
@@ -177,11 +187,11 @@ def test_few_subframes_count_and_report_the_events_they_drop(env):
     """At 1 sub-frame per 10 ms a pixel can pass 11 events an interval (1 ms refractory) but
     keeps 3: the run counts what it dropped and says so; at 4 sub-frames nothing is dropped."""
     assert dvs.slots_needed(dvs.PRESETS["clean"], 10_000) == 11 and dvs.slots_needed(dvs.PRESETS["clean"], 2500) == 3
-    drive = events.drive(env, lambda obs, key: jnp.array([1.0, 1.0]), jax.random.key(0), 4)  # speeding up, turning
+    drive = demo.drive(env, lambda obs, key: jnp.array([1.0, 1.0]), jax.random.key(0), 4)  # speeding up, turning
     said = []
-    *_, dropped = events.Camera(env, subframes=1).run(drive, jax.random.key(1), 20, log=said.append)
+    *_, dropped = demo.record(env, drive, jax.random.key(1), 20, subframes=1, log=said.append)
     assert dropped["slots"] > 0 and len(said) == 1 and f"{dropped['slots']} events dropped" in said[0]
-    *_, dropped = events.Camera(env, subframes=4).run(drive, jax.random.key(1), 20, log=said.append)
+    *_, dropped = demo.record(env, drive, jax.random.key(1), 20, subframes=4, log=said.append)
     assert dropped["slots"] == 0 and len(said) == 1
 
 
@@ -196,3 +206,18 @@ def test_the_camera_uses_the_envs_intrinsics():
         row = np.asarray(frame.depth)[100]
         edge = np.flatnonzero(row < 3.5).max() + 1  # the first column right of the wall's end
         assert abs(edge - (173 - fx * 0.5 / 3.0)) <= 1.0, fx
+
+
+def test_the_count_window_matches_the_sorted_events_fixed_count_sae():
+    preset, key = dvs.PRESETS["clean"], jax.random.key(0)
+    h, w, s = 20, 30, 8
+    base = jax.random.uniform(key, (h, w), minval=0.1, maxval=1.0)
+    images = jnp.stack([base * (1 + 0.5 * jnp.sin(0.7 * i + 0.3 * jnp.arange(w)[None, :])) for i in range(1, s + 1)])
+    _, dense = dvs.simulate(preset, dvs.power_on(preset, key, base, 0.0), images, 2500.0 * jnp.arange(1, s + 1), key)
+    events, made = dvs.events_of(dense, 100_000)
+    assert int(made) > 2000
+    for count in (500, 5000):
+        sorted_sae = np.asarray(sae.fixed_count(events, jnp.int32(s * 2500), count, w, h))
+        ours = np.asarray(eventcam.count_window(dense, count))
+        assert ((sorted_sae > 0) != (ours > 0)).sum() <= 0.02 * (sorted_sae > 0).sum(), count
+        assert np.abs(sorted_sae - ours).max() < 12  # of 255: the start placed to 1/32 of a sub-frame

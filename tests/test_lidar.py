@@ -7,7 +7,8 @@ import pytest
 
 import jaxnav
 from jaxnav import lidar
-from jaxnav.scenario import Scenario, box_segments, build_world, paper_scenario
+from jaxnav.scenario import Scenario, box_segments, paper_scenario
+from jaxnav.world import build_world
 
 FOV = math.radians(240.0)
 BEAMS = 683

@@ -8,16 +8,16 @@ import pytest
 from jaxnav import lidar, pedestrian
 from jaxnav.env import make_env
 from jaxnav.procedural import LAYOUTS, MARGIN, generate
-from jaxnav.scenario import (ROBOT_RADIUS, ScenarioError, build_world, clearance, load_scenario, paper_scenario, pick,
-                             scenario_from_dict, smooth_path, stack_worlds)
+from jaxnav.maps import load_scenario
+from jaxnav.scenario import ROBOT_RADIUS, ScenarioError, clearance, paper_scenario, scenario_from_dict, smooth_path
+from jaxnav.world import build_world, pick, stack_worlds
 from jaxnav.wrappers import OneEpisode
 
 
-def test_generated_maps_are_reproducible_valid_and_keep_clear_of_obstacles():
+def test_generated_maps_are_valid_and_keep_clear_of_obstacles():
     for seed in range(40):
         layout = LAYOUTS[seed % 3] if seed % 2 else None  # each layout, and drawn ones
         s = generate(seed, layout)
-        assert s == generate(seed, layout)
         scenario_from_dict(s.to_json())  # passes the scenario validation, route included
         xy, _, ds = smooth_path(np.asarray(s.path), s.corner_radius, 0.05)
         assert clearance(s, xy).min() >= ROBOT_RADIUS + MARGIN - 1e-6
@@ -26,6 +26,19 @@ def test_generated_maps_are_reproducible_valid_and_keep_clear_of_obstacles():
             assert len(s.walls) == (6 if layout == "two rooms" else 4)  # a doorway's wall is two segments
     assert generate(1) != generate(2)
     assert load_scenario("procedural:3") == generate(3)
+
+
+def test_a_seed_gives_the_same_map_in_a_fresh_process():
+    """No hidden state (a global random generator, a cache): another interpreter draws the same map."""
+    import json
+    import subprocess
+    import sys
+
+    code = "import json; from jaxnav.procedural import generate; print(json.dumps(generate(7).to_json()))"
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    generate(8)  # this process has drawn others first
+    assert json.loads(run.stdout) == generate(7).to_json()
 
 
 def test_parameters_that_cannot_give_a_map_fail_with_a_clear_error():
@@ -53,8 +66,9 @@ def test_walking_profiles_are_reproducible_and_within_bounds():
     key = jax.random.key(0)
     keys = jax.random.split(key, 64)
     walks = jax.vmap(lambda k: pedestrian.sample_walk(k, (0.3, 1.4), 0.3, 0.5, (1.0, 4.0), 120.0))(keys)
-    again = jax.vmap(lambda k: pedestrian.sample_walk(k, (0.3, 1.4), 0.3, 0.5, (1.0, 4.0), 120.0))(keys)
-    np.testing.assert_array_equal(walks.base, again.base)
+    alone = pedestrian.sample_walk(keys[5], (0.3, 1.4), 0.3, 0.5, (1.0, 4.0), 120.0)  # one key, unbatched
+    for got, want in zip(jax.tree.leaves(jax.tree.map(lambda x: x[5], walks)), jax.tree.leaves(alone)):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6)
     t = jnp.arange(0.0, 120.0, 0.1)
     v = np.asarray(jax.vmap(lambda w: jax.vmap(lambda s: pedestrian.walk_speed(w, s))(t))(walks))
     assert np.all((walks.base >= 0.3) & (walks.base <= 1.4))
@@ -113,7 +127,7 @@ def test_the_matrix_command_checks_its_policies_before_work(capsys, tmp_path):
 
     with pytest.raises(SystemExit):
         matrix.main(["--policy", "pd-only"])
-    assert "--policy: expected NAME=pd or NAME=CHECKPOINT_DIR, got 'pd-only'" in capsys.readouterr().err
+    assert "policy: expected NAME=pd or NAME=CHECKPOINT_DIR, got 'pd-only'" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
         matrix.main(["--policy", f"rl={tmp_path / 'nowhere'}"])
     assert "--policy rl:" in str(exit_info.value.code) and "not a checkpoint" in str(exit_info.value.code)

@@ -23,7 +23,7 @@ def test_centred_at_2_m_pays_500(params):
 
 def test_held_values_never_pay_500(params):
     """Centred on values held from an earlier detection: the tracking term of those values (0
-    here), not +500 (SPEC: the +500 needs a detection this step)."""
+    here), not +500 (docs/world.md: the +500 needs a detection this step)."""
     assert _eval(params, x_box=173.0, d_ped=2.0, detected=False, lost_steps=3) == (0.0, Cause.RUNNING)
     r, _ = _eval(params, x_box=173.5, d_ped=2.05, detected=False, lost_steps=1)
     assert abs(r - (-10.0 * 0.05**2 - 1e-3 / (1 + 4.0 * 0.05**2) * 0.25)) < 1e-5

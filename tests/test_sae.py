@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from detector import recordings, sae
+from jaxnav.eventcam import recordings, sae
 
 W, H = 40, 30  # small frames: the reference loops over every event
 
@@ -102,7 +102,7 @@ def _write_pedro(root, split, stem, events, box):
 
 
 def test_pedro_reader_on_samples_in_the_release_layout(tmp_path):
-    from detector.events import last_window
+    from jaxnav.eventcam.recordings import last_window
 
     t0 = 1_650_000_000_000_000  # absolute microseconds
     # The last event is at t0 + 30 ms; the last 10 ms window starts at t0 + 20 ms.

@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 
 import jaxnav
-from jaxnav.scenario import SCENARIO_DIR, ScenarioError, build_world, load_scenario, paper_scenario, save_scenario
+from jaxnav.maps import load_scenario
+from jaxnav.scenario import SCENARIO_DIR, ScenarioError, paper_scenario, save_scenario
+from jaxnav.world import build_world
 
 
 def test_json_round_trip(tmp_path):

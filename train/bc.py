@@ -21,7 +21,7 @@ from jaxnav.env import make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.scenario import ScenarioError
-from train import flags, seeds
+from jaxnav import flags, seeds
 from train.checkpoint import save_actor
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from train.flags import finite, integer, require
+from jaxnav.flags import finite, integer, require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,7 +32,7 @@ class DDPGConfig:
     """'bc' (behaviour cloning with train.bc's defaults into OUT/bc, reused if already there), a
     checkpoint directory, or 'random' (the paper's alternative: no warm start)."""
     seed: int = 0
-    """Seeds the run's streams (train.seeds): training (network init, envs, noise, replay
+    """Seeds the run's streams (jaxnav.seeds): training (network init, envs, noise, replay
     sampling), selection (periodic evaluations); the final comparison uses the evaluation stream
     of seed 0."""
 

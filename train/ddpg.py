@@ -23,7 +23,7 @@ from jaxnav import parallel
 from jaxnav.env import make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
-from train import flags, seeds
+from jaxnav import flags, seeds
 from train.checkpoint import CheckpointError, load_actor, save_actor
 from train.config import DDPGConfig
 from train.evaluate import evaluate

@@ -7,22 +7,24 @@ detector's x_box, the depth camera's d_ped), as in the paper.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
+import sys
 import time
 
 import jax
 import numpy as np
 
+from jaxnav import flags, seeds
 from jaxnav.env import FollowEnv, make_env
+from jaxnav.flags import integer, require
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes, Policy, episodes
 from jaxnav.scenario import ScenarioError
-from train import seeds
 
 
-# Paper Table 2 (SPEC.md): mean, median, std, min, max of v_r, w_r, x_box, d_ped.
+# Paper Table 2: mean, median, std, min, max of v_r, w_r, x_box, d_ped.
 PAPER_TABLE2 = {
     "PD": {"v_r": (0.6923, 0.6923, 0.1782, 0.0, 1.0), "w_r": (0.0328, 0.0318, 0.2711, -0.5, 0.5),
            "x_box": (167.0698, 167.0, 46.9139, 83.0, 260.0), "d_ped": (2.5889, 2.6414, 0.2587, 1.958, 3.1453)},
@@ -83,7 +85,7 @@ def summarize(episodes: Episodes, params) -> dict:
 def evaluate(env: FollowEnv, policy: Policy, num_episodes: int = 1000, seed: int = 0, purpose: str = "evaluation",
              params=None) -> dict:
     """`num_episodes` episodes of `policy` on `env` from the starts of `purpose`'s stream for
-    `seed` (`train.seeds`), summarised (see `summarize`); with `params`, policy is
+    `seed` (`jaxnav.seeds`), summarised (see `summarize`); with `params`, policy is
     (params, obs, key) -> action (see `jaxnav.rollout`)."""
     if isinstance(num_episodes, bool) or not isinstance(num_episodes, int) or num_episodes < 1:
         raise ValueError(f"num_episodes: expected a positive integer, got {num_episodes!r}")
@@ -108,31 +110,40 @@ def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
     return "\n".join(lines)
 
 
+@dataclasses.dataclass(frozen=True)
+class EvaluateConfig:
+    """Settings of `python -m train.evaluate` (each is a flag of the same name, `_` written `-`)."""
+
+    policy: str
+    """'pd' (the PD expert) or an actor checkpoint directory (train.bc, train.ddpg)."""
+    gains: str = ""
+    """With --policy pd: a PD gains JSON file (python -m train.pd --out); empty: the built-in gains."""
+    scenario: str = "paper"
+    """Built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a pool of maps: procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH."""
+    episodes: int = 1000
+    """Episodes, one per env (evaluation stream)."""
+    seed: int = 0
+    """Seed of the evaluation stream."""
+    json: str = ""
+    """Also write the metrics to this JSON file; empty: none."""
+
+    def __post_init__(self):
+        integer("episodes", self.episodes, 1)
+        integer("seed", self.seed, 0)
+        require("gains", self.gains, not self.gains or self.policy == "pd", "no gains file unless --policy pd")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m train.evaluate", description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", required=True, help="'pd' (the PD expert) or a checkpoint directory")
-    parser.add_argument("--gains", help="with --policy pd: a PD gains JSON file (python -m train.pd --out); "
-                                        "default: the built-in gains")
-    parser.add_argument("--scenario", default="paper",
-                        help="built-in scenario name (paper), procedural:SEED, a JSON path, or a pool of maps: "
-                             "procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH")
-    parser.add_argument("--episodes", type=int, default=1000, help="episodes, one per env (default: 1000)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation stream (default: 0)")
-    parser.add_argument("--json", help="write the metrics to this file")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes: expected a positive number, got {args.episodes}")
-    if args.gains and args.policy != "pd":
-        parser.error("--gains: only with --policy pd")
+    args = flags.parse(EvaluateConfig, argv, "python -m train.evaluate", __doc__.splitlines()[0])
     try:
         env = make_env(args.scenario)
     except ScenarioError as e:
-        parser.error(f"--scenario: {e}")
+        sys.exit(f"error: --scenario: {e}")
     if args.policy == "pd":
         try:
             gains = PDGains.load(args.gains) if args.gains else PDGains()
         except ValueError as e:
-            parser.error(f"--gains: {e}")
+            sys.exit(f"error: --gains: {e}")
         policy, name, paper = make_pd_policy(env.params, gains), "PD", "PD"
     else:
         from train.checkpoint import CheckpointError, load_actor
@@ -140,7 +151,7 @@ def main(argv=None) -> None:
         try:
             policy, _, settings = load_actor(args.policy)
         except CheckpointError as e:
-            parser.error(f"--policy: expected 'pd' or a checkpoint directory: {e}")
+            sys.exit(f"error: --policy: expected 'pd' or a checkpoint directory: {e}")
         name = f"checkpoint {args.policy}"
         paper = "IL" if settings.get("trained_by") == "train.bc" else "RL"
     t0 = time.perf_counter()

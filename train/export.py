@@ -14,7 +14,7 @@ Files are written to a temporary name first and renamed, so a failed export leav
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import os
 import pathlib
 import sys
@@ -113,16 +113,29 @@ def export(checkpoint, onnx_path=None, numpy_path=None) -> dict:
     return weights
 
 
+@dataclasses.dataclass(frozen=True)
+class ExportConfig:
+    """Settings of `python -m train.export` (CHECKPOINT is given without its flag)."""
+
+    checkpoint: str
+    """An actor checkpoint directory (train.bc, train.ddpg)."""
+    onnx: str = ""
+    """ONNX file to write; empty: none."""
+    numpy: str = ""
+    """.npz file to write (run with train.export.actor_forward); empty: none."""
+
+    def __post_init__(self):
+        if not self.onnx and not self.numpy:
+            raise ValueError("onnx, numpy: expected at least one file to write, got neither (give --onnx FILE "
+                             "and/or --numpy FILE)")
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m train.export", description=__doc__.splitlines()[0])
-    parser.add_argument("checkpoint", help="an actor checkpoint directory (train.bc, train.ddpg)")
-    parser.add_argument("--onnx", help="ONNX file to write")
-    parser.add_argument("--numpy", help=".npz file to write (run with train.export.actor_forward)")
-    args = parser.parse_args(argv)
-    if not args.onnx and not args.numpy:
-        parser.error("nothing to write: give --onnx FILE and/or --numpy FILE")
+    from jaxnav import flags  # not at the top: the robot imports actor_forward with NumPy alone
+
+    args = flags.parse(ExportConfig, argv, "python -m train.export", __doc__.splitlines()[0], positional=("checkpoint",))
     try:
-        export(args.checkpoint, args.onnx, args.numpy)
+        export(args.checkpoint, args.onnx or None, args.numpy or None)
     except ExportError as e:
         sys.exit(f"error: {e}")
     for path in (args.onnx, args.numpy):

@@ -8,12 +8,14 @@ failure per pair; `--json FILE` keeps the metrics.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import pathlib
 import sys
 
+from jaxnav import flags
 from jaxnav.env import make_env
+from jaxnav.flags import integer
 from jaxnav.policies import make_pd_policy
 from jaxnav.scenario import ScenarioError
 from train.checkpoint import CheckpointError, load_actor
@@ -22,13 +24,19 @@ from train.evaluate import evaluate
 FAILURES = ("too_far", "too_close", "collision", "lost", "time_limit")
 
 
+def split_policy(item: str) -> tuple[str, str]:
+    """NAME=SOURCE -> (NAME, SOURCE); ValueError naming the field otherwise."""
+    name, sep, source = item.partition("=")
+    if not sep or not name or not source:
+        raise ValueError(f"policy: expected NAME=pd or NAME=CHECKPOINT_DIR, got {item!r}")
+    return name, source
+
+
 def parse_policies(items: list[str]) -> dict:
     """NAME=pd or NAME=DIR -> name -> policy (obs, key) factory of an env's params; checkpoints read now."""
     out = {}
     for item in items:
-        name, sep, source = item.partition("=")
-        if not sep or not name or not source:
-            raise ValueError(f"--policy: expected NAME=pd or NAME=CHECKPOINT_DIR, got {item!r}")
+        name, source = split_policy(item)
         if source == "pd":
             out[name] = lambda params: make_pd_policy(params)
         else:
@@ -55,23 +63,35 @@ def run(policies: dict, envs: dict, episodes: int, seed: int, log=print) -> dict
     return results
 
 
+@dataclasses.dataclass(frozen=True)
+class MatrixConfig:
+    """Settings of `python -m train.matrix` (each is a flag of the same name, `_` written `-`)."""
+
+    policy: tuple[str, ...]
+    """Controllers as NAME=pd or NAME=CHECKPOINT_DIR, one or more."""
+    scenario: tuple[str, ...] = ("paper", "heldout")
+    """Scenarios or pools of maps (procedural, heldout, procedural:LOW-HIGH), one or more."""
+    episodes: int = 1000
+    """Episodes per policy and scenario (evaluation stream)."""
+    seed: int = 0
+    """Seed of the evaluation stream."""
+    json: str = ""
+    """Also write the metrics to this JSON file; empty: none."""
+
+    def __post_init__(self):
+        for item in self.policy:
+            split_policy(item)
+        integer("episodes", self.episodes, 1)
+        integer("seed", self.seed, 0)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m train.matrix", description=__doc__.splitlines()[0])
-    parser.add_argument("--policy", nargs="+", required=True, help="NAME=pd or NAME=CHECKPOINT_DIR")
-    parser.add_argument("--scenario", nargs="+", default=["paper", "heldout"], help="scenarios or pools")
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", help="write the metrics to this file")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes: expected a positive integer, got {args.episodes}")
+    args = flags.parse(MatrixConfig, argv, "python -m train.matrix", __doc__.splitlines()[0])
     try:
         policies = parse_policies(args.policy)
         envs = {scenario: make_env(scenario) for scenario in args.scenario}  # all load before any work
-    except (CheckpointError, ScenarioError) as e:
+    except (CheckpointError, ScenarioError, ValueError) as e:
         sys.exit(f"error: {e}")
-    except ValueError as e:
-        parser.error(str(e))
     results = run(policies, envs, args.episodes, args.seed)
     if args.json:
         pathlib.Path(args.json).write_text(json.dumps(results, indent=1) + "\n")

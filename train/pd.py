@@ -1,18 +1,19 @@
 """Tuning the PD expert's gains (the controller itself is `jaxnav.policies.pd_action`).
 
 `python -m train.pd --out runs/pd_gains.json` runs a coordinate search over `TUNE_GRID` on
-episodes of the tuning stream (`train.seeds`: never the evaluation's episodes) and writes the best
+episodes of the tuning stream (`jaxnav.seeds`: never the evaluation's episodes) and writes the best
 gains as JSON; `python -m train.evaluate --policy pd --gains FILE` and `python -m train.bc
 --pd-gains FILE` use them.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 
+from jaxnav import flags
 from jaxnav.env import make_env
+from jaxnav.flags import integer
 from jaxnav.policies import PDGains, pd_action
 from jaxnav.scenario import ScenarioError
 from train.evaluate import evaluate
@@ -61,26 +62,35 @@ def tune(env, grid: dict[str, tuple[float, ...]], num_episodes: int = 256, seed:
     return best, best_score, tried
 
 
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """Settings of `python -m train.pd` (each is a flag of the same name, `_` written `-`)."""
+
+    scenario: str = "paper"
+    """Built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a pool of maps: procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH."""
+    episodes: int = 256
+    """Episodes per candidate gain set (tuning stream)."""
+    seed: int = 0
+    """Seed of the tuning stream."""
+    out: str = "runs/pd_gains.json"
+    """Where the tuned gains go (JSON)."""
+
+    def __post_init__(self):
+        integer("episodes", self.episodes, 1)
+        integer("seed", self.seed, 0)
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m train.pd", description="Tune the PD expert's gains.")
-    parser.add_argument("--scenario", default="paper",
-                        help="built-in scenario name (paper), procedural:SEED, a JSON path, or a pool of maps: "
-                             "procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH")
-    parser.add_argument("--episodes", type=int, default=256, help="episodes per candidate (default: 256)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the tuning stream (default: 0)")
-    parser.add_argument("--out", default="runs/pd_gains.json", help="where the tuned gains go (JSON)")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes: expected a positive number, got {args.episodes}")
+    config = flags.parse(TuneConfig, argv, "python -m train.pd", "Tune the PD expert's gains.")
     try:
-        env = make_env(args.scenario)
+        env = make_env(config.scenario)
     except ScenarioError as e:
-        parser.error(f"--scenario: {e}")
-    best, best_score, tried = tune(env, TUNE_GRID, args.episodes, args.seed, log=print)
+        sys.exit(f"error: --scenario: {e}")
+    best, best_score, tried = tune(env, TUNE_GRID, config.episodes, config.seed, log=print)
     print(f"tried {len(tried)} gain sets; default score {tried[0][1]:.4f}, best {best_score:.4f}")
     print({k: v for k, v in dataclasses.asdict(best).items() if k in TUNE_GRID})
-    best.save(args.out)
-    print(f"wrote {args.out}")
+    best.save(config.out)
+    print(f"wrote {config.out}")
 
 
 if __name__ == "__main__":

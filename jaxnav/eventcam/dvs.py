@@ -14,7 +14,7 @@ fire ON now and then).
 A window's events come out dense: `Dense` holds each pixel's latest event per polarity and, when
 asked for, every event per sub-frame interval and slot. `sae_of` reads the SAE (paper Eq. 1) off
 the latest ones, the fast path; `events_of` lists all events (t, x, y, p) sorted by time, for the
-same SAE code that reads real recordings (`detector.sae`).
+same SAE code that reads real recordings (`jaxnav.eventcam.sae`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from detector import sae
+from jaxnav.eventcam import sae
 
 NO_EVENT = -1.0  # time offset of an empty slot
 

@@ -1,4 +1,5 @@
-"""Real event data: PEDRo samples and their labels, checked on reading.
+"""Real event data: PEDRo samples and their labels, and AEDAT4 recordings, checked on reading and
+turned into SAE frames by the same SAE code as the simulated events (`windows_of`, `last_window`).
 
 A PEDRo sample is a `.npy` file holding an int64 (N, 4) array with columns t [us, absolute], x,
 y, p (p in {0, 1}), and a label file of the same stem: YOLO text (class cx cy w h, normalised by
@@ -13,7 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from detector.sae import HEIGHT, WIDTH
+from jaxnav.eventcam import sae
+from jaxnav.eventcam.sae import HEIGHT, WIDTH
 
 
 class EventFileError(ValueError):
@@ -163,3 +165,27 @@ def write_aedat4(path: str | pathlib.Path, events: np.ndarray, width: int = WIDT
         store.push_back(t, x, y, bool(p))
     writer.writeEvents(store)
     del writer  # closes the file
+
+
+def windows_of(events: np.ndarray, width: int, height: int, window_us: int = sae.WINDOW_US) -> np.ndarray:
+    """Fixed-time SAE frames (F, 2, H, W) of consecutive windows over a recording's events."""
+    if len(events) == 0:
+        return np.zeros((0, 2, height, width), np.float32)
+    t = events[:, 0] - events[0, 0]
+    ends = np.arange(window_us, t[-1] + window_us, window_us)
+    starts = np.searchsorted(t, ends - window_us, side="right")
+    stops = np.searchsorted(t, ends, side="right")
+    frames = []
+    for end, a, b in zip(ends, starts, stops):
+        chunk = events[a:b]
+        capacity = 1 << max(10, int(np.ceil(np.log2(max(len(chunk), 1)))))  # few shapes, few compiles
+        padded = sae.pad(t[a:b] - (end - window_us), chunk[:, 1], chunk[:, 2], chunk[:, 3], capacity)
+        frames.append(np.asarray(sae.fixed_time_jit(padded, window_us, window_us, width=width, height=height)))
+    return np.stack(frames)
+
+
+def last_window(events: np.ndarray, width: int, height: int, window_us: int = sae.WINDOW_US) -> np.ndarray:
+    """The SAE (2, H, W) of a sample's last `window_us` of events."""
+    t = events[:, 0] - events[0, 0]
+    return np.asarray(sae.fixed_time_jit(sae.pad(t, *events[:, 1:].T), int(t[-1]), window_us,
+                                         width=width, height=height))
