@@ -187,7 +187,7 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
             pose, person = jax.vmap(lambda t: scene_at(motion, t))(jnp.asarray(camera.ends, jnp.float32))
             x_local = jnp.cos(pose[:, 2]) * (person.xy[:, 0] - pose[:, 0]) + \
                 jnp.sin(pose[:, 2]) * (person.xy[:, 1] - pose[:, 1])
-            width = params.cam_fx * 2 * params.ped_half_width * look.build / jnp.maximum(x_local, params.cam_near)
+            width = params.davis.fx * 2 * params.ped_half_width * look.build / jnp.maximum(x_local, params.cam_near)
             counts = jnp.sum(dense.dt >= 0, axis=(1, 2))  # (F, H, W) events per pixel
             u = jnp.arange(counts.shape[-1])[None, None, :]
             v = jnp.arange(counts.shape[-2])[None, :, None]

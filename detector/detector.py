@@ -1,6 +1,6 @@
 """`Detector`: SAE frames in, person boxes with scores out (the Python API of the YOLOv5 detector).
 
-An SAE (2, H, W) (paper Eq. 1, 0..255; `detector.sae`) becomes the network's 3-channel input as
+An SAE (2, H, W) (paper Eq. 1, 0..255; `jaxnav.eventcam.sae`) becomes the network's 3-channel input as
 PEDRo's frames are (`sae.detector_input`: the composite in [0, 1], grey as RGB), letterboxed to
 the input size; the network's boxes go through OpenCV's NMS and back to image pixels.
 """
@@ -26,7 +26,7 @@ class Boxes(NamedTuple):
 
 def network_input(sae_frames: np.ndarray) -> np.ndarray:
     """(B, 3, H, W) float32 in [0, 1] from SAE frames (B, 2, H, W) in [0, 255]: 0.5 ON + 0.5 OFF,
-    as grey in three channels (numpy twin of `detector.sae.detector_input`)."""
+    as grey in three channels (numpy twin of `jaxnav.eventcam.sae.detector_input`)."""
     gray = (0.5 * sae_frames[:, 1] + 0.5 * sae_frames[:, 0]) / 255.0
     return np.repeat(gray[:, None].astype(np.float32), 3, 1)
 

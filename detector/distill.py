@@ -46,7 +46,7 @@ class DistillConfig:
     steps: int = 20
     """Control steps per sequence (10 Hz)."""
     preset: str = "clean"
-    """DVS pixel preset (detector.dvs.PRESETS) the sequences are rendered with."""
+    """DVS pixel preset (jaxnav.eventcam.dvs.PRESETS: clean, noisy) the sequences are rendered with."""
     weights: str = str(WEIGHTS)
     """Detector weights."""
     image_size: int = 256
@@ -111,7 +111,7 @@ def make_sequence_renderer(params, steps: int, preset: str):
         box, _ = jax.vmap(lambda a, b: camera.project_body(params, a, b))(x, y)
         x_true = 0.5 * (box[:, 0] + box[:, 2])
         speed_px = jax.vmap(lambda a, b, pv: camera.image_speed(params, a, b, vel, pv))(x, y, ped_vel)
-        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.cam_cx) / params.cam_cx,
+        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.davis.cx) / params.davis.cx,
                 jnp.sqrt(x * x + y * y), speed_px, jnp.full(steps, speed))
 
     return jax.jit(run)

@@ -53,7 +53,7 @@ def timeseries(path: pathlib.Path, name: str, params, ep) -> None:
     detected = ep.detected[steps, 0]
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
     rows = (("v_r [m/s]", 0, None, (params.v_min, params.v_max)), ("w_r [rad/s]", 1, 0.0, (-params.w_max, params.w_max)),
-            ("x_box [px]", 2, params.x_target, (0, params.cam_width)),
+            ("x_box [px]", 2, params.x_target, (0, params.davis.width)),
             ("d_ped [m]", 3, params.d_target, (params.d_ped_min, params.d_ped_max)))
     for ax, (label, i, target, band) in zip(axes, rows):
         ax.plot(t, obs[:, i], lw=1, color="tab:blue")

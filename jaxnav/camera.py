@@ -9,9 +9,11 @@ an obstacle, whichever is closer (`read_depth`), so a box that misses the body r
 behind it.
 """
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from flax import struct
 
 from jaxnav import lidar
 
@@ -31,16 +33,41 @@ class Target(NamedTuple):
     row: jnp.ndarray  # () px, centre row of the visible box
 
 
-def intrinsics(fx, fy, cx, cy) -> jnp.ndarray:
-    """(3, 3) pinhole camera matrix K."""
-    return jnp.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], jnp.float32)
+@struct.dataclass
+class Intrinsics:
+    """A pinhole camera's intrinsics (a pytree: vmapped with `Params` for domain randomisation)."""
+
+    fx: float  # px, focal length along u
+    fy: float  # px, along v
+    cx: float  # px, principal point
+    cy: float  # px
+    width: float  # px, image size
+    height: float  # px
+
+    def matrix(self) -> jnp.ndarray:
+        """(3, 3) pinhole camera matrix K."""
+        return jnp.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], jnp.float32)
+
+
+DAVIS346 = Intrinsics(fx=293.0, fy=293.0, cx=173.0, cy=130.0, width=346.0, height=260.0)  # the event camera
+REALSENSE = Intrinsics(fx=385.0, fy=385.0, cx=320.0, cy=240.0, width=640.0, height=480.0)  # D435 depth, 640 x 480
+
+
+def check_intrinsics(name: str, value) -> None:
+    """ValueError naming `name.field` unless `value` is an `Intrinsics` of positive finite numbers."""
+    if not isinstance(value, Intrinsics):
+        raise ValueError(f"{name}: expected jaxnav.camera.Intrinsics, got {value!r}")
+    for field in ("fx", "fy", "cx", "cy", "width", "height"):
+        x = getattr(value, field)
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0:
+            raise ValueError(f"{name}.{field}: expected a positive number [px], got {x!r}")
 
 
 def homography(params) -> jnp.ndarray:
     """tf_DAVIS->RealSense (paper Eq. 3) for co-located cameras: K_rs K_davis^-1, (3, 3)."""
-    fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
+    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
     k_davis_inv = jnp.array([[1 / fx, 0.0, -cx / fx], [0.0, 1 / fy, -cy / fy], [0.0, 0.0, 1.0]])
-    return intrinsics(params.rs_fx, params.rs_fy, params.rs_cx, params.rs_cy) @ k_davis_inv
+    return params.realsense.matrix() @ k_davis_inv
 
 
 def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: jnp.ndarray) -> Target:
@@ -57,7 +84,7 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
     u0, v0, u1, v1 = box[0], box[1], box[2], box[3]
     visible = in_view & ~lidar.occluded(local, x, y)
     x_box = 0.5 * (u0 + u1)
-    cx = params.cam_cx
+    cx = params.davis.cx
 
     depth, in_depth_image = read_depth(params, local, x_box, 0.5 * (v0 + v1))
     return Target(
@@ -79,13 +106,13 @@ def project_body(params, x, y):
     clipped to the image, and whether it is in front with `min_visible` of its width in view."""
     front = x > params.cam_near
     xs = jnp.maximum(x, params.cam_near)
-    fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
+    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
     u_left = cx - fx * (y + params.ped_half_width) / xs
     u_right = cx - fx * (y - params.ped_half_width) / xs
     v_top = cy - fy * (params.ped_height - params.cam_mount) / xs
     v_bottom = cy + fy * params.cam_mount / xs
-    u0, u1 = jnp.clip(u_left, 0, params.cam_width), jnp.clip(u_right, 0, params.cam_width)
-    v0, v1 = jnp.clip(v_top, 0, params.cam_height), jnp.clip(v_bottom, 0, params.cam_height)
+    u0, u1 = jnp.clip(u_left, 0, params.davis.width), jnp.clip(u_right, 0, params.davis.width)
+    v0, v1 = jnp.clip(v_top, 0, params.davis.height), jnp.clip(v_bottom, 0, params.davis.height)
     enough = (u1 - u0) >= params.min_visible * (u_right - u_left)
     return jnp.stack([u0, v0, u1, v1]), front & enough
 
@@ -97,7 +124,7 @@ def image_speed(params, x, y, vel, ped_vel_local):
     v, w = vel[0], vel[1]
     dx = ped_vel_local[0] - v + w * y  # relative motion in the rotating robot frame
     dy = ped_vel_local[1] - w * x
-    return -params.cam_fx * (dy * xs - y * dx) / (xs * xs)
+    return -params.davis.fx * (dy * xs - y * dx) / (xs * xs)
 
 
 def read_depth(params, local: lidar.Local, u, v):
@@ -111,8 +138,8 @@ def read_depth(params, local: lidar.Local, u, v):
     w = h[2, 0] * u + h[2, 1] * v + h[2, 2]
     xr = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / w
     yr = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / w
-    inside = (xr >= 0) & (xr <= params.rs_width) & (yr >= 0) & (yr <= params.rs_height)
-    k = -(xr - params.rs_cx) / params.rs_fx  # ray (1, k) in the robot frame
+    inside = (xr >= 0) & (xr <= params.realsense.width) & (yr >= 0) & (yr <= params.realsense.height)
+    k = -(xr - params.realsense.cx) / params.realsense.fx  # ray (1, k) in the robot frame
     norm = jnp.sqrt(1.0 + k * k)
     ux, uy = 1.0 / norm, k / norm
     r = jnp.min(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by), initial=jnp.inf)

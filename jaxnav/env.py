@@ -52,22 +52,12 @@ class Params:
     ped_height: float = 1.75  # m
     ped_stride: float = 1.0  # m walked per gait cycle
     # Event camera (DAVIS346)
-    cam_fx: float = 293.0  # px
-    cam_fy: float = 293.0  # px
-    cam_cx: float = 173.0  # px
-    cam_cy: float = 130.0  # px
-    cam_width: float = 346.0  # px
-    cam_height: float = 260.0  # px
+    davis: camera.Intrinsics = camera.DAVIS346  # px: fx, fy 293, principal point (173, 130), 346 x 260
     cam_mount: float = 0.8  # m above the floor
     cam_near: float = 0.2  # m, nothing closer is imaged
     min_visible: float = 0.5  # fraction of the body's width that must be in the image
     # Depth camera (RealSense D435 depth stream, 640 x 480)
-    rs_fx: float = 385.0  # px
-    rs_fy: float = 385.0  # px
-    rs_cx: float = 320.0  # px
-    rs_cy: float = 240.0  # px
-    rs_width: float = 640.0  # px
-    rs_height: float = 480.0  # px
+    realsense: camera.Intrinsics = camera.REALSENSE  # px: fx, fy 385, principal point (320, 240), 640 x 480
     depth_noise_2m: float = 0.015  # m, std of the depth reading at 2 m; grows with depth^2
     rs_range_max: float = 10.0  # m, the depth read where the ray meets nothing
     # LIDAR (Hokuyo URG-04LX class)
@@ -165,6 +155,9 @@ def sample_start(params: Params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarr
 
 class Sensed(struct.PyTreeNode):
     obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
+    x_box: jnp.ndarray  # () px, the detected (or held) box centre: obs[2]
+    d_ped: jnp.ndarray  # () m, the depth read there (or held): obs[3]
+    d_obs: jnp.ndarray  # () m, the LIDAR's closest return: obs[4]
     detected: jnp.ndarray  # () bool
     tracker: Any  # the detection model's next state
     true_distance: jnp.ndarray  # () m, to the body's front surface along the line of sight
@@ -183,7 +176,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
     u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
     det, tracker = params.detector.sample(u[3:], target, tracker)
     noise = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[:2] - 1.0)  # standard normals: depth, LIDAR
-    column = jnp.clip(det.x_box, 0.0, params.cam_width)
+    column = jnp.clip(det.x_box, 0.0, params.davis.width)
     read, _ = camera.read_depth(params, local, column, target.row)
     depth = read + params.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
     if held is None:
@@ -212,7 +205,8 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, det.detected, tracker, target.range - params.ped_radius, lidar.clearance(local), scan)
+    return Sensed(obs, x_box, d_ped, d_obs, det.detected, tracker, target.range - params.ped_radius,
+                  lidar.clearance(local), scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -256,7 +250,8 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     vel = jnp.zeros(2)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs)
     zero = jnp.zeros((), jnp.int32)
-    sim = Sim(pose, vel, s0, ped.xy, sensed.obs[2:4], sensed.detected, zero, sensed.tracker, zero, zero, key,
+    sim = Sim(pose, vel, s0, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, zero, sensed.tracker,
+              zero, zero, key,
               world_id.astype(jnp.int32), walk, v0)
     return _state(sim, sensed, 0.0)
 
@@ -275,11 +270,12 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
     r, cause = reward.evaluate(
-        params, sensed.obs[2], sensed.obs[3], sensed.detected, sensed.obs[4], sensed.clearance, lost_steps, steps,
-        ped.at_end, sensed.true_distance if config.band == "true" else None,
+        params, x_box=sensed.x_box, d_ped=sensed.d_ped, detected=sensed.detected, d_obs=sensed.d_obs,
+        clearance=sensed.clearance, lost_steps=lost_steps, steps=steps, at_end=ped.at_end,
+        d_band=sensed.true_distance if config.band == "true" else None,
     )
-    sim = Sim(pose, vel, ped_s, ped.xy, sensed.obs[2:4], sensed.detected, lost_steps, sensed.tracker, steps, cause,
-              key, sim.world_id, sim.walk, ped_v)
+    sim = Sim(pose, vel, ped_s, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, lost_steps,
+              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 
@@ -368,6 +364,8 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
                     f"detector: expected a detection model with num_uniforms, initial() and "
                     f"sample(u, target, state), got {value!r}"
                 )
+        elif isinstance(value, camera.Intrinsics) or name in ("davis", "realsense"):
+            camera.check_intrinsics(name, value)
         elif name in _RANGES:
             if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):
                 raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")

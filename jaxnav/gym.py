@@ -35,7 +35,7 @@ def spaces(params) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:
     """(observation, action) spaces of one env with `params`."""
     half = params.lidar_fov / 2
     low = np.array([params.v_min, -params.w_max, 0.0, 0.0, params.lidar_range_min, -half], np.float32)
-    high = np.array([params.v_max, params.w_max, params.cam_width, np.inf, params.lidar_range_max, half], np.float32)
+    high = np.array([params.v_max, params.w_max, params.davis.width, np.inf, params.lidar_range_max, half], np.float32)
     return (gymnasium.spaces.Box(low, high, dtype=np.float32),
             gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32))
 

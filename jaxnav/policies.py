@@ -2,7 +2,7 @@
 
 A policy maps one observation (6,) and a key to a normalised action (2,) in [-1, 1]; batching is
 `jaxnav.rollout`'s. The PD expert reads the task's numbers (x_target, d_target, the focal length,
-the increment limits) from the env's `Params`, so an env built with `make_env(cam_fx=...)` gets an
+the increment limits) from the env's `Params`, so an env built with `make_env(davis=jaxnav.camera.DAVIS346.replace(fx=...))` gets an
 expert that agrees with it; only the gains are its own (`PDGains`, tuned by `python -m train.pd`).
 
 The PD sees one observation, not the error's history, so its derivative terms use what the
@@ -68,7 +68,7 @@ def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     e_d = d_ped - params.d_target
     e_x = x_box - params.x_target
     v_target = gains.v_ff + gains.kp_d * e_d - gains.kd_d * (v - gains.v_ff)
-    w_target = -gains.kp_x * e_x - gains.kd_x * params.cam_fx * w
+    w_target = -gains.kp_x * e_x - gains.kd_x * params.davis.fx * w
     ahead = jnp.abs(theta_obs) < jnp.pi / 2
     push = jnp.where(ahead & (d_obs < gains.d_safe), gains.d_safe - d_obs, 0.0)
     w_target = w_target - gains.k_avoid * push * jnp.sign(theta_obs)

@@ -81,3 +81,19 @@ def test_a_depth_read_beside_the_body_reads_the_wall_behind(params):
     nothing = lidar.local_obstacles(world, jnp.array([10.0, 10.0, math.pi]), jnp.array([12.0, 10.0]), 0.25)
     far, _ = camera.read_depth(params, nothing, 173.0, 130.0)  # 10 m to the wall behind: out of range
     assert float(far) == params.rs_range_max
+
+
+def test_both_cameras_share_one_intrinsics_type_and_bad_ones_are_named():
+    from jaxnav.camera import DAVIS346, REALSENSE, Intrinsics
+
+    params = jaxnav.make_env(realsense=REALSENSE.replace(fx=400.0)).params
+    assert isinstance(params.davis, Intrinsics) and params.davis == DAVIS346
+    # K_rs K_davis^-1 maps the DAVIS principal point to the RealSense one, and scales by the focal ratio.
+    h = np.asarray(camera.homography(params))
+    np.testing.assert_allclose(h @ [173.0, 130.0, 1.0], [320.0, 240.0, 1.0], atol=1e-3)
+    np.testing.assert_allclose(h[0, 0], 400.0 / 293.0, rtol=1e-6)
+    with pytest.raises(ValueError, match=r"davis.fx: expected a positive number \[px\], got -1.0"):
+        jaxnav.make_env(davis=DAVIS346.replace(fx=-1.0))
+    with pytest.raises(ValueError, match="realsense: expected jaxnav.camera.Intrinsics, got 385.0"):
+        jaxnav.make_env(realsense=385.0)
+

@@ -201,7 +201,7 @@ def test_the_camera_uses_the_envs_intrinsics():
     wall = jnp.array([[3.0, 0.5, 3.0, 10.0]])  # 3 m ahead, from 0.5 m left of the axis outwards
     nobody = render.figure(jnp.array([-50.0, 0.0]), 0.0, 0.0)
     for fx in (293.0, 400.0):
-        params = jaxnav.make_env(cam_fx=fx).params
+        params = jaxnav.make_env(davis=jaxnav.camera.DAVIS346.replace(fx=fx)).params
         frame = render.render(params, render.View(), wall, jnp.zeros((0, 3)), jnp.zeros(3), nobody)
         row = np.asarray(frame.depth)[100]
         edge = np.flatnonzero(row < 3.5).max() + 1  # the first column right of the wall's end

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import jaxnav
+from jaxnav.camera import DAVIS346
 from jaxnav.policies import PDGains, make_pd_policy, pd_action
 from jaxnav.scenario import Scenario, StartRegion
 
@@ -40,7 +41,7 @@ def test_pd_reads_the_targets_focal_length_and_limits_from_the_env():
     gets an expert that agrees with it (hand-computed actions)."""
     gains = PDGains(kp_d=1.0, kd_d=0.0, v_ff=0.5, kp_x=0.01, kd_x=1e-3)
     obs = jnp.array([0.5, 0.1, 200.0, 2.5, 5.0, 0.0])
-    params = jaxnav.make_env(x_target=200.0, d_target=2.5, cam_fx=400.0, dv_max=0.1, dw_max=0.25).params
+    params = jaxnav.make_env(x_target=200.0, d_target=2.5, davis=DAVIS346.replace(fx=400.0), dv_max=0.1, dw_max=0.25).params
     # v_target = 0.5 + 1.0 (2.5 - 2.5) = 0.5; w_target = -0.01 (200 - 200) - 1e-3 * 400 * 0.1 = -0.04
     np.testing.assert_allclose(pd_action(gains, params, obs), [0.0 / 0.1, (-0.04 - 0.1) / 0.25], rtol=1e-5)
     default = jaxnav.make_env().params  # x_target 173, d_target 2, fx 293, limits 0.2, 0.5

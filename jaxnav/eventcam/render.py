@@ -1,7 +1,7 @@
 """The DAVIS346 view of the scene, rendered in JAX for one camera pose (vmap it for a batch).
 
-The camera is jaxnav's, read from the env's `Params` (cam_fx, cam_fy, cam_cx, cam_cy, cam_mount,
-cam_near, cam_width, cam_height): a pinhole at cam_mount metres above the floor, at the robot's
+The camera is jaxnav's, read from the env's `Params` (`davis`: the intrinsics and image size;
+cam_mount, cam_near): a pinhole at cam_mount metres above the floor, at the robot's
 pose, looking forward; `View` holds only how the scene looks. Per image column one ray meets the walls and obstacles (vertical, `wall_height`
 tall, with a procedural texture so that motion makes events); below the horizon the floor (its own
 texture) shows where it is nearer; above the walls a plain ceiling. The pedestrian is an
@@ -113,7 +113,7 @@ def _floor_texture(x, y):
 
 def image_size(params) -> tuple[int, int]:
     """(width, height) [px] of the env's camera, as Python ints (they fix array shapes)."""
-    return int(params.cam_width), int(params.cam_height)
+    return int(params.davis.width), int(params.davis.height)
 
 
 def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure) -> Frame:
@@ -127,7 +127,7 @@ def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose
       fig: the pedestrian (`figure`).
     """
     w, h = image_size(params)
-    fx, fy, cx, cy = params.cam_fx, params.cam_fy, params.cam_cx, params.cam_cy
+    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
     mount, near = params.cam_mount, params.cam_near
     u = jnp.arange(w, dtype=jnp.float32) + 0.5
     v = jnp.arange(h, dtype=jnp.float32) + 0.5
