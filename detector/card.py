@@ -118,6 +118,8 @@ class CardConfig:
                 and self.image_size % 32 == 0, "a multiple of 32")
         require("data", self.data, (pathlib.Path(self.data) / "manifest.json").is_file(),
                 "a data set directory with a manifest.json (python -m detector.dataset writes one)")
+        if self.json:
+            flags.output_file("json", self.json, (".json",))
 
 
 def main(argv=None) -> None:

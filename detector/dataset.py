@@ -281,7 +281,7 @@ class DatasetConfig:
         integer("frames_per_clip", self.frames_per_clip, 1)
         integer("seed", self.seed, 0)
         out = pathlib.Path(self.out)
-        require("out", self.out, not (out.exists() and not out.is_dir()), "a directory, not a file")
+        flags.output_dir("out", self.out)
         require("out", self.out, not (out / "manifest.json").exists(),
                 "a new directory (this one holds a data set already; choose another)")
 
@@ -289,7 +289,11 @@ class DatasetConfig:
 def main(argv=None) -> None:
     args = flags.parse(DatasetConfig, argv, "python -m detector.dataset", __doc__.splitlines()[0])
     out = pathlib.Path(args.out)
-    manifest = write(out, args.images, args.frames_per_clip, args.seed)
+    try:
+        manifest = write(out, args.images, args.frames_per_clip, args.seed)
+    except KeyboardInterrupt:
+        sys.exit(f"interrupted: the frames written so far stay in {out} without a manifest.json (not a data set "
+                 f"for detector.train); delete it or choose another --out")
     labelled = sum(f["box"] is not None for f in manifest["frames"])
     print(f"wrote {len(manifest['frames'])} frames ({labelled} with a person; splits {manifest['splits']}) "
           f"to {out} in {manifest['seconds']:.1f} s")

@@ -10,7 +10,10 @@ step records the conditions the env knows (`jaxnav.camera.Target`), whether the 
 labelled, and the detector's best box. One sequence in five (by seed) is held out.
 `detector.noise_fit` fits the tables on the rest and validates them on the held-out ones; the
 file (`--out`, by default the one the env loads), its card (`README.md` beside it) and the plot
-(`--plot`) are written. The latency is the detector's median batch-1 time on this machine.
+(`--plot`) are written. The model's latency is a stated parameter (`--latency-ms`, by default the
+shipped model's 22.9 ms, the detector's batch-1 median measured when it was distilled), never the
+wall time of a call in this process: a busy machine must not change the model. That time is
+still measured and written in the card.
 """
 
 from __future__ import annotations
@@ -65,6 +68,10 @@ class DistillConfig:
     """Where the detector's per-step records are saved (read back with --refit)."""
     refit: bool = False
     """Fit and validate the records saved in RECORDS again instead of rendering."""
+    latency_ms: float = 22.9
+    """The detector's latency [ms] the model delays its boxes by (the shipped model's, the batch-1 median measured when it was distilled)."""
+    overwrite: bool = False
+    """Replace the noise-model file OUT if it exists (the shipped one by default); without it an existing OUT is refused."""
 
     def __post_init__(self):
         for name in ("sequences", "steps", "image_size", "threads"):
@@ -77,12 +84,20 @@ class DistillConfig:
             raise ValueError(f"steps: expected at least 2 (transitions need two), got {self.steps}")
         if self.preset not in dvs.PRESETS:
             raise ValueError(f"preset: expected one of {', '.join(sorted(dvs.PRESETS))}, got {self.preset!r}")
+        if isinstance(self.latency_ms, bool) or not isinstance(self.latency_ms, (int, float)) \
+                or not 0 <= self.latency_ms < 1000:
+            raise ValueError(f"latency_ms: expected a number in [0, 1000) ms, got {self.latency_ms!r}")
         if not 0 < self.score < 1:
             raise ValueError(f"score: expected a number in (0, 1), got {self.score!r}")
         if not pathlib.Path(self.weights).is_file():
             raise ValueError(f"weights: no such file {self.weights}")
         if self.refit and not pathlib.Path(self.records).is_file():
             raise ValueError(f"records: no such file {self.records} to refit (run without --refit first)")
+        from jaxnav import flags
+
+        flags.output_file("out", self.out, (".json",), self.overwrite)
+        flags.output_file("plot", self.plot, (".png",))
+        flags.output_file("records", self.records, (".npz",))
 
 
 def held_out(seed: int) -> bool:
@@ -338,7 +353,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, held_out=held, timing=json.dumps(timing), command=command, **records._asdict())
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
-    fields = noise_fit.fit(subset(records, fit_rows), latency_s=timing["detector_ms_batch1_median"] * 1e-3)
+    fields = noise_fit.fit(subset(records, fit_rows), latency_s=config.latency_ms * 1e-3)
     report = noise_fit.validate(fields, subset(records, val_rows), jax.random.key(config.seed))
     lines = summary_lines(fields, report, subset(records, fit_rows))
     for line in lines:
@@ -372,6 +387,10 @@ def main(argv=None) -> None:
         distill(config, " ".join(["python -m detector.distill", *argv]))
     except (yolo.WeightsError, detection.NoiseModelError) as e:
         sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        kept = "" if config.refit or not pathlib.Path(config.records).is_file() else \
+            f"; {config.records} holds the last complete rendering (--refit fits it again)"
+        sys.exit(f"interrupted: {config.out} is unchanged (it is replaced only at the end){kept}")
 
 
 if __name__ == "__main__":

@@ -69,8 +69,7 @@ class InferConfig:
         require("image_size", self.image_size, isinstance(self.image_size, int) and self.image_size >= 32
                 and self.image_size % 32 == 0, "a multiple of 32")
         require("score", self.score, flags.finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
-        out = pathlib.Path(self.out)
-        require("out", self.out, not (out.exists() and not out.is_dir()), "a directory, not a file")
+        flags.output_dir("out", self.out)
 
 
 def main(argv=None) -> None:

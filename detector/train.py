@@ -335,6 +335,9 @@ def main(argv=None) -> None:
         best = train(config)
     except (DataError, yolo.WeightsError, FloatingPointError) as e:
         sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit(f"interrupted: {config.out}/last.pt keeps the last finished epoch; continue with the same flags "
+                 f"and --resume")
     print(f"best epoch {best.get('epoch')}: mAP@0.5 {best.get('map50', 0):.3f}, mAP@0.5:0.95 {best.get('map', 0):.3f}")
 
 

@@ -314,10 +314,14 @@ def load_weights(path, expect_classes: tuple[str, ...] | None = None) -> Yolo:
     except Exception as e:  # truncated or foreign files raise several kinds
         raise WeightsError(f"{path}: not a readable torch weights file ({type(e).__name__}: {e})") from e
     if isinstance(data, dict) and data.get("format") == FORMAT:
-        c = data["config"]
-        config = YoloConfig(depth=c["depth"], width=c["width"], classes=tuple(c["classes"]),
-                            anchors=tuple(tuple(a) for a in c["anchors"]))
-        state = data["state_dict"]
+        try:
+            c = data["config"]
+            config = YoloConfig(depth=c["depth"], width=c["width"], classes=tuple(c["classes"]),
+                                anchors=tuple(tuple(a) for a in c["anchors"]))
+            state = data["state_dict"]
+        except (KeyError, TypeError, ValueError) as e:
+            raise WeightsError(f"{path}: a weights file whose config or state_dict is damaged "
+                               f"({type(e).__name__}: {e})") from e
     elif isinstance(data, dict) and "model.0.conv.weight" in data:
         state = data
         try:
@@ -338,5 +342,8 @@ def load_weights(path, expect_classes: tuple[str, ...] | None = None) -> Yolo:
                                                          f"expected {tuple(expected[wrong[0]].shape)}"
         raise WeightsError(f"{path}: not weights of YOLOv5 (depth {config.depth:.2f}, width {config.width:.2f}, "
                            f"{len(config.classes)} classes): {what}")
+    bad = next((k for k in expected if state[k].is_floating_point() and not torch.isfinite(state[k]).all()), None)
+    if bad is not None:
+        raise WeightsError(f"{path}: tensor {bad} holds NaN or infinite values")
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items() if k in expected})
     return model.eval()

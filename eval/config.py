@@ -8,7 +8,7 @@ import pathlib
 from jaxnav.eventcam import dvs
 from eval.camera import HISTORIES, WINDOWS
 from jaxnav.maps import pool_seeds
-from jaxnav.flags import finite, integer, require
+from jaxnav.flags import finite, integer, output_dir, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
 WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
@@ -73,6 +73,10 @@ class EvalConfig:
     """Write CONTROLLER.mcap of each controller's first episode for Foxglove (jaxnav.record)."""
     threads: int = 2
     """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
+    resamples: int = 1000
+    """Episode resamples of the bootstrap that gives every figure its 95 % interval (and RL - PD, RL - IL theirs)."""
+    overwrite: bool = False
+    """Replace a run already in OUT (its summary.json); without it such an OUT is refused."""
 
     def __post_init__(self):
         names = self.controller_names
@@ -105,6 +109,8 @@ class EvalConfig:
                         "an actor checkpoint directory (with network.json)")
         if self.pd_gains:
             require("pd_gains", self.pd_gains, pathlib.Path(self.pd_gains).is_file(), "an existing JSON file")
+        integer("resamples", self.resamples, 10)
+        output_dir("out", self.out, ("summary.json",), self.overwrite)
 
     @property
     def controller_names(self) -> tuple[str, ...]:

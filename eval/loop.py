@@ -165,7 +165,4 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
 
 def take(episodes: Episodes, record: Record, rows: slice) -> tuple[Episodes, Record]:
     """The episodes `rows` of a batch (one controller's)."""
-    per_step = ("obs", "action", "reward", "detected", "alive", "pose", "ped_s")
-    ep = Episodes(**{name: (getattr(episodes, name)[:, rows] if name in per_step else getattr(episodes, name)[rows])
-                     for name in Episodes._fields})
-    return ep, Record(*(x[:, rows] for x in record))
+    return episodes.select(rows), Record(*(x[:, rows] for x in record))

@@ -42,6 +42,63 @@ def metrics(episodes: Episodes, params) -> dict:
     return out
 
 
+INTERVAL_FIGURES = ("success_rate", "mean_return", "mean_abs_e_x_px", "mean_abs_e_d_m", "detection_rate",
+                    "lost_s_per_episode")
+PAIRS = (("rl", "pd"), ("rl", "il"))  # paired differences reported, where both controllers ran
+
+
+def bootstrap(episodes: dict, params, seed: int, resamples: int = 1000) -> dict:
+    """Episode-level bootstrap 95 % intervals of each of `INTERVAL_FIGURES` per controller, and of
+    the paired differences `PAIRS` (every controller ran the same starts: one resample of episode
+    indices serves all, so a difference keeps its pairing).
+
+    Args:
+      episodes: controller -> `Episodes` (numpy), the same number of episodes each.
+      seed: seeds the resampling (numpy's generator), so the intervals are reproducible.
+    Returns:
+      {"controllers": {name: {figure: [low, high]}}, "differences": {"rl-pd": {figure: [point, low, high]}}}.
+    """
+    names = list(episodes)
+    n = len(episodes[names[0]].cause)
+    rng = np.random.default_rng(seed)
+    draws = {name: {f: np.empty(resamples) for f in INTERVAL_FIGURES} for name in names}
+    for b in range(resamples):
+        rows = rng.integers(0, n, n)
+        for name in names:
+            m = metrics(episodes[name].select(rows), params)
+            for f in INTERVAL_FIGURES:
+                draws[name][f][b] = m[f]
+
+    def interval(x):
+        return [float(np.percentile(x, 2.5)), float(np.percentile(x, 97.5))]
+
+    point = {name: metrics(ep, params) for name, ep in episodes.items()}
+    out = {"resamples": resamples, "controllers": {name: {f: interval(draws[name][f]) for f in INTERVAL_FIGURES}
+                                                   for name in names}, "differences": {}}
+    for a, c in PAIRS:
+        if a in episodes and c in episodes:
+            out["differences"][f"{a}-{c}"] = {f: [point[a][f] - point[c][f], *interval(draws[a][f] - draws[c][f])]
+                                              for f in INTERVAL_FIGURES}
+    return out
+
+
+def interval_lines(intervals: dict) -> list[str]:
+    """The intervals as text: per controller, then the paired differences."""
+    lines = [f"  95 % intervals ({intervals['resamples']} episode resamples): success, return, mean |e_x| px, "
+             f"mean |e_d| m"]
+    fmt = ("{:.1%}", "{:.0f}", "{:.2f}", "{:.4f}")
+    shown = INTERVAL_FIGURES[:4]
+    for name, figs in intervals["controllers"].items():
+        parts = [f"[{f.format(figs[k][0])}, {f.format(figs[k][1])}]" for k, f in zip(shown, fmt)]
+        lines.append(f"  {NAMES.get(name, name):10s} " + "  ".join(parts))
+    for pair, figs in intervals["differences"].items():
+        a, c = (NAMES.get(x, x) for x in pair.split("-"))
+        parts = [f"{f.format(figs[k][0]).lstrip()} [{f.format(figs[k][1])}, {f.format(figs[k][2])}]"
+                 for k, f in zip(shown, fmt)]
+        lines.append(f"  {a} - {c:6s} " + "  ".join(parts))
+    return lines
+
+
 def detector_figures(episodes: Episodes, record, params, detector_s: float, calls: int, batches: int) -> dict:
     """What the detector did: rate on steps with the person in view, false positives (a box with
     nobody in view, or whose centre is outside the person's true box), lost time, calls, time."""

@@ -139,7 +139,7 @@ def with_noise_model(config: EvalConfig, scenario, policies: dict) -> dict:
     results = {}
     for name, policy in policies.items():
         ep = run_episodes(env, policy, seeds.stream(config.seed, "evaluation"), config.episodes, max_steps)
-        results[name] = report.metrics(ep, env.params)
+        results[name] = {**report.metrics(ep, env.params), "_episodes": ep}
     return results
 
 
@@ -167,8 +167,10 @@ def evaluate(config: EvalConfig, log=print) -> dict:
             + report.table2(summary["controllers"]))
         plots.trajectories(out / "trajectories.png", env.scenario, env.params,
                            {k: v["_episodes"] for k, v in loop_results.items()})
+    model_results = {}
     if "noise-model" in config.detection_modes:
-        summary["noise_model"] = with_noise_model(config, env.scenario, policies)
+        model_results = with_noise_model(config, env.scenario, policies)
+        summary["noise_model"] = {k: _public(v) for k, v in model_results.items()}
         if not loop_results:
             (out / "table.md").write_text(
                 f"# Table 2: {config.episodes} episodes per controller, noise model ({config.scenario})\n\n"
@@ -179,6 +181,10 @@ def evaluate(config: EvalConfig, log=print) -> dict:
         (out / "fidelity.md").write_text(
             f"# Noise model against the detector in the loop ({config.episodes} episodes per controller, same "
             f"starts)\n\n(model - loop) / |loop|; goal: within 10 %.\n\n" + text)
+    summary["intervals"] = {title: report.bootstrap({k: v["_episodes"] for k, v in results.items()}, env.params,
+                                                    config.seed, config.resamples)
+                            for title, results in (("controllers", loop_results), ("noise_model", model_results))
+                            if results}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     for line in summary_lines(summary):
         log(line)
@@ -188,7 +194,8 @@ def evaluate(config: EvalConfig, log=print) -> dict:
 
 def summary_lines(summary: dict) -> list[str]:
     lines = []
-    for title, results in (("detector in the loop", summary["controllers"]), ("noise model", summary["noise_model"])):
+    for key, title in (("controllers", "detector in the loop"), ("noise_model", "noise model")):
+        results = summary[key]
         if not results:
             continue
         lines.append(f"{title}:")
@@ -197,6 +204,8 @@ def summary_lines(summary: dict) -> list[str]:
             lines.append(f"  {report.NAMES.get(name, name):10s} {m['success_rate']:7.1%}  {m['mean_return']:8.0f}  "
                          f"{m['mean_abs_e_x_px']:13.2f}  {m['mean_abs_e_d_m']:12.4f}  {m['detection_rate']:8.1%}  "
                          f"{m['lost_s_per_episode']:14.2f}")
+        if key in summary.get("intervals", {}):
+            lines += report.interval_lines(summary["intervals"][key])
     if "timing" in summary:
         t = summary["timing"]
         parts = ", ".join(f"{k} {v:.1f}" for k, v in t["ms_per_episode_step"].items())
@@ -215,4 +224,5 @@ def main(argv=None) -> None:
     except (CheckpointError, ScenarioError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
-        sys.exit("interrupted")
+        sys.exit(f"interrupted: {config.out} holds only what was written before (summary.json is written last); "
+                 f"run it again with --overwrite")

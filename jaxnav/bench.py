@@ -96,6 +96,8 @@ class BenchConfig:
         integer("repeats", self.repeats, 1)
         if self.devices is not None:
             integer("devices", self.devices, 1)
+        if self.json:
+            flags.output_file("json", self.json, (".json",))
 
 
 def main(argv=None) -> None:

@@ -34,13 +34,16 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav.camera import Target
+from jaxnav.camera import DAVIS346, Target
 
 DEFAULT_NOISE_MODEL = pathlib.Path(__file__).parent / "noise" / "yolov5s_sae.json"
 FORMAT, VERSION = "jaxnav.noise_model", 1
 AXES = ("range_m", "offset", "image_speed_pxps", "walk_speed_mps")  # the bins' conditions, in this order
 PER_BIN = ("p_stay", "p_recover", "bias_px", "scale_px", "p_wrong", "p_wide")  # tables of one value per bin
 SCALARS = ("rho", "wide", "fp_start", "fp_stay", "latency_s")
+PER_BIN_RANGES = {"p_stay": (0.0, 1.0), "p_recover": (0.0, 1.0), "p_wrong": (0.0, 1.0), "p_wide": (0.0, 1.0),
+                  "scale_px": (0.0, np.inf)}  # allowed values; bias_px may be any finite number
+IMAGE_WIDTH_PX = DAVIS346.width  # false positives' columns lie in the image
 
 
 class NoiseModelError(ValueError):
@@ -165,6 +168,20 @@ def _fail(path, message):
     raise NoiseModelError(f"{path}: {message}")
 
 
+def _numbers(path, name: str, value, shape: tuple | None) -> np.ndarray:
+    """`value` as a float32 array of finite numbers (of `shape`, if given), or a NoiseModelError."""
+    try:
+        table = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        _fail(path, f"{name}: expected numbers{f' of shape {shape}' if shape else ''}, got a ragged or non-numeric table")
+    if shape is not None and table.shape != shape:
+        _fail(path, f"{name}: expected numbers of shape {shape} (the axes' bins), got shape {table.shape}")
+    if not np.all(np.isfinite(table)):
+        _fail(path, f"{name}: expected finite numbers, got {table[~np.isfinite(table)].flat[0]}"
+                    f"{' (a null?)' if np.isnan(table).any() else ''}")
+    return table.astype(np.float32)
+
+
 def load_noise_model(path: str | pathlib.Path = DEFAULT_NOISE_MODEL) -> TableDetector:
     """A `TableDetector` from a file of `python -m detector.distill`.
 
@@ -203,9 +220,11 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
     for name in PER_BIN:
         if name not in data:
             _fail(path, f"missing field {name!r}")
-        table = np.asarray(data[name], np.float32)
-        if table.shape != shape or not np.all(np.isfinite(table)):
-            _fail(path, f"{name}: expected finite values of shape {shape} (the axes' bins), got shape {table.shape}")
+        table = _numbers(path, name, data[name], shape)
+        low, high = PER_BIN_RANGES.get(name, (-np.inf, np.inf))
+        if not np.all((table >= low) & (table <= high)):
+            bad = table[(table < low) | (table > high)].flat[0]
+            _fail(path, f"{name}: expected values in [{low:g}, {high:g}], got {bad:g}")
         tables[name] = jnp.asarray(table.reshape(-1))
     scalars = {}
     for name in SCALARS:
@@ -215,8 +234,17 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
         scalars[name] = float(value)
     if not 0 <= scalars["rho"] < 1:
         _fail(path, f"rho: expected a number in [0, 1), got {scalars['rho']}")
-    columns = np.asarray(data.get("fp_columns", []), np.float32)
+    for name in ("fp_start", "fp_stay"):
+        if not 0 <= scalars[name] <= 1:
+            _fail(path, f"{name}: expected a probability in [0, 1], got {scalars[name]}")
+    for name in ("wide", "latency_s"):
+        if scalars[name] < 0:
+            _fail(path, f"{name}: expected a number >= 0, got {scalars[name]}")
+    columns = _numbers(path, "fp_columns", data.get("fp_columns", []), None)
     if columns.ndim != 1 or len(columns) < 2 or not np.all(np.diff(columns) >= 0):
         _fail(path, "fp_columns: expected at least two increasing quantiles [px]")
+    if columns[0] < 0 or columns[-1] > IMAGE_WIDTH_PX:
+        _fail(path, f"fp_columns: expected columns within the image, [0, {IMAGE_WIDTH_PX:g}] px, got "
+                    f"{columns[0]:g} .. {columns[-1]:g}")
     return TableDetector(edges=tuple(jnp.asarray(e) for e in edges), fp_columns=jnp.asarray(columns),
                          **tables, **scalars)

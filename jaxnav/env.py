@@ -21,7 +21,7 @@ from flax import struct
 from jaxnav import camera, lidar, pedestrian, reward, robot
 from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
-from jaxnav.scenario import Scenario
+from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_route
 from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
@@ -321,6 +321,39 @@ _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
 _RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s")
+_START = {"start_distance": "distance", "start_lateral": "lateral", "start_heading": "heading",
+          "start_fraction": "path_fraction"}  # Params field -> StartRegion field
+_POSITIVE = ("dt", "dv_max", "dw_max", "v_max", "w_max", "robot_radius", "ped_radius", "ped_half_width", "ped_height",
+             "ped_stride", "cam_mount", "cam_near", "rs_range_max", "lidar_fov", "lidar_range_max", "d_ped_min",
+             "d_ped_max", "success_px", "success_m", "lost_time", "time_limit")
+_NON_NEGATIVE = ("v_min", "depth_noise_2m", "lidar_range_min", "lidar_noise", "d_col_min", "k_dist", "k_x", "alpha")
+_FRACTIONS = ("min_visible", "ped_swing", "ped_pause_prob")
+
+
+def _check_ranges(v: dict) -> None:
+    """ValueError naming the field and its allowed range for a physically meaningless value."""
+    def need(name, ok, expected):
+        if not ok:
+            raise ValueError(f"{name}: expected {expected}, got {v[name]!r}")
+
+    for name in _POSITIVE:
+        need(name, v[name] > 0, "a positive number")
+    for name in _NON_NEGATIVE:
+        need(name, v[name] >= 0, "a number >= 0")
+    for name in _FRACTIONS:
+        need(name, 0 <= v[name] <= 1, "a number in [0, 1]")
+    need("v_max", v["v_max"] >= v["v_min"], f"a number >= v_min ({v['v_min']})")
+    need("lidar_fov", v["lidar_fov"] <= 2 * math.pi, "at most 2 pi rad")
+    need("lidar_range_max", v["lidar_range_max"] > v["lidar_range_min"], "more than lidar_range_min")
+    need("d_ped_max", v["d_ped_max"] > v["d_ped_min"], "more than d_ped_min")
+    need("ped_speed", 0 <= v["ped_speed"] <= MAX_WALK_SPEED, f"a walking speed in [0, {MAX_WALK_SPEED:g}] m/s")
+    lo, hi = v["ped_speed_range"]
+    need("ped_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
+    need("ped_pause_s", v["ped_pause_s"][0] >= 0, "non-negative pause lengths [s]")
+    need("start_distance", v["start_distance"][0] > 0, "positive distances [m]")
+    need("start_fraction", 0 <= v["start_fraction"][0] and v["start_fraction"][1] <= 1, "fractions within [0, 1]")
+    need("start_heading", -math.pi <= v["start_heading"][0] and v["start_heading"][1] <= math.pi,
+         "angles within [-pi, pi] rad")
 
 
 def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
@@ -357,6 +390,7 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     values.setdefault("start_lateral", start.lateral)
     values.setdefault("start_heading", start.heading)
     values.setdefault("start_fraction", start.path_fraction)
+    start_overrides = {name: overrides[name] for name in _START if name in overrides}
     for name, value in values.items():
         if name == "detector":
             if not all(hasattr(value, name) for name in ("sample", "initial", "num_uniforms")):
@@ -371,6 +405,14 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
                 raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")
         elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    _check_ranges({**{f.name: f.default for f in dataclasses.fields(Params) if f.name != "world"}, **values})
+    if start_overrides:  # the scenario file's start checks, on the start as overridden
+        for s in maps:
+            region = StartRegion(**{field: tuple(float(x) for x in values[name]) for name, field in _START.items()})
+            try:
+                check_route(dataclasses.replace(s, start=region))
+            except ScenarioError as e:
+                raise ValueError(f"{', '.join(start_overrides)}: {e}") from None
     defaults = Params(world=None)
     # Cull obstacles beyond what the LIDAR or the camera can be asked about (+ one step's motion).
     sensor_radius = max(values.get("lidar_range_max", defaults.lidar_range_max),

@@ -11,6 +11,8 @@ import dataclasses
 import inspect
 import io
 import math
+import os
+import pathlib
 import tokenize
 import types
 import typing
@@ -119,3 +121,47 @@ def integer(name: str, value, minimum: int) -> None:
 def finite(x) -> bool:
     """A finite int or float (not a bool)."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _first_existing(path: pathlib.Path) -> pathlib.Path:
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _can_create(name: str, path: pathlib.Path) -> None:
+    """ValueError unless `path` (missing) can be made: its nearest existing ancestor is a writable directory."""
+    base = _first_existing(path.parent if path.parent != path else path)
+    require(name, str(path), base.is_dir(), f"a path under a directory, not under the file {base}")
+    require(name, str(path), os.access(base, os.W_OK | os.X_OK), f"a path where files can be written ({base} is not writable)")
+
+
+def output_dir(name: str, path: str, run_files: tuple[str, ...] = (), overwrite: bool = True) -> None:
+    """Checks, before any work, that `path` can be a command's output directory: a directory or
+    a path that can be made one, writable; with `run_files` (files that mark a finished run),
+    one that holds a run only where `overwrite` says so. ValueError names the field."""
+    p = pathlib.Path(path)
+    if p.exists():
+        require(name, path, p.is_dir(), "a directory, not a file")
+        require(name, path, os.access(p, os.W_OK | os.X_OK), "a writable directory")
+        held = [f for f in run_files if (p / f).exists()]
+        if held and not overwrite:
+            require(name, path, False, f"a directory without a run (it holds {held[0]}; pass --overwrite to replace "
+                                       f"it, or choose another)")
+    else:
+        _can_create(name, p)
+
+
+def output_file(name: str, path: str, suffixes: tuple[str, ...] = (), overwrite: bool = True) -> None:
+    """Checks, before any work, that `path` can be written as a file (with one of `suffixes`, if
+    given); an existing one only where `overwrite` says so. ValueError names the field."""
+    p = pathlib.Path(path)
+    if suffixes:
+        require(name, path, p.suffix.lower() in suffixes, f"a file name ending in {' or '.join(suffixes)}")
+    require(name, path, not p.is_dir(), "a file name, not a directory")
+    if p.exists():
+        require(name, path, os.access(p, os.W_OK), "a writable file")
+        require(name, path, overwrite, "a new file (it exists; pass --overwrite to replace it)")
+    else:
+        _can_create(name, p)
+

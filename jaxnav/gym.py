@@ -124,6 +124,9 @@ class FollowGymEnv(gymnasium.Env):
     def step(self, action):
         if self._state is None:
             raise RuntimeError("FollowGymEnv.step: call reset() first")
+        ended = Cause(int(self._state.pipeline_state.cause))
+        if ended != Cause.RUNNING:
+            raise RuntimeError(f"FollowGymEnv.step: the episode has ended ({ended.name.lower()}); call reset() first")
         self._state = self._step(self._state, _action(action, (2,)))
         cause = int(self._state.pipeline_state.cause)
         truncated = cause == Cause.TIME_LIMIT

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Rectangle  # noqa: E402
 
 from jaxnav import flags  # noqa: E402
-from jaxnav.flags import integer, require  # noqa: E402
+from jaxnav.flags import integer  # noqa: E402
 from jaxnav.reward import Cause  # noqa: E402
 from jaxnav.scenario import Scenario  # noqa: E402
 from jaxnav.world import build_world  # noqa: E402
@@ -82,7 +82,9 @@ class PlotConfig:
     """Also write the episode as an MCAP file for Foxglove (jaxnav.record); empty: none."""
 
     def __post_init__(self):
-        require("out", self.out, self.out.lower().endswith(".png"), "a .png file name")
+        flags.output_file("out", self.out, (".png",))
+        if self.mcap:
+            flags.output_file("mcap", self.mcap, (".mcap",))
         integer("steps", self.steps, 1)
         integer("seed", self.seed, 0)
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import pathlib
 
 import jax
@@ -57,8 +58,8 @@ class PDGains:
         for name, value in values.items():
             if name not in names:
                 raise ValueError(f"{path}: unknown gain {name!r}; known: {', '.join(sorted(names))}")
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{path}: {name}: expected a number, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{path}: {name}: expected a finite number, got {value!r}")
         return cls(**{k: float(v) for k, v in values.items()})
 
 

@@ -62,13 +62,15 @@ def record_episode(path, scenario, world, dt: float, pose, ped_xy, obs, detected
     if not (len(ped_xy) == len(obs) == steps == len(np.asarray(detected))) or steps == 0:
         raise RecordError(f"episode: pose, ped_xy, obs and detected need the same number of steps > 0, got "
                           f"{len(pose)}, {len(ped_xy)}, {len(obs)}, {len(np.asarray(detected))}")
-    reward = _check("reward", np.zeros(steps) if reward is None else np.asarray(reward)[:, None], (1,))[:, 0]
+    reward = _check("reward", np.zeros((steps, 1)) if reward is None else np.asarray(reward)[:, None], (1,))[:, 0]
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise RecordError(f"dt: expected a positive number of seconds per step, got {dt!r}")
     scan = _check("scan", scan, (np.asarray(scan).shape[1],)) if scan is not None else None
     det_box = _check("det_box", det_box, (4,))
     true_box = _check("true_box", true_box, (4,))
     path = pathlib.Path(path)
-    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK):
-        raise RecordError(f"{path}: cannot write here (no such directory, or not writable)")
+    if not path.parent.is_dir() or not os.access(path.parent, os.W_OK) or path.is_dir():
+        raise RecordError(f"{path}: cannot write here (no such directory, not writable, or a directory)")
     tmp = path.with_name(path.name + ".tmp")
     try:
         with open(tmp, "wb") as f:
@@ -90,6 +92,8 @@ def record_episode(path, scenario, world, dt: float, pose, ped_xy, obs, detected
                                          publish_time=ns)
             writer.finish()
         os.replace(tmp, path)
+    except OSError as e:
+        raise RecordError(f"{path}: cannot write it ({e.strerror or e})") from e
     finally:
         if tmp.exists():
             tmp.unlink()

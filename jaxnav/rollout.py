@@ -52,6 +52,11 @@ class Episodes(NamedTuple):
     cause: jnp.ndarray  # (N,) int32, how the episode ended (Cause.RUNNING if it ran out of steps)
     length: jnp.ndarray  # (N,) int32 steps
 
+    def select(self, rows) -> Episodes:
+        """The episodes `rows` (a slice or an index array; repeats allowed) of the batch."""
+        per_step = self._fields.index("start_obs")  # the fields before it are (T, N, ...), the rest (N, ...)
+        return Episodes(*(x[:, rows] if i < per_step else x[rows] for i, x in enumerate(self)))
+
 
 Policy = Callable[[jnp.ndarray, jax.Array], jnp.ndarray]
 
@@ -65,13 +70,21 @@ def rollout(env, policy: Policy, key: jax.Array, num_envs: int, num_steps: int, 
       key: PRNG key.
       num_envs, num_steps: batch size and number of steps.
     """
+    _counts(num_envs=num_envs, num_steps=num_steps)
     return Trajectory(*_compiled(_rollout, env, policy, params is not None, num_envs, num_steps)(params, key))
 
 
 def episodes(env, policy: Policy, key: jax.Array, num_episodes: int, num_steps: int, params=None) -> Episodes:
     """Runs `policy` on `num_episodes` episodes, one per env, from the starts `key` seeds, for
     `num_steps` steps (an episode that ends earlier is frozen; see `Episodes`)."""
+    _counts(num_episodes=num_episodes, num_steps=num_steps)
     return Episodes(*_compiled(_episodes, env, policy, params is not None, num_episodes, num_steps)(params, key))
+
+
+def _counts(**values) -> None:
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {value!r}")
 
 
 @functools.lru_cache(maxsize=16)

@@ -68,6 +68,8 @@ def paper_scenario() -> Scenario:
 
 
 BUILTIN = {"paper": paper_scenario}
+MAX_WALK_SPEED = 3.0  # m/s: a brisk run; a faster "walk" is a typo
+MAX_AREA_M2 = 62_500  # m^2: 250 x 250 m, 250,000 cells of the 0.5 m obstacle grid (jaxnav.world)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -90,7 +92,8 @@ def read_scenario(name_or_path: str | pathlib.Path) -> Scenario:
     path = pathlib.Path(name_or_path)
     if not path.is_file():
         raise ScenarioError(
-            f"{path}: no such scenario file (built-in scenarios: {', '.join(BUILTIN)})"
+            f"{path}: no such scenario file (built-in scenarios: {', '.join(BUILTIN)}; generated: procedural:SEED; "
+            f"pools of maps: procedural, heldout, procedural:LOW-HIGH)"
         )
     try:
         data = json.loads(path.read_text())
@@ -144,6 +147,9 @@ def scenario_from_dict(data: Any) -> Scenario:
     size = _numbers(data["size"], "size", 2)
     if min(size) <= 0:
         raise ScenarioError(f"field 'size': expected positive width and height, got {size}")
+    if size[0] * size[1] > MAX_AREA_M2:
+        raise ScenarioError(f"field 'size': expected at most {MAX_AREA_M2:,} m^2 (the obstacle grid holds "
+                            f"{MAX_AREA_M2 * 4:,} cells of 0.5 m), got {size[0]:g} x {size[1]:g} m")
     walls = _rows(data, "walls", 4)
     for i, (x0, y0, x1, y1) in enumerate(walls):
         if x0 == x1 and y0 == y1:
@@ -163,8 +169,8 @@ def scenario_from_dict(data: Any) -> Scenario:
     speed = _numbers([data.get("speed", 0.7)], "speed", 1)[0]
     if corner_radius < 0:
         raise ScenarioError(f"field 'corner_radius': must be >= 0, got {corner_radius}")
-    if speed <= 0:
-        raise ScenarioError(f"field 'speed': must be positive, got {speed}")
+    if not 0 < speed <= MAX_WALK_SPEED:
+        raise ScenarioError(f"field 'speed': expected a walking speed in (0, {MAX_WALK_SPEED:g}] m/s, got {speed}")
     start_data = data.get("start", {})
     if not isinstance(start_data, dict):
         raise ScenarioError(f"field 'start': expected an object, got {start_data!r}")

@@ -52,39 +52,38 @@ def _cell_lists(
     padded by repeating an entry, which changes no minimum.
     """
     gx, gy = max(1, math.ceil(size[0] / cell)), max(1, math.ceil(size[1] / cell))
-    half = cell * math.sqrt(0.5)
-    reach = radius + half
-    seg_lists, circ_lists = [], []
-    for ix in range(gx):
-        for iy in range(gy):
-            c = np.array([(ix + 0.5) * cell, (iy + 0.5) * cell])
-            a, b = segs[:, :2], segs[:, 2:4]
-            e = b - a
-            t = np.clip(((c - a) * e).sum(1) / (e * e).sum(1), 0.0, 1.0)
-            dist = np.linalg.norm(a + t[:, None] * e - c, axis=1)
-            # A box edge seen from its inner side is hidden behind the box's other edges.
-            outward = np.stack([e[:, 1], -e[:, 0]], -1)
-            corners = c + 0.5 * cell * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
-            front = (((corners[:, None, :] - a[None]) * outward[None]).sum(-1) > 0).any(0)
-            keep = (dist <= reach) & (front | ~one_sided)
-            seg_lists.append(np.nonzero(keep)[0])
-            if len(circles):
-                cd = np.linalg.norm(circles[:, :2] - c, axis=1) - circles[:, 2]
-                circ_lists.append(np.nonzero(cd <= reach)[0])
-            else:
-                circ_lists.append(np.zeros(0, np.int64))
+    reach = radius + cell * math.sqrt(0.5)
+    ix, iy = np.meshgrid(np.arange(gx), np.arange(gy), indexing="ij")
+    centres = (np.stack([ix.ravel(), iy.ravel()], -1) + 0.5) * cell  # (G, 2), cell (ix, iy) at row ix * gy + iy
+    a, e = segs[:, :2], segs[:, 2:4] - segs[:, :2]
+    outward = np.stack([e[:, 1], -e[:, 0]], -1)  # box edges face outwards
+    corners = 0.5 * cell * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
+    seg_keep, circ_keep = [], []
+    for c in np.array_split(centres, max(1, len(centres) // 4096)):  # bounded memory on large maps
+        t = np.clip(((c[:, None] - a[None]) * e[None]).sum(-1) / (e * e).sum(1), 0.0, 1.0)  # (g, S)
+        dist = np.linalg.norm(a[None] + t[..., None] * e[None] - c[:, None], axis=-1)
+        # A box edge seen from its inner side is hidden behind the box's other edges.
+        rel = c[:, None, None] + corners[None, :, None] - a[None, None]  # (g, 4, S, 2)
+        front = ((rel * outward[None, None]).sum(-1) > 0).any(1)
+        seg_keep.append((dist <= reach) & (front | ~one_sided))
+        if len(circles):
+            circ_keep.append(np.linalg.norm(circles[None, :, :2] - c[:, None], axis=-1) - circles[None, :, 2] <= reach)
+    seg_grid = _padded_lists(np.concatenate(seg_keep)).reshape(gx, gy, -1)
+    if not len(circles):
+        return seg_grid, np.zeros((gx, gy, 0), np.int32)
+    return seg_grid, _padded_lists(np.concatenate(circ_keep)).reshape(gx, gy, -1)
 
-    def pad(lists: list[np.ndarray], fallback: np.ndarray) -> np.ndarray:
-        k = max(1, max(len(x) for x in lists))
-        out = np.zeros((len(lists), k), np.int32)
-        for i, x in enumerate(lists):
-            x = x if len(x) else fallback
-            out[i] = np.resize(x, k)
-        return out.reshape(gx, gy, k)
 
-    seg_grid = pad(seg_lists, np.zeros(1, np.int64))
-    circ_grid = pad(circ_lists, np.zeros(1, np.int64)) if len(circles) else np.zeros((gx, gy, 0), np.int32)
-    return seg_grid, circ_grid
+def _padded_lists(keep: np.ndarray) -> np.ndarray:
+    """(G, K) int32: each row's kept indices of `keep` (G, N) in order, repeated to the longest
+    list's length K (a repeat changes no minimum); a row with none lists index 0."""
+    counts = keep.sum(1)
+    k = max(1, int(counts.max(initial=0)))
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :k]  # kept indices first, ascending
+    if order.shape[1] < k:
+        order = np.pad(order, ((0, 0), (0, k - order.shape[1])))
+    picked = np.take_along_axis(order, np.arange(k)[None] % np.maximum(counts, 1)[:, None], 1)
+    return np.where(counts[:, None] > 0, picked, 0).astype(np.int32)
 
 
 def build_world(

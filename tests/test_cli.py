@@ -41,14 +41,14 @@ def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
 
     main = importlib.import_module(module).main
     argv = ["--scenario", str(tmp_path / "nowhere.json"), "--out", str(tmp_path / "out")]
-    if module == "jaxnav.plot":
-        argv[-1] += ".png"
+    if module in ("jaxnav.plot", "train.pd"):
+        argv[-1] += ".png" if module == "jaxnav.plot" else ".json"
     if module == "train.evaluate":
         argv = ["--policy", "pd", "--scenario", str(tmp_path / "nowhere.json")]
     with pytest.raises(SystemExit) as exit_info:
         main(argv)
     message = str(exit_info.value.code) + capsys.readouterr().err
-    assert "nowhere.json: no such scenario file (built-in scenarios: paper)" in message
+    assert "nowhere.json: no such scenario file (built-in scenarios: paper; generated: procedural:SEED" in message
     assert "Traceback" not in message
 
 
@@ -70,7 +70,8 @@ def test_every_command_is_listed():
 
     root = pathlib.Path(__file__).resolve().parents[1]
     found = {str(p.relative_to(root).with_suffix("")).replace("/", ".") for package in ("jaxnav", "train", "detector", "eval")
-             for p in (root / package).rglob("*.py") if 'if __name__ == "__main__":' in p.read_text()}
+             for p in (root / package).rglob("*.py") if 'if __name__ == "__main__":' in p.read_text()
+             and (p.name == "__main__.py" or not p.name.startswith("_"))}  # _private scripts are not commands
     assert found <= set(COMMANDS), found - set(COMMANDS)
 
 

@@ -103,7 +103,7 @@ def _table(**changes):
 @pytest.mark.parametrize("changes, message", [
     ({"version": 0}, "expected version 1"),
     ({"format": "other"}, "expected format"),
-    ({"p_stay": [[1.0]]}, "p_stay: expected finite values of shape"),
+    ({"p_stay": [[1.0]]}, r"p_stay: expected numbers of shape .* got shape \(1, 1\)"),
     ({"rho": None}, "rho: expected a finite number"),
     ({"axes": {"range_m": []}}, "axes: expected range_m, offset"),
 ])
@@ -160,7 +160,7 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     said = []
     fields = distill.distill(config, "python -m detector.distill --sequences 5 --steps 3", log=said.append)
     model = detection.load_noise_model(out)
-    assert model.p_stay.shape == (72,) and 0 < model.latency_s < 1
+    assert model.p_stay.shape == (72,) and model.latency_s == pytest.approx(0.0229)  # stated, not timed
     assert fields["card"]["weights_sha256"] and fields["card"]["fit_sequences"] == 4
     assert (tmp_path / "plot.png").stat().st_size > 0
     assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()
@@ -172,7 +172,9 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     stand_in = _stand_in(sequences=500)
     saved.update(stand_in._asdict(), held_out=np.arange(500) % 5 == 0)
     np.savez_compressed(config.records, **saved)
-    again = distill.distill(dataclasses.replace(config, refit=True), "refit", log=said.append)
+    with pytest.raises(ValueError, match="out: expected a new file"):  # the model it wrote is not replaced unasked
+        dataclasses.replace(config, refit=True)
+    again = distill.distill(dataclasses.replace(config, refit=True, overwrite=True), "refit", log=said.append)
     weights = np.asarray(again["samples_per_bin"])
     assert abs(np.average(again["p_stay"], weights=weights) - 0.9) < 0.02 and abs(again["rho"] - 0.6) < 0.05
     assert again["card"]["fit_sequences"] == 400 and said[-2].startswith("rho")
@@ -183,6 +185,7 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     ({"steps": 1}, "steps: expected at least 2"),
     ({"preset": "foggy"}, "preset: expected one of clean, noisy"),
     ({"weights": "nowhere.pt"}, "weights: no such file nowhere.pt"),
+    ({"latency_ms": -1.0}, r"latency_ms: expected a number in \[0, 1000\) ms"),
 ])
 def test_a_bad_distill_config_fails_before_any_work(changes, message):
     from detector import distill

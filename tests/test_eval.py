@@ -34,8 +34,9 @@ def test_bad_config_names_the_field_before_any_work(changes, match):
         EvalConfig(**changes)
 
 
-def test_a_missing_checkpoint_is_fine_when_its_controller_is_not_asked_for():
-    config = EvalConfig(controllers="pd", rl="/no/such/actor", detection="noise-model", weights="/no/such.pt")
+def test_a_missing_checkpoint_is_fine_when_its_controller_is_not_asked_for(tmp_path):
+    config = EvalConfig(controllers="pd", rl="/no/such/actor", detection="noise-model", weights="/no/such.pt",
+                        out=str(tmp_path / "eval"))
     assert config.rl == "/no/such/actor" and config.weights == "/no/such.pt"
     with pytest.raises(ValueError, match="rl: expected an actor checkpoint directory"):
         dataclasses.replace(config, controllers="pd,rl")
@@ -193,4 +194,30 @@ def test_history_compares_every_variant_with_the_full_simulation():
             assert 0.0 < r["active_iou"] < 1.0, name
         assert 0.0 <= r["detection_rate_in_view"] <= 1.0 and 0.0 <= r["agrees_with_full"] <= 1.0
     assert said[0] == "4 steps of one PD episode (4 with the person in view), seed 0"
+
+
+def test_bootstrap_intervals_on_hand_made_episodes_with_known_answers():
+    """40 one-step episodes, half of them returning 1 and half 0: the mean 0.5 has the normal
+    approximation's 95 % interval 0.5 +- 1.96 sqrt(0.25 / 40) = [0.345, 0.655]. An RL that returns
+    100 more than the PD on every start differs by exactly [100, 100]: the pairing is kept."""
+    from eval import report
+
+    params = make_env("paper").params
+    n = 40
+    obs = np.zeros((1, n, 6))
+    obs[..., 2], obs[..., 3] = params.x_target, params.d_target
+    alive, detected = np.ones((1, n), bool), np.ones((1, n), bool)
+    reward = (np.arange(n) % 2).astype(float)[None]
+    pd = _episodes(obs, alive, detected, reward, cause=np.ones(n, int))
+    rl = _episodes(obs, alive, detected, reward + 100.0, cause=np.ones(n, int))
+    got = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0, resamples=4000)
+    lo, hi = got["controllers"]["pd"]["mean_return"]
+    assert abs(lo - 0.345) < 0.03 and abs(hi - 0.655) < 0.03
+    assert got["controllers"]["rl"]["success_rate"] == [1.0, 1.0]
+    assert got["differences"]["rl-pd"]["mean_return"] == pytest.approx([100.0, 100.0, 100.0])
+    assert "rl-il" not in got["differences"]
+    again = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0, resamples=4000)
+    assert again == got  # seeded
+    lines = report.interval_lines(got)
+    assert lines[-1].startswith("  RL - PD") and "100 [100, 100]" in lines[-1]
 

@@ -78,7 +78,7 @@ def test_tuned_gains_are_saved_and_used_by_the_evaluation_and_bc(tmp_path, monke
 
 def test_a_broken_gains_file_is_reported_by_path(tmp_path):
     (tmp_path / "g.json").write_text('{"kp_x": "fast"}')
-    with pytest.raises(ValueError, match="g.json: kp_x: expected a number"):
+    with pytest.raises(ValueError, match="g.json: kp_x: expected a finite number, got .fast."):
         PDGains.load(tmp_path / "g.json")
     (tmp_path / "h.json").write_text('{"kq_x": 1.0}')
     with pytest.raises(ValueError, match="h.json: unknown gain 'kq_x'"):

@@ -59,6 +59,8 @@ class BCConfig:
     """Episodes of the shared evaluation of the trained actor (evaluation stream, seed 0)."""
     tensorboard: bool = True
     """Also write the epochs' losses and the evaluation as TensorBoard events in OUT/tensorboard."""
+    overwrite: bool = False
+    """Replace a run already in OUT (its network.json and metrics.json); without it such an OUT is refused."""
 
     def __post_init__(self):
         for name in ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes"):
@@ -69,6 +71,7 @@ class BCConfig:
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
+        flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
 
 def expert_data(env, teacher, key: jax.Array, num_episodes: int):
@@ -185,6 +188,8 @@ def main(argv=None) -> None:
         train(config)
     except (ScenarioError, ValueError, RuntimeError) as e:
         sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit(f"interrupted: nothing was written to {config.out} (the actor is saved at the end); run it again")
 
 
 if __name__ == "__main__":

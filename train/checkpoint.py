@@ -43,16 +43,22 @@ def load_actor(path: str | pathlib.Path):
     try:
         settings = json.loads(settings_file.read_text())
         hidden = tuple(int(h) for h in settings["hidden"])
+        if not hidden or min(hidden) < 1:
+            raise ValueError(f"hidden: expected positive layer widths, got {settings['hidden']!r}")
         if settings.get("network") != "Actor":
             raise ValueError(f"unknown network {settings.get('network')!r}")
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{settings_file}: corrupt network settings ({e})") from e
     actor = Actor(hidden)
     template = actor.init(jax.random.key(0), jax.numpy.zeros(6))
+    checkpointer = ocp.StandardCheckpointer()
     try:
-        params = ocp.StandardCheckpointer().restore(path / "params", template)
+        params = checkpointer.restore(path / "params", template)
     except Exception as e:  # orbax raises several kinds for missing or damaged files
-        raise CheckpointError(f"{path / 'params'}: cannot restore the parameters ({type(e).__name__}: {e})") from e
+        reason = str(e).splitlines()[0][:200]
+        raise CheckpointError(f"{path / 'params'}: cannot restore the parameters ({type(e).__name__}: {reason})") from None
+    finally:
+        checkpointer.close()  # its threads end here, not in a traceback at exit
 
     def policy(obs, key=None):
         return actor.apply(params, obs)

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from jaxnav.flags import finite, integer, require
+from jaxnav.flags import finite, integer, output_dir, require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,6 +117,7 @@ class DDPGConfig:
     """Also write the metrics.jsonl scalars as TensorBoard events in OUT/tensorboard."""
 
     def __post_init__(self):
+        output_dir("out", self.out)
         positive = ("num_envs", "total_env_steps", "updates_per_step", "batch_size", "buffer_size",
                     "policy_delay", "shards", "steps_per_call", "eval_every", "eval_episodes",
                     "checkpoint_every")

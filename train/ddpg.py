@@ -276,6 +276,9 @@ def main(argv=None) -> None:
         train(config)
     except (RunError, CheckpointError, ScenarioError, FloatingPointError, ValueError) as e:
         sys.exit(f"error: {e}")
+    except KeyboardInterrupt:
+        sys.exit(f"interrupted: {config.out}/checkpoints keeps the run's last checkpoint (one every "
+                 f"{config.checkpoint_every:,} env-steps); continue it with the same flags and --resume")
 
 
 if __name__ == "__main__":

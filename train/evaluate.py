@@ -131,6 +131,8 @@ class EvaluateConfig:
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
         require("gains", self.gains, not self.gains or self.policy == "pd", "no gains file unless --policy pd")
+        if self.json:
+            flags.output_file("json", self.json, (".json",))
 
 
 def main(argv=None) -> None:

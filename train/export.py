@@ -39,9 +39,25 @@ def actor_weights(params, offset, scale) -> dict[str, np.ndarray]:
     return out
 
 
+OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # jaxnav.OBS_NAMES, kept here for the robot
+
+
 def actor_forward(weights, obs):
-    """The actor in NumPy: obs (..., 6) -> action (..., 2) in [-1, 1] (ReLU hidden layers, tanh out)."""
-    x = (np.asarray(obs, np.float32) - weights["obs_offset"]) / weights["obs_scale"]
+    """The actor in NumPy: obs (..., 6) -> action (..., 2) in [-1, 1] (ReLU hidden layers, tanh out).
+
+    Raises:
+      ValueError: a NaN or infinite reading, named: a bad sensor value must not become a motor
+        command (the robot's loop stops the robot instead, as docs/interop.md shows).
+    """
+    obs = np.asarray(obs, np.float32)
+    if obs.shape[-1:] != (len(OBS_NAMES),):
+        raise ValueError(f"obs: expected (..., 6) readings {', '.join(OBS_NAMES)}, got shape {obs.shape}")
+    bad = ~np.isfinite(obs)
+    if bad.any():
+        i = int(np.argwhere(bad)[0][-1])
+        raise ValueError(f"obs: expected finite readings, got {obs[..., i].ravel()[bad[..., i].ravel()][0]} "
+                         f"in {OBS_NAMES[i]}")
+    x = (obs - weights["obs_offset"]) / weights["obs_scale"]
     n = sum(1 for k in weights if k.startswith("w"))
     for i in range(n):
         x = x @ weights[f"w{i}"] + weights[f"b{i}"]
@@ -125,9 +141,14 @@ class ExportConfig:
     """.npz file to write (run with train.export.actor_forward); empty: none."""
 
     def __post_init__(self):
+        from jaxnav import flags
+
         if not self.onnx and not self.numpy:
             raise ValueError("onnx, numpy: expected at least one file to write, got neither (give --onnx FILE "
                              "and/or --numpy FILE)")
+        for name, suffix in (("onnx", ".onnx"), ("numpy", ".npz")):
+            if getattr(self, name):
+                flags.output_file(name, getattr(self, name), (suffix,))
 
 
 def main(argv=None) -> None:

@@ -15,7 +15,7 @@ import sys
 
 from jaxnav import flags
 from jaxnav.env import make_env
-from jaxnav.flags import integer
+from jaxnav.flags import integer, require
 from jaxnav.policies import make_pd_policy
 from jaxnav.scenario import ScenarioError
 from train.checkpoint import CheckpointError, load_actor
@@ -79,10 +79,13 @@ class MatrixConfig:
     """Also write the metrics to this JSON file; empty: none."""
 
     def __post_init__(self):
-        for item in self.policy:
-            split_policy(item)
+        names = [split_policy(item)[0] for item in self.policy]
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        require("policy", " ".join(self.policy), not repeated, f"distinct names (repeated: {', '.join(repeated)})")
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
+        if self.json:
+            flags.output_file("json", self.json, (".json",))
 
 
 def main(argv=None) -> None:

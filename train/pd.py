@@ -78,6 +78,7 @@ class TuneConfig:
     def __post_init__(self):
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
+        flags.output_file("out", self.out, (".json",))
 
 
 def main(argv=None) -> None:

@@ -58,8 +58,7 @@ class EventsConfig:
         require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(sorted(dvs.PRESETS))}")
         given = [name for name in ("aedat4", "pedro") if getattr(self, name)] + (["bench"] if self.bench else [])
         require("aedat4, pedro, bench", ", ".join(given), len(given) <= 1, "at most one of them")
-        out = pathlib.Path(self.out)
-        require("out", self.out, not (out.exists() and not out.is_dir()), "a directory, not a file")
+        flags.output_dir("out", self.out)
 
 
 def convert(config: EventsConfig) -> None:

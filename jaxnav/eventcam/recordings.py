@@ -9,6 +9,9 @@ y, p (p in {0, 1}), and a label file of the same stem: YOLO text (class cx cy w 
 from __future__ import annotations
 
 import pathlib
+import subprocess
+import sys
+import tempfile
 import xml.etree.ElementTree as ElementTree
 from typing import NamedTuple
 
@@ -128,29 +131,31 @@ def read_labels(path: pathlib.Path) -> list[Box]:
     return read_voc_labels(path) if path.suffix == ".xml" else read_yolo_labels(path)
 
 
-def read_aedat4(path: str | pathlib.Path) -> tuple[np.ndarray, tuple[int, int]]:
+def read_aedat4(path: str | pathlib.Path, timeout_s: float | None = None) -> tuple[np.ndarray, tuple[int, int]]:
     """The events of an AEDAT4 recording's event stream: int64 (N, 4) t [us], x, y, p, and the
     sensor's (width, height). Read with dv-processing (iniVation's own library for its cameras'
-    format: it reads and writes AEDAT4, so a round trip can be tested)."""
-    import dv_processing as dv
-
+    format: it reads and writes AEDAT4, so a round trip can be tested), in a process of its own
+    that is stopped after `timeout_s` (default: 30 s + 2 s per MB): its reader can spin forever on
+    a damaged file, which then ends in an `EventFileError` naming it."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise EventFileError(f"{path}: no such file")
-    try:
-        recording = dv.io.MonoCameraRecording(str(path))
-        if not recording.isEventStreamAvailable():
-            raise EventFileError(f"{path}: the recording has no event stream")
-        width, height = recording.getEventResolution()
-        batches = []
-        while (batch := recording.getNextEventBatch()) is not None:
-            batches.append(batch.numpy())
-    except RuntimeError as e:
-        raise EventFileError(f"{path}: not a readable AEDAT4 file ({str(e).splitlines()[0]})") from e
-    table = np.concatenate(batches) if batches else np.zeros(0, [("timestamp", "<i8"), ("x", "<i2"),
-                                                                    ("y", "<i2"), ("polarity", "i1")])
-    events = np.stack([table["timestamp"], table["x"], table["y"], table["polarity"]], 1).astype(np.int64)
-    return check_events(events.reshape(-1, 4), str(path), width, height), (int(width), int(height))
+    timeout_s = 30.0 + 2.0 * path.stat().st_size / 1e6 if timeout_s is None else timeout_s
+    with tempfile.TemporaryDirectory() as tmp:
+        out = pathlib.Path(tmp) / "events.npz"
+        reader = pathlib.Path(__file__).with_name("_aedat4_reader.py")
+        try:
+            run = subprocess.run([sys.executable, str(reader), str(path), str(out)], capture_output=True, text=True,
+                                 timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise EventFileError(f"{path}: the AEDAT4 reader did not finish within {timeout_s:.0f} s "
+                                 f"(a damaged file?)") from None
+        if run.returncode != 0:
+            reason = (run.stderr.strip().splitlines() or [f"exit status {run.returncode}"])[-1]
+            raise EventFileError(f"{path}: {reason}")
+        with np.load(out) as saved:
+            events, (width, height) = saved["events"], saved["size"].tolist()
+    return check_events(events, str(path), width, height), (int(width), int(height))
 
 
 def write_aedat4(path: str | pathlib.Path, events: np.ndarray, width: int = WIDTH, height: int = HEIGHT,

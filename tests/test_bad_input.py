@@ -1,0 +1,282 @@
+"""Bad input everywhere (issue 23): no hang, no silent overwrite, no plausible-looking nonsense,
+errors before work that name the input. docs/errors.md lists what each input gets."""
+
+import copy
+import json
+import pathlib
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxnav
+from jaxnav import detection, flags
+from jaxnav.eventcam import recordings
+from jaxnav.scenario import ScenarioError, paper_scenario, scenario_from_dict
+
+
+# -- hangs ------------------------------------------------------------------------------------
+
+def test_a_damaged_aedat4_file_ends_in_an_error_naming_it_within_its_time(tmp_path):
+    rng = np.random.default_rng(1)
+    n = 2000
+    events = np.stack([np.sort(rng.integers(0, 2_000_000, n)) + 1_700_000_000_000_000, rng.integers(0, 346, n),
+                       rng.integers(0, 260, n), rng.integers(0, 2, n)], 1).astype(np.int64)
+    path = tmp_path / "rec.aedat4"
+    recordings.write_aedat4(path, events)
+    data = bytearray(path.read_bytes())
+    data[len(data) // 4:len(data) // 4 + 50] = b"\xff" * 50  # dv-processing's reader spins forever on this one
+    path.write_bytes(bytes(data))
+    t0 = time.monotonic()
+    with pytest.raises(recordings.EventFileError, match="rec.aedat4: the AEDAT4 reader did not finish within 5 s"):
+        recordings.read_aedat4(path, timeout_s=5)
+    assert time.monotonic() - t0 < 60  # bounded (generous: a loaded machine starts the reader slowly)
+
+
+@pytest.mark.parametrize("size", [[2000, 2000], [1e5, 1e5], [21, 1e308]])
+def test_a_map_the_grid_cannot_hold_is_refused_naming_the_field_and_the_limit(size):
+    with pytest.raises(ScenarioError, match=r"field 'size': expected at most 62,500 m\^2"):
+        scenario_from_dict({**paper_scenario().to_json(), "size": size})
+
+
+def test_the_largest_map_allowed_builds_its_cell_lists_vectorised():
+    big = scenario_from_dict({**paper_scenario().to_json(), "size": [250, 250]})
+    env = jaxnav.make_env(big)
+    assert env.params.world.cell_segments.shape[:2] == (500, 500)
+
+
+# -- silent overwrite -------------------------------------------------------------------------
+
+def test_a_run_directory_is_not_overwritten_without_being_told(tmp_path):
+    from detector.distill import DistillConfig
+    from eval.config import EvalConfig
+    from train.bc import BCConfig
+
+    (tmp_path / "bc").mkdir()
+    (tmp_path / "bc" / "network.json").write_text("{}")
+    with pytest.raises(ValueError, match="out: expected a directory without a run .*holds network.json; pass --overwrite"):
+        BCConfig(out=str(tmp_path / "bc"))
+    assert BCConfig(out=str(tmp_path / "bc"), overwrite=True).overwrite
+    (tmp_path / "ev").mkdir()
+    (tmp_path / "ev" / "summary.json").write_text("{}")
+    with pytest.raises(ValueError, match="holds summary.json; pass --overwrite"):
+        EvalConfig(out=str(tmp_path / "ev"), controllers="pd", detection="noise-model")
+    model = tmp_path / "model.json"
+    model.write_text("{}")
+    with pytest.raises(ValueError, match="out: expected a new file .*pass --overwrite"):
+        DistillConfig(out=str(model), plot=str(tmp_path / "p.png"), records=str(tmp_path / "r.npz"))
+
+
+# -- plausible-looking nonsense ---------------------------------------------------------------
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"dt": -0.1}, "dt: expected a positive number, got -0.1"),
+    ({"dt": 0.0}, "dt: expected a positive number, got 0.0"),
+    ({"v_max": -1.0}, "v_max: expected a positive number, got -1.0"),
+    ({"start_fraction": (0.5, 2.0)}, r"start_fraction: expected fractions within \[0, 1\]"),
+    ({"start_lateral": (-5.0, 5.0)}, "start_lateral: field 'path.*needs 5.30 m"),
+    ({"start_distance": (-1.0, 2.0)}, "start_distance: expected positive distances"),
+    ({"ped_speed": 1e9}, r"ped_speed: expected a walking speed in \[0, 3\] m/s"),
+    ({"davis": 293.0}, "davis: expected jaxnav.camera.Intrinsics"),
+])
+def test_meaningless_params_are_refused_naming_the_field(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        jaxnav.make_env(**overrides)
+
+
+def test_a_scenario_walking_at_a_billion_metres_a_second_is_refused():
+    with pytest.raises(ScenarioError, match=r"field 'speed': expected a walking speed in \(0, 3\] m/s, got 1000000000.0"):
+        scenario_from_dict({**paper_scenario().to_json(), "speed": 1e9})
+
+
+def _noise_fields():
+    return json.loads(pathlib.Path(detection.DEFAULT_NOISE_MODEL).read_text())
+
+
+def _set(path, value):
+    def change(fields):
+        *keys, last = path
+        target = fields
+        for k in keys:
+            target = target[k]
+        target[last] = value
+    return change
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda f: f.update(p_stay=np.full((4, 3, 3, 2), 3.0).tolist()), r"p_stay: expected values in \[0, 1\], got 3"),
+    (lambda f: f.update(p_recover=np.full((4, 3, 3, 2), -2.0).tolist()), r"p_recover: expected values in \[0, 1\]"),
+    (lambda f: f.update(scale_px=np.full((4, 3, 3, 2), -1.0).tolist()), r"scale_px: expected values in \[0, inf\]"),
+    (lambda f: f.update(latency_s=-0.1), "latency_s: expected a number >= 0, got -0.1"),
+    (lambda f: f.update(fp_start=3.0), r"fp_start: expected a probability in \[0, 1\]"),
+    (lambda f: f.update(fp_columns=[-50.0, 100.0, 400.0]), r"fp_columns: expected columns within the image"),
+    (_set(("bias_px", 0, 0, 0, 0), None), r"bias_px: expected finite numbers, got nan \(a null\?\)"),
+    (lambda f: f.update(bias_px="abc"), "bias_px: expected numbers of shape .* got a ragged or non-numeric table"),
+    (lambda f: f["bias_px"][0].pop(), "bias_px: expected numbers of shape .* got a ragged or non-numeric table"),
+])
+def test_a_noise_model_file_with_nonsense_is_named_with_the_file_and_field(tmp_path, change, message):
+    fields = copy.deepcopy(_noise_fields())
+    change(fields)
+    path = tmp_path / "model.json"
+    path.write_text(json.dumps(fields))
+    with pytest.raises(detection.NoiseModelError, match=f"model.json: {message}"):
+        detection.load_noise_model(path)
+
+
+def test_nan_gains_a_negative_width_and_damaged_weights_are_named(tmp_path):
+    import shutil
+
+    import torch
+
+    from detector import yolo
+    from jaxnav.policies import PDGains
+    from train.checkpoint import CheckpointError, load_actor
+
+    gains = tmp_path / "gains.json"
+    gains.write_text('{"kp_d": NaN}')
+    with pytest.raises(ValueError, match="gains.json: kp_d: expected a finite number, got nan"):
+        PDGains.load(gains)
+    actor = tmp_path / "actor"
+    shutil.copytree(pathlib.Path(__file__).parents[1] / "eval" / "actors" / "rl", actor)
+    settings = json.loads((actor / "network.json").read_text())
+    (actor / "network.json").write_text(json.dumps({**settings, "hidden": [30, -4]}))
+    with pytest.raises(CheckpointError, match=r"network.json: corrupt network settings \(hidden: expected positive"):
+        load_actor(actor)
+    weights = tmp_path / "w.pt"
+    yolo.save_weights(yolo.Yolo(yolo.YoloConfig(width=0.25)), weights)
+    data = torch.load(weights, weights_only=True)
+    del data["config"]["width"]
+    torch.save(data, tmp_path / "nowidth.pt")
+    with pytest.raises(yolo.WeightsError, match="nowidth.pt: a weights file whose config or state_dict is damaged"):
+        yolo.load_weights(tmp_path / "nowidth.pt")
+    data = torch.load(weights, weights_only=True)
+    data["state_dict"]["model.0.conv.weight"][0, 0, 0, 0] = float("nan")
+    torch.save(data, tmp_path / "nan.pt")
+    with pytest.raises(yolo.WeightsError, match="nan.pt: tensor model.0.conv.weight holds NaN"):
+        yolo.load_weights(tmp_path / "nan.pt")
+
+
+# -- the deployment path ----------------------------------------------------------------------
+
+def test_a_bad_sensor_reading_never_becomes_a_motor_command(tmp_path):
+    from train.export import actor_forward, export
+
+    weights = export(pathlib.Path(__file__).parents[1] / "eval" / "actors" / "rl", numpy_path=tmp_path / "a.npz")
+    good = np.array([0.7, 0.0, 180.0, 2.1, 3.0, 0.4], np.float32)
+    assert np.all(np.abs(actor_forward(weights, good)) <= 1)
+    for i, name in enumerate(("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")):
+        for bad in (np.nan, np.inf):
+            obs = good.copy()
+            obs[i] = bad
+            with pytest.raises(ValueError, match=f"obs: expected finite readings, got {bad} in {name}"):
+                actor_forward(weights, obs)
+    with pytest.raises(ValueError, match=r"obs: expected \(..., 6\) readings"):
+        actor_forward(weights, good[:5])
+
+
+# -- errors that came late or raw -------------------------------------------------------------
+
+def test_output_paths_are_checked_before_any_work(tmp_path, capsys):
+    import importlib
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    under = str(blocker / "x")
+    cases = [
+        ("train.evaluate", ["--policy", "pd", "--json", str(tmp_path)], "json: expected a file name ending in .json"),
+        ("train.evaluate", ["--policy", "pd", "--json", under + ".json"], "json: expected a path under a directory"),
+        ("train.pd", ["--out", str(tmp_path)], "out: expected a file name ending in .json"),
+        ("train.ddpg", ["--out", str(blocker)], "out: expected a directory, not a file"),
+        ("jaxnav.plot", ["--out", "x.xyz"], "out: expected a file name ending in .png"),
+        ("jaxnav.plot", ["--out", str(tmp_path / "m.png"), "--mcap", under + ".mcap"], "mcap: expected a path under"),
+        ("train.export", ["eval/actors/rl", "--onnx", under + ".onnx"], "onnx: expected a path under a directory"),
+        ("eval.run", ["--out", str(blocker), "--controllers", "pd", "--detection", "noise-model"],
+         "out: expected a directory, not a file"),
+        ("detector.bench", ["--threads", "0"], "threads: expected a positive integer, got 0"),
+        ("train.matrix", ["--policy", "PD=pd", "PD=pd"], "policy: expected distinct names (repeated: PD)"),
+    ]
+    for module, argv, message in cases:
+        with pytest.raises(SystemExit):
+            importlib.import_module(module).main(argv)
+        err = capsys.readouterr().err
+        assert message in err, (module, argv, err)
+        assert "Traceback" not in err
+
+
+def test_ctrl_c_says_what_was_kept_and_how_to_go_on(tmp_path, monkeypatch):
+    from train import bc, ddpg
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ddpg, "train", interrupted)
+    monkeypatch.setattr(bc, "train", interrupted)
+    with pytest.raises(SystemExit) as exit_info:
+        ddpg.main(["--out", str(tmp_path / "run")])
+    assert "interrupted: " in str(exit_info.value.code) and "--resume" in str(exit_info.value.code)
+    with pytest.raises(SystemExit) as exit_info:
+        bc.main(["--out", str(tmp_path / "bc")])
+    assert "interrupted: nothing was written" in str(exit_info.value.code)
+
+
+def test_a_bad_checkpoint_on_the_command_line_is_one_line(tmp_path):
+    import shutil
+    import subprocess
+    import sys
+
+    actor = tmp_path / "actor"
+    shutil.copytree(pathlib.Path(__file__).parents[1] / "eval" / "actors" / "rl", actor)
+    for part in ("d", "ocdbt.process_0"):
+        shutil.rmtree(actor / "params" / part)
+    run = subprocess.run([sys.executable, "-m", "train.evaluate", "--policy", str(actor), "--episodes", "2"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 1
+    assert run.stderr.strip().count("\n") == 0 and "cannot restore the parameters" in run.stderr, run.stderr
+
+
+def test_stepping_an_ended_gymnasium_episode_without_reset_raises():
+    from jaxnav.gym import FollowGymEnv
+
+    env = FollowGymEnv(d_col_min=10.0)  # every step is a collision
+    env.reset(seed=0)
+    _, _, terminated, _, _ = env.step(np.zeros(2, np.float32))
+    assert terminated
+    with pytest.raises(RuntimeError, match=r"the episode has ended \(collision\); call reset\(\) first"):
+        env.step(np.zeros(2, np.float32))
+
+
+def test_record_episode_without_reward_and_with_bad_arguments(tmp_path):
+    from jaxnav.record import RecordError, record_episode
+
+    env = jaxnav.make_env()
+    steps = 3
+    args = (env.scenario, env.params.world)
+    arrays = (np.zeros((steps, 3)), np.ones((steps, 2)), np.ones((steps, 6)), np.ones(steps, bool))
+    assert record_episode(tmp_path / "ok.mcap", *args, 0.1, *arrays).stat().st_size > 0  # reward: its default
+    with pytest.raises(RecordError, match="dt: expected a positive number of seconds per step, got -1"):
+        record_episode(tmp_path / "dt.mcap", *args, -1, *arrays)
+    with pytest.raises(RecordError, match="cannot write here"):
+        record_episode(tmp_path, *args, 0.1, *arrays)
+
+
+def test_small_misnamings_are_named_right():
+    with pytest.raises(ScenarioError, match="heldout:3: no such scenario file .*pools of maps: procedural, heldout"):
+        jaxnav.make_env("heldout:3")
+    env = jaxnav.make_env()
+    with pytest.raises(ValueError, match="num_episodes: expected a positive integer, got 0"):
+        jaxnav.episodes(env, lambda obs, key: jnp.zeros(2), jax.random.key(0), 0, 10)
+
+
+def test_output_checks_name_the_field_and_accept_what_can_be_written(tmp_path):
+    flags.output_dir("out", str(tmp_path / "new" / "deeper"))
+    flags.output_dir("out", str(tmp_path), ("metrics.json",), overwrite=False)  # a directory without a run
+    (tmp_path / "metrics.json").write_text("{}")
+    flags.output_dir("out", str(tmp_path), ("metrics.json",), overwrite=True)
+    with pytest.raises(ValueError, match="holds metrics.json; pass --overwrite"):
+        flags.output_dir("out", str(tmp_path), ("metrics.json",), overwrite=False)
+    flags.output_file("json", str(tmp_path / "new.json"), (".json",))
+    (tmp_path / "old.json").write_text("{}")
+    with pytest.raises(ValueError, match="json: expected a new file"):
+        flags.output_file("json", str(tmp_path / "old.json"), (".json",), overwrite=False)
