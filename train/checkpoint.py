@@ -3,8 +3,13 @@ the network settings as JSON beside it (`network.json`)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import pathlib
+import sys
+import tempfile
+import time
 
 import jax
 import orbax.checkpoint as ocp
@@ -26,6 +31,30 @@ def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra:
     settings = {"network": "Actor", "hidden": list(hidden), **(extra or {})}
     (path / "network.json").write_text(json.dumps(settings, indent=1) + "\n")
     return path
+
+
+@contextlib.contextmanager
+def _quiet_on_failure(grace_s: float = 0.2):
+    """Holds back what is written to stderr (file descriptor 2) inside: replayed if the block
+    succeeds, dropped if it raises. After a failed restore, tensorstore's threads print asyncio
+    tracebacks ("Event loop is closed") for a moment; the error itself names the path."""
+    sys.stderr.flush()
+    saved, sink = os.dup(2), tempfile.TemporaryFile()
+    os.dup2(sink.fileno(), 2)
+    failed = True
+    try:
+        yield
+        failed = False
+    finally:
+        if failed:
+            time.sleep(grace_s)  # the stray callbacks land in the sink, not on the terminal
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        if not failed:
+            sink.seek(0)
+            os.write(2, sink.read())
+        sink.close()
 
 
 def load_actor(path: str | pathlib.Path):
@@ -51,14 +80,16 @@ def load_actor(path: str | pathlib.Path):
         raise CheckpointError(f"{settings_file}: corrupt network settings ({e})") from e
     actor = Actor(hidden)
     template = actor.init(jax.random.key(0), jax.numpy.zeros(6))
-    checkpointer = ocp.StandardCheckpointer()
-    try:
-        params = checkpointer.restore(path / "params", template)
-    except Exception as e:  # orbax raises several kinds for missing or damaged files
-        reason = str(e).splitlines()[0][:200]
-        raise CheckpointError(f"{path / 'params'}: cannot restore the parameters ({type(e).__name__}: {reason})") from None
-    finally:
-        checkpointer.close()  # its threads end here, not in a traceback at exit
+    with _quiet_on_failure():
+        checkpointer = ocp.StandardCheckpointer()
+        try:
+            params = checkpointer.restore(path / "params", template)
+        except Exception as e:  # orbax raises several kinds for missing or damaged files
+            reason = str(e).splitlines()[0][:200]
+            raise CheckpointError(f"{path / 'params'}: cannot restore the parameters ({type(e).__name__}: "
+                                  f"{reason})") from None
+        finally:
+            checkpointer.close()
 
     def policy(obs, key=None):
         return actor.apply(params, obs)
