@@ -4,7 +4,9 @@ the network settings as JSON beside it (`network.json`)."""
 from __future__ import annotations
 
 import contextlib
+import gc
 import json
+import logging
 import os
 import pathlib
 import sys
@@ -33,11 +35,17 @@ def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra:
     return path
 
 
+def _unretrieved(record) -> bool:
+    """False (drop) for asyncio's "Task exception was never retrieved" of a failed restore's tasks."""
+    return not str(record.msg).startswith("Task exception was never retrieved")
+
+
 @contextlib.contextmanager
-def _quiet_on_failure(grace_s: float = 0.2):
+def _quiet_on_failure(grace_s: float = 0.5):
     """Holds back what is written to stderr (file descriptor 2) inside: replayed if the block
     succeeds, dropped if it raises. After a failed restore, tensorstore's threads print asyncio
-    tracebacks ("Event loop is closed") for a moment; the error itself names the path."""
+    tracebacks ("Event loop is closed") for a moment, and orbax's failed tasks log "Task exception
+    was never retrieved" when they are collected; the error itself names the path."""
     sys.stderr.flush()
     saved, sink = os.dup(2), tempfile.TemporaryFile()
     os.dup2(sink.fileno(), 2)
@@ -46,8 +54,10 @@ def _quiet_on_failure(grace_s: float = 0.2):
         yield
         failed = False
     finally:
-        if failed:
-            time.sleep(grace_s)  # the stray callbacks land in the sink, not on the terminal
+        if failed:  # the stray callbacks, and the failed tasks' "never retrieved" logs, land in the sink
+            logging.getLogger("asyncio").addFilter(_unretrieved)  # and any such task collected later is not logged
+            time.sleep(grace_s)
+            gc.collect()
         sys.stderr.flush()
         os.dup2(saved, 2)
         os.close(saved)
