@@ -11,7 +11,6 @@ timed: latency does not depend on the weights.
 from __future__ import annotations
 
 import dataclasses
-import io
 import statistics
 import sys
 import time
@@ -21,6 +20,7 @@ import torch
 
 from detector import boxes as box_ops
 from detector import yolo
+from detector.detector import onnx_bytes
 from jaxnav import flags
 from jaxnav.flags import integer, require
 
@@ -36,13 +36,6 @@ def _median_ms(fn, repeats: int) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _onnx(model: yolo.Yolo, x: torch.Tensor) -> bytes:
-    buffer = io.BytesIO()
-    torch.onnx.export(model, (x,), buffer, input_names=["images"], output_names=["boxes"], opset_version=17,
-                      dynamo=False)
-    return buffer.getvalue()
-
-
 def bench(model: yolo.Yolo, sizes=(256, 352), threads: int = 2, repeats: int = 30, log=print) -> list[dict]:
     torch.set_num_threads(threads)
     model = yolo.fuse(model)
@@ -54,7 +47,7 @@ def bench(model: yolo.Yolo, sizes=(256, 352), threads: int = 2, repeats: int = 3
             rows.append({"runtime": "torch (BN fused)", "input": f"{w} x {h}",
                          "ms": _median_ms(lambda: model(x), repeats)})
         try:
-            onnx = _onnx(model, x)
+            onnx = onnx_bytes(model, (h, w))
         except (ImportError, torch.onnx.OnnxExporterError) as e:
             log(f"ONNX export: {e} (pip install onnx onnxruntime)")
             continue

@@ -3,17 +3,28 @@
 An SAE (2, H, W) (paper Eq. 1, 0..255; `jaxnav.eventcam.sae`) becomes the network's 3-channel input as
 PEDRo's frames are (`sae.detector_input`: the composite in [0, 1], grey as RGB), letterboxed to
 the input size; the network's boxes go through OpenCV's NMS and back to image pixels.
+
+Two runtimes run the same fused network: torch, and onnxruntime on its ONNX export (opset 17,
+batch axis dynamic; exported in memory on the first call at an input size). On this 2-core CPU
+onnxruntime takes about half torch's time per frame (`python -m detector.bench`); the boxes agree
+to float rounding (tests/test_detector.py).
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import io
+import warnings
+
 import numpy as np
 import torch
 
 from detector import boxes as box_ops
 from detector import yolo
+
+
+RUNTIMES = ("torch", "onnxruntime")
 
 
 class Boxes(NamedTuple):
@@ -31,6 +42,17 @@ def network_input(sae_frames: np.ndarray) -> np.ndarray:
     return np.repeat(gray[:, None].astype(np.float32), 3, 1)
 
 
+def onnx_bytes(model: yolo.Yolo, hw: tuple[int, int]) -> bytes:
+    """The network as ONNX (opset 17, TorchScript exporter; input "images" (B, 3, h, w) with a
+    dynamic batch axis, output "boxes")."""
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter needs no onnxscript
+        torch.onnx.export(model, (torch.zeros(1, 3, *hw),), buffer, input_names=["images"], output_names=["boxes"],
+                          opset_version=17, dynamo=False, dynamic_axes={"images": {0: "batch"}, "boxes": {0: "batch"}})
+    return buffer.getvalue()
+
+
 class Detector:
     """A YOLOv5 network with its pre- and post-processing, in eval mode with BatchNorm fused.
 
@@ -38,17 +60,21 @@ class Detector:
       model: a `yolo.Yolo` (e.g. `yolo.load_weights(path)`).
       image_size: the input's longest side [px], a multiple of 32 (346 x 260 at 352 -> 352 x 288).
       score_threshold, iou_threshold: NMS settings (upstream's defaults 0.25, 0.45).
-      threads: torch's intra-op threads, set on construction (with JAX in the same process, leave
-        it a core: they slow each other down badly when both take every core).
+      threads: the runtime's intra-op threads (torch's are process-wide: set on construction).
+      runtime: "torch" or "onnxruntime" (RUNTIMES).
     """
 
     def __init__(self, model: yolo.Yolo, image_size: int = 352, score_threshold: float = 0.25,
-                 iou_threshold: float = 0.45, threads: int | None = None):
-        if threads is not None:
+                 iou_threshold: float = 0.45, threads: int | None = None, runtime: str = "torch"):
+        if runtime not in RUNTIMES:
+            raise ValueError(f"runtime: expected one of {', '.join(RUNTIMES)}, got {runtime!r}")
+        if threads is not None and runtime == "torch":
             torch.set_num_threads(threads)
         self.model = yolo.fuse(model)
         self.image_size = image_size
         self.score_threshold, self.iou_threshold = score_threshold, iou_threshold
+        self.runtime, self.threads = runtime, threads
+        self._sessions = {}  # onnxruntime sessions by input (h, w)
         box_ops.input_size(260, 346, image_size)  # fails early on a size that is not a multiple of 32
 
     def __call__(self, sae_frames: np.ndarray) -> list[Boxes] | Boxes:
@@ -67,9 +93,27 @@ class Detector:
         h, w = images.shape[2:]
         size = box_ops.input_size(h, w, self.image_size)
         batch, lbs = zip(*(box_ops.letterbox(image, size, fill=0.0) for image in images))
-        with torch.inference_mode():
-            out = self.model(torch.from_numpy(np.stack(batch))).numpy()
+        x = np.stack(batch)
+        if self.runtime == "onnxruntime":
+            out = self._session(x.shape[2:]).run(None, {"images": x})[0]
+        else:
+            with torch.inference_mode():
+                out = self.model(torch.from_numpy(x)).numpy()
         return [self._boxes(o, lb) for o, lb in zip(out, lbs)]
+
+    def _session(self, hw: tuple[int, int]):
+        if hw not in self._sessions:
+            import onnxruntime
+
+            options = onnxruntime.SessionOptions()
+            if self.threads is not None:
+                options.intra_op_num_threads = self.threads
+            options.inter_op_num_threads = 1
+            # Idle threads sleep instead of spinning: JAX runs between calls, and another process may.
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            self._sessions[hw] = onnxruntime.InferenceSession(onnx_bytes(self.model, hw), options,
+                                                              providers=["CPUExecutionProvider"])
+        return self._sessions[hw]
 
     def _boxes(self, out: np.ndarray, lb: box_ops.Letterbox) -> Boxes:
         scores_all = out[:, 4:5] * out[:, 5:]

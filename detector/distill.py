@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from detector import dataset, metrics, noise_fit, yolo
-from detector.detector import Detector
+from detector.detector import RUNTIMES, Detector
 from jaxnav import camera, detection
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
@@ -63,9 +63,13 @@ class DistillConfig:
     seed: int = 0
     """Seeds the sequences and the model's validation draws."""
     threads: int = 2
-    """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
+    """The detector runtime's CPU threads (JAX renders, then the detector runs: they take turns)."""
+    runtime: str = "onnxruntime"
+    """The detector's runtime: onnxruntime or torch (the same boxes; onnxruntime the faster)."""
     records: str = "runs/distill/records.npz"
-    """Where the detector's per-step records are saved (read back with --refit)."""
+    """Where the detector's per-step records are saved (read back with --refit); with --refit a
+    comma-separated list fits their union (e.g. these open-loop records and python -m eval.record's
+    closed-loop ones)."""
     refit: bool = False
     """Fit and validate the records saved in RECORDS again instead of rendering."""
     latency_ms: float = 22.9
@@ -82,6 +86,8 @@ class DistillConfig:
             raise ValueError(f"sequences: expected at least 5 (one in five is held out), got {self.sequences}")
         if self.steps < 2:
             raise ValueError(f"steps: expected at least 2 (transitions need two), got {self.steps}")
+        if self.runtime not in RUNTIMES:
+            raise ValueError(f"runtime: expected one of {', '.join(RUNTIMES)}, got {self.runtime!r}")
         if self.preset not in dvs.PRESETS:
             raise ValueError(f"preset: expected one of {', '.join(sorted(dvs.PRESETS))}, got {self.preset!r}")
         if isinstance(self.latency_ms, bool) or not isinstance(self.latency_ms, (int, float)) \
@@ -91,13 +97,23 @@ class DistillConfig:
             raise ValueError(f"score: expected a number in (0, 1), got {self.score!r}")
         if not pathlib.Path(self.weights).is_file():
             raise ValueError(f"weights: no such file {self.weights}")
-        if self.refit and not pathlib.Path(self.records).is_file():
-            raise ValueError(f"records: no such file {self.records} to refit (run without --refit first)")
+        paths = self.record_paths
+        if self.refit:
+            for path in paths:
+                if not path.is_file():
+                    raise ValueError(f"records: no such file {path} to refit (run without --refit first)")
+        elif len(paths) != 1:
+            raise ValueError(f"records: expected one file to render into (a list only with --refit), got {self.records!r}")
         from jaxnav import flags
 
         flags.output_file("out", self.out, (".json",), self.overwrite)
         flags.output_file("plot", self.plot, (".png",))
-        flags.output_file("records", self.records, (".npz",))
+        if not self.refit:
+            flags.output_file("records", self.records, (".npz",))
+
+    @property
+    def record_paths(self) -> list[pathlib.Path]:
+        return [pathlib.Path(p.strip()) for p in self.records.split(",") if p.strip()]
 
 
 def held_out(seed: int) -> bool:
@@ -132,15 +148,16 @@ def make_sequence_renderer(params, steps: int, preset: str):
     return jax.jit(run)
 
 
-def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndarray, dict]:
-    """Renders the sequences and runs the detector: the records, which sequences are held out, and
-    timing figures."""
+def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndarray, dict, dict]:
+    """Renders the sequences and runs the detector: the records, which sequences are held out,
+    timing figures and what else each step had (the robot's turn rate, (S, T))."""
     params = make_env("paper", detector=GaussianDetector()).params  # the camera's geometry; no noise model
     render = make_sequence_renderer(params, config.steps, config.preset)
     model = yolo.load_weights(config.weights, expect_classes=("person",))
-    detector = Detector(model, config.image_size, score_threshold=config.score, threads=config.threads)
+    detector = Detector(model, config.image_size, score_threshold=config.score, threads=config.threads,
+                        runtime=config.runtime)
     fields = {name: [] for name in noise_fit.Records._fields}
-    held, t_render, t_detect = [], 0.0, 0.0
+    held, turn, t_render, t_detect = [], [], 0.0, 0.0
     t0 = time.perf_counter()
     for i in range(config.sequences):
         seed = SEED_BASE + config.seed * 1_000_003 + i
@@ -164,6 +181,7 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
                             ("image_speed", speed_px), ("walk_speed", walk)):
             fields[name].append(value)
         held.append(held_out(seed))
+        turn.append(np.full(config.steps, clip.robot_vel[1], np.float32))
         if (i + 1) % 25 == 0 or i + 1 == config.sequences:
             rate = (i + 1) * config.steps / (time.perf_counter() - t0)
             print(f"\r{i + 1:5d}/{config.sequences} sequences  {rate:5.1f} steps/s", end="", file=sys.stderr,
@@ -184,7 +202,39 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
               "seconds": round(time.perf_counter() - t0, 1)}
     log(f"rendered and detected {steps} steps in {timing['seconds']:.0f} s; detector batch 1: "
         f"{timing['detector_ms_batch1_median']:.1f} ms")
-    return records, np.asarray(held), timing
+    return records, np.asarray(held), timing, {"turn_rate": np.asarray(turn)}
+
+
+def read_records(path: pathlib.Path) -> tuple[noise_fit.Records, np.ndarray, dict, str]:
+    """A records file (this command's or `python -m eval.record`'s): the records, which sequences
+    are held out, its timing or run figures, and the command that made it.
+
+    Raises:
+      NoiseModelError: a file that is not such records, named with what is wrong.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as saved:
+            missing = [k for k in (*noise_fit.Records._fields, "held_out", "timing", "command") if k not in saved]
+            if missing:
+                raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
+            records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
+            held, info, command = saved["held_out"], json.loads(str(saved["timing"])), str(saved["command"])
+    except (OSError, ValueError, EOFError) as e:
+        if isinstance(e, detection.NoiseModelError):
+            raise
+        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
+    shape = records.visible.shape
+    if len(shape) != 2 or any(np.shape(a) != shape for a in records) or held.shape != shape[:1]:
+        raise detection.NoiseModelError(f"{path}: records of mismatched shapes (expected (S, T) arrays and (S,) held_out)")
+    return records, held.astype(bool), info, command
+
+
+def union(parts: list[noise_fit.Records]) -> noise_fit.Records:
+    steps = {p.visible.shape[1] for p in parts}
+    if len(steps) > 1:
+        raise detection.NoiseModelError(f"records: sequences of different lengths {sorted(steps)}; "
+                                        "record them with the same --steps / --chunk")
+    return noise_fit.Records(*(np.concatenate(x) for x in zip(*parts)))
 
 
 def subset(records: noise_fit.Records, rows: np.ndarray) -> noise_fit.Records:
@@ -280,18 +330,18 @@ def card_text(fields: dict, config: DistillConfig, lines: list[str], report: dic
         "detector plus Gaussian noise instead). Made by this project's own command on its 2-core CPU:",
         "",
         "```bash",
-        *([c["rendered_by"], f"{command}  # fits the records of the run above again"] if c["rendered_by"] != command
-          else [command]),
+        *[s["command"] for s in c["sources"] if s["command"] != command],
+        command,
         "```",
         "",
         f"- Detector: `{c['weights']}` (sha256 `{c['weights_sha256']}`), input {config.image_size}, "
         f"score >= {config.score}.",
-        f"- Data: {c['sequences']} sequences of {config.steps} steps (10 Hz), DVS preset `{config.preset}`, "
-        f"{c['fit_sequences']} fitted, {c['held_out_sequences']} held out; {c['steps_visible_fit']} fitted steps "
-        "with the person visible.",
-        f"- Wall time of the rendering run: {c['timing']['seconds']:.0f} s (render and events {c['timing']['render_events_ms_per_step']} ms per "
-        f"step, detector {c['timing']['detector_ms_per_step_batched']} ms per step in batches of {config.steps}).",
-        f"- Latency: the detector's median batch-1 time here, {c['timing']['detector_ms_batch1_median']} ms.",
+        f"- Data: {c['sequences']} sequences of {c['steps']} steps (10 Hz), {c['fit_sequences']} fitted, "
+        f"{c['held_out_sequences']} held out; {c['steps_visible_fit']} fitted steps with the person visible:",
+        *[f"  - `{s['file']}`: {s['sequences']} sequences, made by `{s['command']}` "
+          f"({s['info'].get('seconds', 0):.0f} s)" for s in c["sources"]],
+        f"- Latency: {1e3 * fields['latency_s']:.1f} ms, a stated parameter (`--latency-ms`: the detector's batch-1 "
+        "median measured when the first model was distilled), never a wall time measured here.",
         f"- Bins: {', '.join(f'{k} {v}' for k, v in fields['axes'].items())} (inner edges); a bin with few",
         f"  samples borrows {noise_fit.PSEUDO_COUNT:g} pseudo-samples from its neighbours' pooled estimate "
         "(`detector.noise_fit`).",
@@ -340,18 +390,20 @@ def bin_rows(fields: dict, report: dict) -> list[str]:
 def distill(config: DistillConfig, command: str, log=print) -> dict:
     """The whole of `python -m detector.distill`; returns the written fields."""
     t0 = time.perf_counter()
-    path = pathlib.Path(config.records)
     if config.refit:
-        saved = np.load(path, allow_pickle=False)
-        records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
-        held, timing = saved["held_out"], json.loads(str(saved["timing"]))
-        rendered_by = str(saved["command"])
-        log(f"refitting {path}: {records.visible.size} steps (rendered by {rendered_by})")
+        read = [read_records(path) for path in config.record_paths]
+        for path, (r, _, _, made_by) in zip(config.record_paths, read):
+            log(f"refitting {path}: {r.visible.shape[0]} sequences of {r.visible.shape[1]} steps (made by {made_by})")
+        records, held = union([r[0] for r in read]), np.concatenate([r[1] for r in read])
+        sources = [{"file": str(path), "sequences": int(r[0].visible.shape[0]), "command": r[3], "info": r[2]}
+                   for path, r in zip(config.record_paths, read)]
     else:
-        records, held, timing = sample(config, log)
-        rendered_by = command
+        records, held, timing, extra = sample(config, log)
+        path = config.record_paths[0]
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(path, held_out=held, timing=json.dumps(timing), command=command, **records._asdict())
+        np.savez_compressed(path, held_out=held, timing=json.dumps(timing), command=command, **extra,
+                            **records._asdict())
+        sources = [{"file": str(path), "sequences": config.sequences, "command": command, "info": timing}]
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
     fields = noise_fit.fit(subset(records, fit_rows), latency_s=config.latency_ms * 1e-3)
     report = noise_fit.validate(fields, subset(records, val_rows), jax.random.key(config.seed))
@@ -360,10 +412,10 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
         log(line)
     digest = hashlib.sha256(pathlib.Path(config.weights).read_bytes()).hexdigest()
     fields["card"] = {
-        "command": command, "rendered_by": rendered_by, "weights": pathlib.Path(config.weights).name, "weights_sha256": digest,
-        "preset": config.preset, "sequences": config.sequences, "steps": config.steps,
+        "command": command, "sources": sources, "weights": pathlib.Path(config.weights).name,
+        "weights_sha256": digest, "sequences": len(held), "steps": int(records.visible.shape[1]),
         "fit_sequences": len(fit_rows), "held_out_sequences": len(val_rows),
-        "steps_visible_fit": int(subset(records, fit_rows).visible.sum()), "timing": timing,
+        "steps_visible_fit": int(subset(records, fit_rows).visible.sum()),
         "seconds": round(time.perf_counter() - t0, 1), "validation": lines,
     }
     out = pathlib.Path(config.out)
@@ -388,7 +440,7 @@ def main(argv=None) -> None:
     except (yolo.WeightsError, detection.NoiseModelError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
-        kept = "" if config.refit or not pathlib.Path(config.records).is_file() else \
+        kept = "" if config.refit or not config.record_paths[0].is_file() else \
             f"; {config.records} holds the last complete rendering (--refit fits it again)"
         sys.exit(f"interrupted: {config.out} is unchanged (it is replaced only at the end){kept}")
 

@@ -1,8 +1,8 @@
 """The event camera in the closed loop: the motion adapter of `jaxnav.eventcam` for 10 Hz steps.
 
 The robot moves at constant (v, w) within a control step and the pedestrian walks the path at
-constant speed, so the scene at any instant of a step is a pure function of the step's start
-(pose, previous and new velocity, arc length). The window that the detector reads ends `latency`
+the step's speed (the env's walk: constant, or varied from step to step), so the scene at any instant of a step is a pure function of the step's start
+(pose, previous and new velocity, arc length, walking speed). The window that the detector reads ends `latency`
 before the control instant (the box arrives that much later, as the noise model assumes).
 
 `history="shortcut"` (the default) powers the pixels on 2 windows before the read one (13 renders
@@ -41,13 +41,14 @@ class Step(NamedTuple):
     vel_before: jnp.ndarray  # (2,) the velocity that brought the robot to `pose`
     vel: jnp.ndarray  # (2,) the velocity of this step
     ped_s: jnp.ndarray  # () the pedestrian's arc length at t_k
+    ped_v: jnp.ndarray  # () m/s, the pedestrian's speed over this step (and the step before)
 
 
 def step_scene(params, world) -> eventcam.SceneAt:
     """Robot pose and person at `t` s after a `Step`'s start (t < 0: the previous step)."""
     def at(step: Step, t):
         pose = robot.integrate(step.pose, jnp.where(t < 0, step.vel_before, step.vel), t)
-        ped = pedestrian.locate(world, step.ped_s + params.ped_speed * t, params.ped_speed, params.ped_stride)
+        ped = pedestrian.locate(world, step.ped_s + step.ped_v * t, step.ped_v, params.ped_stride)
         return pose, eventcam.Person(ped.xy, ped.heading, ped.gait_phase)
 
     return at

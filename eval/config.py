@@ -8,12 +8,21 @@ import pathlib
 from jaxnav.eventcam import dvs
 from eval.camera import HISTORIES, WINDOWS
 from jaxnav.maps import pool_seeds
-from jaxnav.flags import finite, integer, output_dir, require
+from jaxnav.flags import choices, finite, integer, items, output_dir, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
 WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
 CONTROLLERS = ("pd", "il", "rl")
 DETECTIONS = ("yolo", "noise-model")
+MOTIONS = ("auto", "constant", "varied")
+RUNTIMES = ("onnxruntime", "torch")  # detector.detector.RUNTIMES (not imported: torch loads only with yolo)
+
+
+def check_maps(name: str, text: str) -> None:
+    """ValueError naming `name` unless `text` lists distinct single maps, comma-separated."""
+    maps = items(text)
+    require(name, text, bool(maps) and all(pool_seeds(m) is None for m in maps) and len(set(maps)) == len(maps),
+            "a comma-separated list of maps (paper, procedural:SEED or JSON paths), no pool")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,7 +36,11 @@ class EvalConfig:
     seed: int = 0
     """Seeds the starts (jaxnav.seeds' evaluation stream), the DVS pixels and the sensor noise."""
     scenario: str = "paper"
-    """Built-in scenario name or scenario JSON path."""
+    """Comma-separated maps, run in turn: paper, procedural:SEED (e.g. the held-out maps
+    procedural:1000000 ...) or scenario JSON paths; with several, each gets its own directory in OUT."""
+    motion: str = "auto"
+    """The walk: constant (the map's speed), varied (a speed profile per episode, never above
+    ped_speed_max) or auto (varied on procedural maps, constant on the others)."""
     out: str = "runs/eval/default"
     """Output directory: summary.json, table.md, plots, videos, fidelity.md."""
     detection: str = "yolo"
@@ -41,6 +54,14 @@ class EvalConfig:
     """The PD's gains: a JSON file of python -m train.pd, '' for the built-in gains."""
     weights: str = str(WEIGHTS)
     """Detector weights (torch state_dict)."""
+    runtime: str = "onnxruntime"
+    """The detector's runtime: onnxruntime (the faster here) or torch; the same boxes."""
+    noise_model: str = ""
+    """With --detection noise-model: the noise-model file ('' for the shipped one)."""
+    loop_from: str = ""
+    """An earlier run's OUT: the controllers it ran in the loop with these settings (the same
+    checkpoint contents, by hash) are read from it instead of run again, e.g. to compare another
+    noise model or a retrained actor against the same loop episodes."""
     image_size: int = 256
     """Detector input's longest side [px] (the shipped weights were trained at 256)."""
     score: float = 0.25
@@ -72,19 +93,16 @@ class EvalConfig:
     mcap: bool = False
     """Write CONTROLLER.mcap of each controller's first episode for Foxglove (jaxnav.record)."""
     threads: int = 2
-    """torch's CPU threads (JAX renders, then torch detects: they take turns)."""
+    """The detector runtime's CPU threads (JAX renders, then the detector runs: they take turns)."""
     resamples: int = 1000
     """Episode resamples of the bootstrap that gives every figure its 95 % interval (and RL - PD, RL - IL theirs)."""
     overwrite: bool = False
     """Replace a run already in OUT (its summary.json); without it such an OUT is refused."""
 
     def __post_init__(self):
-        names = self.controller_names
-        require("controllers", self.controllers, bool(names) and all(n in CONTROLLERS for n in names)
-                and len(set(names)) == len(names), f"a comma-separated list of {', '.join(CONTROLLERS)}")
-        modes = self.detection_modes
-        require("detection", self.detection, bool(modes) and all(m in DETECTIONS for m in modes)
-                and len(set(modes)) == len(modes), f"a comma-separated list of {', '.join(DETECTIONS)}")
+        names, modes = self.controller_names, self.detection_modes
+        choices("controllers", self.controllers, CONTROLLERS)
+        choices("detection", self.detection, DETECTIONS)
         for name in ("episodes", "image_size", "count", "adaptive_hold", "threads"):
             integer(name, getattr(self, name), 1)
         integer("seed", self.seed, 0)
@@ -95,8 +113,13 @@ class EvalConfig:
                 "a positive number")
         require("latency_ms", self.latency_ms, finite(self.latency_ms) and (self.latency_ms >= 0 or
                 self.latency_ms == -1.0) and self.latency_ms < 60, "-1 or a number in [0, 60)")
-        require("scenario", self.scenario, pool_seeds(self.scenario) is None,
-                "one map (paper, procedural:SEED or a JSON path), not a pool")
+        check_maps("scenario", self.scenario)
+        require("motion", self.motion, self.motion in MOTIONS, f"one of {', '.join(MOTIONS)}")
+        require("runtime", self.runtime, self.runtime in RUNTIMES, f"one of {', '.join(RUNTIMES)}")
+        if self.loop_from:
+            require("loop_from", self.loop_from, pathlib.Path(self.loop_from).is_dir(), "an earlier run's directory")
+        if self.noise_model:
+            require("noise_model", self.noise_model, pathlib.Path(self.noise_model).is_file(), "an existing noise-model file")
         require("window", self.window, self.window in WINDOWS, f"one of {', '.join(WINDOWS)}")
         require("history", self.history, self.history in HISTORIES, f"one of {', '.join(HISTORIES)}")
         require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(dvs.PRESETS)}")
@@ -114,8 +137,18 @@ class EvalConfig:
 
     @property
     def controller_names(self) -> tuple[str, ...]:
-        return tuple(n.strip() for n in self.controllers.split(",") if n.strip())
+        return items(self.controllers)
+
+    @property
+    def scenarios(self) -> tuple[str, ...]:
+        return items(self.scenario)
+
+    def motion_on(self, spec: str) -> str:
+        """The walk on map `spec` (`motion`, with auto resolved)."""
+        if self.motion != "auto":
+            return self.motion
+        return "varied" if spec.startswith("procedural:") else "constant"
 
     @property
     def detection_modes(self) -> tuple[str, ...]:
-        return tuple(m.strip() for m in self.detection.split(",") if m.strip())
+        return items(self.detection)

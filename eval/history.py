@@ -29,13 +29,15 @@ from train.evaluate import run_episodes
 WARMUPS = (0, 1, 2, 4)
 
 
-def motion(ep, steps: int) -> cam.Step:
-    """The (T, 1) camera steps of episode 0 of `ep` (numpy Episodes), at most `steps` long."""
+def motion(ep, steps: int, dt: float) -> cam.Step:
+    """The (T, 1) camera steps of episode 0 of `ep` (numpy Episodes, steps of `dt` s), at most
+    `steps` long."""
     n = min(int(ep.length[0]), steps)
     pose = np.concatenate([ep.start_pose[None, 0], ep.pose[:n - 1, 0]])
     vel_before = np.concatenate([ep.start_obs[None, 0, :2], ep.obs[:n - 1, 0, :2]])
     ped_s = np.concatenate([ep.start_ped_s[None, 0], ep.ped_s[:n - 1, 0]])
-    return cam.Step(pose[:, None], vel_before[:, None], ep.obs[:n, 0, :2][:, None], ped_s[:, None])
+    ped_v = (ep.ped_s[:n, 0] - ped_s) / dt
+    return cam.Step(pose[:, None], vel_before[:, None], ep.obs[:n, 0, :2][:, None], ped_s[:, None], ped_v[:, None])
 
 
 def compare(steps: int = 300, seed: int = 0, weights: str | None = None, log=print) -> dict:
@@ -45,7 +47,7 @@ def compare(steps: int = 300, seed: int = 0, weights: str | None = None, log=pri
 
     env = make_env("paper")
     ep = run_episodes(env, make_pd_policy(env.params), seeds.stream(seed, "evaluation"), 1)
-    track = motion(ep, steps)
+    track = motion(ep, steps, env.params.dt)
     latency = default_detector().latency_s
     scene = cam.scene_of(env.scenario)
     full = cam.make_camera(env.params, env.params.world, scene, history="full", latency_s=latency)

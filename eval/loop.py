@@ -18,8 +18,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from eval import camera as cam
-from jaxnav import robot
+from jaxnav import pedestrian, robot
+from jaxnav.camera import Target
 from jaxnav.detection import Given
+from jaxnav.env import target_of
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes
 from jaxnav.wrappers import OneEpisode
@@ -32,8 +34,10 @@ class Record(NamedTuple):
 
     true_box: np.ndarray  # (T, B, 4) the renderer's box of the person at the read window's end; -1 if unseen
     det_box: np.ndarray  # (T, B, 4) the detector's best box; nan if none
+    det_score: np.ndarray  # (T, B) its score; nan if none
     called: np.ndarray  # (T, B) bool, the detector ran on this step's window
     active: np.ndarray  # (T, B) pixels with an event in the read window
+    target: Target  # (T, B) the env's ideal view after the step: the conditions a noise model looks up
 
 
 class Run(NamedTuple):
@@ -60,7 +64,7 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
 
     Args:
       env: the env with an `ExternalDetector`.
-      act: (obs (B, 6)) -> action (B, 2), traceable.
+      act: (obs (B, 6), key) -> action (B, 2), traceable (the key changes every step).
       camera: the batched stages of `eval.camera.make_camera` (frames, events, shot, power_on).
       detect: (SAE frames (N, 2, H, W) numpy) -> list of `detector.detector.Boxes`.
       window: "time" or "count" run the detector on every step; "adaptive" only where the read
@@ -70,15 +74,21 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     """
     frames, events, shot, power_on, history = camera.frames, camera.events, camera.shot, camera.power_on, camera.history
     batch = OneEpisode(env, 1)  # stepping only; the batch size comes from `state`
-    step_fn = jax.jit(lambda s, a, g: batch.step(
-        s.replace(pipeline_state=s.pipeline_state.replace(tracker=g)), a))
+    def stepped(s, a, g):  # the env's step with the given detection, and its ideal view after it
+        s = batch.step(s.replace(pipeline_state=s.pipeline_state.replace(tracker=g)), a)
+        return s, jax.vmap(lambda sim: target_of(env.params, sim))(s.pipeline_state)
+
+    step_fn = jax.jit(stepped)
+
+    def walking(sim):  # the env's walking speed over the coming step (env.step's)
+        return jax.vmap(lambda w, k: pedestrian.walk_speed(w, k * env.params.dt))(sim.walk, sim.steps)
 
     @jax.jit
-    def prepare(s):  # the controller's action and the step's motion, in one call
+    def prepare(s, key):  # the controller's action and the step's motion, in one call
         sim = s.pipeline_state
-        a = act(s.obs)
+        a = act(s.obs, key)
         vel = jax.vmap(lambda v, u: robot.apply_action(v, u, env.params))(sim.vel, a)
-        return a, cam.Step(sim.pose, sim.vel, vel, sim.ped_s), sim.cause == Cause.RUNNING
+        return a, cam.Step(sim.pose, sim.vel, vel, sim.ped_s, walking(sim)), sim.cause == Cause.RUNNING
 
     size = state.obs.shape[0]
     seconds = dict.fromkeys(STAGES, 0.0)
@@ -88,10 +98,10 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     if history == "full":
         key, key_on = jax.random.split(key)
         zero = jnp.zeros((size, 2))
-        pixels = power_on(cam.Step(sim0.pose, zero, zero, sim0.ped_s), jax.random.split(key_on, size))
+        pixels = power_on(cam.Step(sim0.pose, zero, zero, sim0.ped_s, walking(sim0)), jax.random.split(key_on, size))
     # Compile every stage and warm the detector up before the clock starts.
     t_compile = time.perf_counter()
-    action, step, _ = prepare(state)
+    action, step, _ = prepare(state, key)
     intensity, boxes = frames(step)
     _, dense = events(pixels, intensity, jax.random.split(key, size))
     warm = np.asarray(shot(dense, boxes).sae)
@@ -102,17 +112,18 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     last_det = np.zeros(size, bool)
     last_x = np.zeros(size, np.float32)
     last_box = np.full((size, 4), np.nan, np.float32)
+    last_score = np.full(size, np.nan, np.float32)
     last_active = np.full(size, -1.0)
     since = np.zeros(size, np.int64)
     rows, calls, batches = [], 0, 0
     t_start = time.perf_counter()
     for t in range(max_steps):
         t0 = time.perf_counter()
-        action, step, alive = prepare(state)
+        key, key_dvs, key_act = jax.random.split(key, 3)
+        action, step, alive = prepare(state, key_act)
         alive = np.asarray(alive)
         if not alive.any():
             break
-        key, key_dvs = jax.random.split(key)
         t1 = time.perf_counter()
         intensity, boxes = jax.block_until_ready(frames(step))
         t2 = time.perf_counter()
@@ -131,18 +142,19 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         for i, boxes_i in zip(np.flatnonzero(run_now), found):
             hit = len(boxes_i.score) > 0
             last_det[i], last_box[i] = hit, boxes_i.xyxy[0] if hit else np.nan
+            last_score[i] = boxes_i.score[0] if hit else np.nan
             last_x[i] = 0.5 * (boxes_i.xyxy[0, 0] + boxes_i.xyxy[0, 2]) if hit else 0.0
             last_active[i], since[i] = active[i], 0
         since[~run_now] += 1
         calls += int(run_now.sum())
         batches += int(run_now.any())
         given = Given(jnp.asarray(last_det), jnp.asarray(last_x))
-        state = step_fn(state, action, given)
+        state, target = step_fn(state, action, given)
         if history == "full":
             pixels = pixels_next
         sim = state.pipeline_state
         rows.append((state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s,
-                     true_box, last_box.copy(), run_now, active))
+                     true_box, last_box.copy(), last_score.copy(), run_now, active, target))
         t6 = time.perf_counter()
         if on_step is not None:
             on_step(t, sae_np, true_box, last_box, np.asarray(sim.pose), np.asarray(sim.ped_xy), alive)
@@ -155,14 +167,16 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
                   f"({1e3 * elapsed / (t + 1):5.1f} ms per step of the batch)", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    cols = [np.stack([np.asarray(r[i]) for r in rows]) for i in range(len(rows[0]))]
-    obs, action, reward, detected, alive, pose, ped_s, true_box, det_box, called, active = cols
+    cols = [jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[r[i] for r in rows])
+            for i in range(len(rows[0]))]
+    obs, action, reward, detected, alive, pose, ped_s, true_box, det_box, det_score, called, active, target = cols
     sim = state.pipeline_state
     episodes = Episodes(obs, action, reward, detected, alive, pose, ped_s, start_obs, start_pose, start_ped_s,
                         np.asarray(sim.cause), np.asarray(sim.steps))
-    return Run(episodes, Record(true_box, det_box, called, active), seconds, compile_s, calls, batches)
+    return Run(episodes, Record(true_box, det_box, det_score, called, active, target), seconds, compile_s, calls,
+               batches)
 
 
 def take(episodes: Episodes, record: Record, rows: slice) -> tuple[Episodes, Record]:
     """The episodes `rows` of a batch (one controller's)."""
-    return episodes.select(rows), Record(*(x[:, rows] for x in record))
+    return episodes.select(rows), jax.tree.map(lambda x: x[:, rows], record)

@@ -24,8 +24,10 @@ PAPER_TABLE2 = {
            "max": (1.0000, 0.5000, 253.0000, 2.7543)},
 }
 
-FIDELITY = (("success_rate", "success"), ("mean_abs_e_x_px", "mean |e_x| px"), ("mean_abs_e_d_m", "mean |e_d| m"),
-            ("detection_rate", "detection rate"), ("lost_s_per_episode", "lost s per episode"))
+FIDELITY = (("success_rate", "success"), ("mean_return", "return"), ("mean_abs_e_x_px", "mean |e_x| px"),
+            ("mean_abs_e_d_m", "mean |e_d| m"), ("detection_rate", "detection rate"),
+            ("lost_s_per_episode", "lost s per episode"), ("std_x_box_px", "std x_box px (Table 2)"),
+            ("std_d_ped_m", "std d_ped m (Table 2)"))
 
 
 def metrics(episodes: Episodes, params) -> dict:
@@ -39,11 +41,13 @@ def metrics(episodes: Episodes, params) -> dict:
     ok = alive[2:] & alive[1:-1] & alive[:-2]
     jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.dt**2
     out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk[ok] ** 2))) if ok.any() else 0.0
+    out["std_x_box_px"] = out["table2"]["x_box"]["std"]
+    out["std_d_ped_m"] = out["table2"]["d_ped"]["std"]
     return out
 
 
 INTERVAL_FIGURES = ("success_rate", "mean_return", "mean_abs_e_x_px", "mean_abs_e_d_m", "detection_rate",
-                    "lost_s_per_episode")
+                    "lost_s_per_episode", "std_x_box_px", "std_d_ped_m")
 PAIRS = (("rl", "pd"), ("rl", "il"))  # paired differences reported, where both controllers ran
 
 
@@ -143,21 +147,39 @@ def relative(a: float, b: float) -> float:
     return (a - b) / abs(b)
 
 
-def fidelity(loop: dict, model: dict, tolerance: float = 0.1) -> tuple[str, dict]:
-    """Per controller, the noise model's figures beside the detector-in-the-loop ones, the relative
-    difference (model - loop) / |loop| and whether it is within `tolerance`; as markdown and data."""
-    lines = ["| controller | metric | detector in the loop | noise model | difference | within 10% |",
+def fidelity(loop: dict, model: dict, loop_ci: dict | None = None, model_ci: dict | None = None,
+             tolerance: float = 0.1) -> tuple[str, dict]:
+    """Per controller, the noise model's figures beside the detector-in-the-loop ones (each with its
+    95 % interval where `loop_ci` / `model_ci`, `bootstrap`'s, are given), the relative difference
+    (model - loop) / |loop| and whether it is within `tolerance`; then the controllers' ranking by
+    return under each. As markdown and data."""
+    def num(x):
+        return f"{x:.0f}" if abs(x) >= 1000 else f"{x:.4g}"
+
+    def ci(intervals, name, key):
+        x = (intervals or {}).get("controllers", {}).get(name, {}).get(key)
+        return f" [{num(x[0])}, {num(x[1])}]" if x else ""
+
+    lines = ["| controller | metric | detector in the loop [95 %] | noise model [95 %] | difference | within 10% |",
              "| --- | --- | ---: | ---: | ---: | --- |"]
     data = {}
-    for name in loop:
-        if name not in model:
-            continue
+    names = [n for n in loop if n in model]
+    for name in names:
         data[name] = {}
         for key, label in FIDELITY:
             a, b = loop[name][key], model[name][key]
             diff = relative(b, a)
             ok = abs(diff) <= tolerance
             data[name][key] = {"loop": a, "model": b, "relative": diff, "within": ok}
-            lines.append(f"| {NAMES.get(name, name)} | {label} | {a:.4g} | {b:.4g} | {100 * diff:+.1f}% | "
-                         f"{'yes' if ok else 'no'} |")
+            lines.append(f"| {NAMES.get(name, name)} | {label} | {num(a)}{ci(loop_ci, name, key)} | "
+                         f"{num(b)}{ci(model_ci, name, key)} | {100 * diff:+.1f}% | {'yes' if ok else 'no'} |")
+    within = sum(f["within"] for d in data.values() for f in d.values())
+    ranks = {title: sorted(names, key=lambda n, r=r: -r[n]["mean_return"]) for title, r in
+             (("loop", loop), ("model", model))}
+    data["_ranking"] = {**ranks, "same": ranks["loop"] == ranks["model"], "within": within,
+                        "figures": sum(len(d) for k, d in data.items() if not k.startswith("_"))}
+    order = {k: " > ".join(NAMES.get(n, n) for n in v) for k, v in ranks.items()}
+    lines += ["", f"{within} of {data['_ranking']['figures']} figures within 10 %. Ranking by return: in the loop "
+              f"{order['loop']}; under the noise model {order['model']} "
+              f"({'the same' if data['_ranking']['same'] else 'not the same'})."]
     return "\n".join(lines) + "\n", data

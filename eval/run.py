@@ -1,4 +1,4 @@
-"""`python -m eval`: the controllers on the paper scenario with the real detector in the loop.
+"""`python -m eval`: the controllers on a map (or several in turn) with the real detector in the loop.
 
 Every controller runs `--episodes` episodes from the same starts (the evaluation stream of
 `--seed`), side by side in one batch: per 10 Hz control step the renderer and the DVS make the
@@ -6,13 +6,15 @@ events (`eval.camera`), the SAE of the window ending at that step (less the dete
 goes through the shipped YOLOv5s, the best box's centre column is x_box, the depth camera is read
 at that column, the LIDAR scans, and the controller acts (`eval.loop`). `--detection
 noise-model` runs the same starts with the distilled noise model instead; with both, fidelity.md
-compares them. Outputs (in `--out`): summary.json, table.md, trajectories.png,
-timeseries_CONTROLLER.png, CONTROLLER.mp4, fidelity.md (and CONTROLLER.mcap with `--mcap`).
+compares them. Outputs (in `--out`, or `--out`/MAP for each of several maps): summary.json,
+table.md, trajectories.png, timeseries_CONTROLLER.png, CONTROLLER.mp4, fidelity.md (and
+CONTROLLER.mcap with `--mcap`). The detector runs on onnxruntime by default (`--runtime`).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import pathlib
 import sys
@@ -25,27 +27,76 @@ from eval import camera as cam
 from eval import loop, plots, report
 from eval.config import EvalConfig
 from jaxnav.detection import ExternalDetector
+from jaxnav.detection import NoiseModelError, load_noise_model
 from jaxnav.env import default_detector, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
 from jaxnav import seeds
+from jaxnav.rollout import Episodes
 from train.checkpoint import CheckpointError, load_actor
 from train.evaluate import run_episodes
 
 
-def load_controllers(config: EvalConfig, params) -> dict:
-    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work."""
+class LoopRunError(ValueError):
+    """An earlier run (--loop-from) that cannot stand in for this one; the message says why."""
+
+
+def _digest(*parts) -> str:
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part if isinstance(part, bytes) else json.dumps(part, sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def load_controllers(config: EvalConfig, params, digests: dict | None = None) -> dict:
+    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work;
+    `digests` (if given) gets name -> a hash of what the controller computes (gains, or network
+    settings and weights)."""
     out = {}
     for name in config.controller_names:
         if name == "pd":
-            out[name] = make_pd_policy(params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
+            gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
+            out[name] = make_pd_policy(params, gains)
+            digest = _digest(dataclasses.asdict(gains))
         else:
             try:
-                out[name] = load_actor(getattr(config, name))[0]
+                out[name], weights, settings = load_actor(getattr(config, name))
             except CheckpointError as e:
                 raise CheckpointError(f"{name}: {e}") from e
+            digest = _digest(settings, *(np.asarray(x).tobytes() for x in jax.tree.leaves(weights)))
+        if digests is not None:
+            digests[name] = digest
     return out
+
+
+SAME = ("episodes", "seed", "window", "count", "history", "preset", "latency_ms", "image_size", "score",
+        "max_steps", "adaptive_change", "adaptive_hold")  # what a reused loop run must share with this one
+
+
+def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digests: dict) -> tuple[dict, dict]:
+    """The detector-in-the-loop results of the controllers that `source` (an earlier run's
+    directory for map `spec`) ran with the same settings and the same controller (by digest):
+    name -> metrics with "_episodes", and that run's timing."""
+    try:
+        saved = json.loads((source / "summary.json").read_text())
+        arrays = np.load(source / "loop_episodes.npz", allow_pickle=False)
+    except (OSError, ValueError) as e:
+        raise LoopRunError(f"loop_from: {source}: not a python -m eval run with the detector in the loop ({e})") from None
+    theirs = saved["config"]
+    for field in SAME:
+        if theirs.get(field) != getattr(config, field):
+            raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with "
+                               f"{getattr(config, field)!r}")
+    if theirs.get("scenario") != spec or theirs.get("motion") != env.config.motion:
+        raise LoopRunError(f"loop_from: {source} ran on {theirs.get('scenario')} ({theirs.get('motion')} walks), "
+                           f"not {spec} ({env.config.motion} walks)")
+    results = {}
+    for name, digest in digests.items():
+        if saved.get("digests", {}).get(name) == digest and name in saved["controllers"]:
+            episodes = Episodes(*(arrays[f"{name}.{field}"] for field in Episodes._fields))
+            results[name] = {**saved["controllers"][name], "_episodes": episodes}
+    return results, saved.get("timing", {})
 
 
 def _max_steps(config: EvalConfig, env) -> int:
@@ -53,24 +104,32 @@ def _max_steps(config: EvalConfig, env) -> int:
 
 
 def batched_policy(policies: list, episodes: int):
-    """One traceable (obs (B, 6)) -> action (B, 2) for B = len(policies) x episodes, controller-major."""
+    """One traceable (obs (B, 6), key) -> action (B, 2) for B = len(policies) x episodes,
+    controller-major; each policy gets its own key per episode."""
     which = jnp.repeat(jnp.arange(len(policies)), episodes)
 
-    def act(obs):
-        actions = jnp.stack([jax.vmap(lambda o, p=p: p(o, None))(obs) for p in policies])  # (C, B, 2)
+    def act(obs, key):
+        keys = jax.random.split(key, (len(policies), obs.shape[0]))
+        actions = jnp.stack([jax.vmap(lambda o, k, p=p: p(o, k))(obs, keys[i]) for i, p in enumerate(policies)])
         return jnp.take_along_axis(actions, which[None, :, None], 0)[0]
 
     return act
 
 
-def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, log) -> tuple[dict, dict]:
-    """The detector-in-the-loop run: per controller its metrics and detector figures, and timing."""
+def make_detector(config: EvalConfig):
+    """The shipped (or --weights) YOLOv5s on --runtime."""
     from detector import yolo
     from detector.detector import Detector
 
-    latency = default_detector().latency_s if config.latency_ms < 0 else config.latency_ms * 1e-3
     model = yolo.load_weights(config.weights, expect_classes=("person",))
-    detector = Detector(model, config.image_size, score_threshold=config.score, threads=config.threads)
+    return Detector(model, config.image_size, score_threshold=config.score, threads=config.threads,
+                    runtime=config.runtime)
+
+
+def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathlib.Path, log) -> tuple[dict, dict]:
+    """The detector-in-the-loop run of `policies`: per controller its metrics and detector figures,
+    and timing."""
+    latency = default_detector().latency_s if config.latency_ms < 0 else config.latency_ms * 1e-3
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), config.preset,
                              config.history, config.window, config.count, latency)
     names = list(policies)
@@ -93,7 +152,8 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
 
     max_steps = _max_steps(config, env)
     log(f"detector in the loop: {', '.join(names)} x {e} episodes side by side ({len(names) * e} in the batch), "
-        f"window {config.window}, history {config.history}, latency {1e3 * latency:.1f} ms")
+        f"window {config.window}, history {config.history}, latency {1e3 * latency:.1f} ms, {config.runtime}, "
+        f"{env.config.motion} walks")
     result = loop.run(env, batched_policy(list(policies.values()), e), state, camera, detector,
                       window=config.window, adaptive_change=config.adaptive_change,
                       adaptive_hold=config.adaptive_hold, max_steps=max_steps,
@@ -109,7 +169,6 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
         m["detector"] = report.detector_figures(ep, rec, env.params, share * result.seconds["detector"],
                                                 int(rec.called.sum()), result.detector_batches)
         results[name] = m
-        plots.timeseries(out / f"timeseries_{name}.png", name, env.params, ep)
         results[name]["_episodes"] = ep
         if config.mcap:
             alive = ep.alive[:, 0]
@@ -132,9 +191,9 @@ def with_detector(config: EvalConfig, env, policies: dict, out: pathlib.Path, lo
     return results, timing
 
 
-def with_noise_model(config: EvalConfig, scenario, policies: dict) -> dict:
-    """The same starts with the distilled noise model (the training env), per controller."""
-    env = make_env(scenario)
+def with_noise_model(config: EvalConfig, loop_env, policies: dict, noise) -> dict:
+    """The same starts with the distilled noise model `noise` (the training env), per controller."""
+    env = make_env(loop_env.scenario, detector=noise, motion=loop_env.config.motion)
     max_steps = _max_steps(config, env)
     results = {}
     for name, policy in policies.items():
@@ -147,44 +206,97 @@ def _public(m: dict) -> dict:
     return {k: v for k, v in m.items() if not k.startswith("_")}
 
 
+def slug(spec: str) -> str:
+    """A directory name for map `spec`."""
+    return pathlib.Path(spec).stem if spec.endswith(".json") else spec.replace(":", "_")
+
+
 def evaluate(config: EvalConfig, log=print) -> dict:
-    """The whole of `python -m eval`; returns what summary.json holds."""
-    try:
-        env = make_env(config.scenario, detector=ExternalDetector())
-    except (ScenarioError, OSError, ValueError) as e:
-        raise ScenarioError(f"scenario: {e}") from e
-    policies = load_controllers(config, env.params)
+    """The whole of `python -m eval`; returns what summary.json holds (for several maps:
+    {"config", "maps": {spec: that map's summary}}, each map's files in OUT/<map>)."""
+    envs = {}
+    for spec in config.scenarios:  # every map, checkpoint and model read before any work
+        try:
+            envs[spec] = make_env(spec, detector=ExternalDetector(), motion=config.motion_on(spec))
+        except (ScenarioError, OSError, ValueError) as e:
+            raise ScenarioError(f"scenario: {spec}: {e}") from e
+    digests = {}
+    policies = load_controllers(config, next(iter(envs.values())).params, digests)
+    noise = None
+    if "noise-model" in config.detection_modes:
+        noise = load_noise_model(config.noise_model) if config.noise_model else default_detector()
+    detector = make_detector(config) if "yolo" in config.detection_modes else None
     out = pathlib.Path(config.out)
+    if len(envs) == 1:
+        spec, env = next(iter(envs.items()))
+        source = pathlib.Path(config.loop_from) if config.loop_from else None
+        return evaluate_map(config, spec, env, policies, digests, detector, noise, out, source, log)
+    maps = {}
+    for spec, env in envs.items():
+        log(f"== {spec} ({env.config.motion} walks)")
+        source = pathlib.Path(config.loop_from) / slug(spec) if config.loop_from else None
+        maps[spec] = evaluate_map(config, spec, env, policies, digests, detector, noise, out / slug(spec), source,
+                                  log)
+    summary = {"config": dataclasses.asdict(config), "maps": maps}
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    log(f"wrote {out}")
+    return summary
+
+
+def evaluate_map(config: EvalConfig, spec: str, env, policies: dict, digests: dict, detector, noise,
+                 out: pathlib.Path, source: pathlib.Path | None = None, log=print) -> dict:
+    """`python -m eval` on one map: its files in `out`, and what its summary.json holds. With
+    `source` (an earlier run's directory), the controllers it ran as this run would are taken from
+    it instead of running again."""
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"config": dataclasses.asdict(config), "controllers": {}, "noise_model": {}}
+    summary = {"config": {**dataclasses.asdict(config), "scenario": spec, "motion": env.config.motion},
+               "digests": digests, "controllers": {}, "noise_model": {}}
     loop_results = {}
     if "yolo" in config.detection_modes:
-        loop_results, timing = with_detector(config, env, policies, out, log)
+        timing = {}
+        if source is not None:
+            loop_results, timing = reused_loop(config, source, spec, env, digests)
+            log(f"from {source}: {', '.join(loop_results) or 'no controller'} (the same settings and controllers)")
+        todo = {k: v for k, v in policies.items() if k not in loop_results}
+        if todo:
+            ran, timing = with_detector(config, env, todo, detector, out, log)
+            loop_results.update(ran)
+        loop_results = {k: loop_results[k] for k in policies}
+        for name, r in loop_results.items():
+            plots.timeseries(out / f"timeseries_{name}.png", name, env.params, r["_episodes"])
+        np.savez_compressed(out / "loop_episodes.npz", **{f"{name}.{field}": np.asarray(x) for name, r in
+                                                          loop_results.items()
+                                                          for field, x in zip(Episodes._fields, r["_episodes"])})
         summary["controllers"] = {k: _public(v) for k, v in loop_results.items()}
         summary["timing"] = timing
         (out / "table.md").write_text(
-            f"# Table 2: {config.episodes} episodes per controller, detector in the loop ({config.scenario})\n\n"
+            f"# Table 2: {config.episodes} episodes per controller, detector in the loop ({spec})\n\n"
             + report.table2(summary["controllers"]))
         plots.trajectories(out / "trajectories.png", env.scenario, env.params,
                            {k: v["_episodes"] for k, v in loop_results.items()})
     model_results = {}
     if "noise-model" in config.detection_modes:
-        model_results = with_noise_model(config, env.scenario, policies)
+        model_results = with_noise_model(config, env, policies, noise)
         summary["noise_model"] = {k: _public(v) for k, v in model_results.items()}
         if not loop_results:
             (out / "table.md").write_text(
-                f"# Table 2: {config.episodes} episodes per controller, noise model ({config.scenario})\n\n"
+                f"# Table 2: {config.episodes} episodes per controller, noise model ({spec})\n\n"
                 + report.table2(summary["noise_model"]))
-    if loop_results and summary["noise_model"]:
-        text, data = report.fidelity(summary["controllers"], summary["noise_model"])
-        summary["fidelity"] = data
-        (out / "fidelity.md").write_text(
-            f"# Noise model against the detector in the loop ({config.episodes} episodes per controller, same "
-            f"starts)\n\n(model - loop) / |loop|; goal: within 10 %.\n\n" + text)
     summary["intervals"] = {title: report.bootstrap({k: v["_episodes"] for k, v in results.items()}, env.params,
                                                     config.seed, config.resamples)
                             for title, results in (("controllers", loop_results), ("noise_model", model_results))
                             if results}
+    if loop_results and summary["noise_model"]:
+        ci = summary["intervals"]
+        text, data = report.fidelity(summary["controllers"], summary["noise_model"], ci["controllers"],
+                                     ci["noise_model"])
+        summary["fidelity"] = data
+        model_name = config.noise_model or "the shipped noise model"
+        (out / "fidelity.md").write_text(
+            f"# Noise model against the detector in the loop: {spec}, {env.config.motion} walks\n\n"
+            f"{config.episodes} episodes per controller from the same starts (seed {config.seed}); noise model "
+            f"{model_name}. Each figure with its episode-level bootstrap 95 % interval ({config.resamples} "
+            f"resamples); difference = (model - loop) / |loop|, goal: within 10 %.\n\n" + text)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     for line in summary_lines(summary):
         log(line)
@@ -206,6 +318,11 @@ def summary_lines(summary: dict) -> list[str]:
                          f"{m['lost_s_per_episode']:14.2f}")
         if key in summary.get("intervals", {}):
             lines += report.interval_lines(summary["intervals"][key])
+    if "fidelity" in summary:
+        r = summary["fidelity"]["_ranking"]
+        order = {k: " > ".join(report.NAMES.get(n, n) for n in r[k]) for k in ("loop", "model")}
+        lines.append(f"fidelity: {r['within']} of {r['figures']} figures within 10 %; ranking by return "
+                     f"{order['loop']} in the loop, {order['model']} under the model")
     if "timing" in summary:
         t = summary["timing"]
         parts = ", ".join(f"{k} {v:.1f}" for k, v in t["ms_per_episode_step"].items())
@@ -221,7 +338,7 @@ def main(argv=None) -> None:
     config = flags.parse(EvalConfig, argv, "python -m eval", __doc__.splitlines()[0])
     try:
         evaluate(config)
-    except (CheckpointError, ScenarioError) as e:
+    except (CheckpointError, ScenarioError, NoiseModelError, LoopRunError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
         sys.exit(f"interrupted: {config.out} holds only what was written before (summary.json is written last); "

@@ -87,7 +87,8 @@ class Params:
     start_heading: tuple = (-0.2, 0.2)  # rad
     start_fraction: tuple = (0.0, 0.6)
     # Pedestrian motion when EnvConfig.motion is "varied" (jaxnav.pedestrian.sample_walk)
-    ped_speed_range: tuple = (0.3, 1.4)  # m/s, the episode's base speed
+    ped_speed_range: tuple = (0.3, 0.9)  # m/s, the episode's base speed
+    ped_speed_max: float = 0.9  # m/s, a varied walk's top speed: below the robot's v_max, so it can catch up
     ped_swing: float = 0.3  # the speed swings by up to this fraction of the base, over 8-20 s
     ped_pause_prob: float = 0.5  # each of the pedestrian.PAUSES pauses happens with this probability
     ped_pause_s: tuple = (1.0, 4.0)  # s, a pause's length
@@ -165,13 +166,25 @@ class Sensed(struct.PyTreeNode):
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
 
-def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key) -> Sensed:
-    """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
-    None means use the truth. The depth is read at the detected box's centre column."""
+def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian) -> tuple[lidar.Local, camera.Target]:
     local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius)
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
-    target = camera.observe_target(params, local, vel, ped_vel)
+    return local, camera.observe_target(params, local, vel, ped_vel)
+
+
+def target_of(params: Params, sim: Sim) -> camera.Target:
+    """What an ideal detector sees of the pedestrian in the episode state `sim`: the conditions
+    the detection model looked up at that step (one episode; vmap for a batch)."""
+    params = _on_map(params, sim.world_id)
+    ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
+    return _sense_target(params, sim.pose, sim.vel, ped)[1]
+
+
+def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key) -> Sensed:
+    """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
+    None means use the truth. The depth is read at the detected box's centre column."""
+    local, target = _sense_target(params, pose, vel, ped)
     # One draw per step for every noise source: depth, LIDAR, scan offset, then the detector's.
     u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
     det, tracker = params.detector.sample(u[3:], target, tracker)
@@ -240,7 +253,8 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
         world_id = jnp.zeros((), jnp.int32)
     if config.motion == "varied":
         walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), params.ped_speed_range, params.ped_swing,
-                                      params.ped_pause_prob, params.ped_pause_s, params.time_limit)
+                                      params.ped_pause_prob, params.ped_pause_s, params.time_limit,
+                                      params.ped_speed_max)
     else:
         walk = pedestrian.constant_walk(params.ped_speed)
     params = _on_map(params, world_id)
@@ -349,6 +363,7 @@ def _check_ranges(v: dict) -> None:
     need("ped_speed", 0 <= v["ped_speed"] <= MAX_WALK_SPEED, f"a walking speed in [0, {MAX_WALK_SPEED:g}] m/s")
     lo, hi = v["ped_speed_range"]
     need("ped_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
+    need("ped_speed_max", 0 < v["ped_speed_max"] <= MAX_WALK_SPEED, f"a walking speed in (0, {MAX_WALK_SPEED:g}] m/s")
     need("ped_pause_s", v["ped_pause_s"][0] >= 0, "non-negative pause lengths [s]")
     need("start_distance", v["start_distance"][0] > 0, "positive distances [m]")
     need("start_fraction", 0 <= v["start_fraction"][0] and v["start_fraction"][1] <= 1, "fractions within [0, 1]")

@@ -112,6 +112,18 @@ def require(name: str, value, ok: bool, expected: str) -> None:
         raise ValueError(f"{name}: expected {expected}, got {value!r}")
 
 
+def items(text: str) -> tuple[str, ...]:
+    """The comma-separated items of `text`, stripped, empty ones dropped."""
+    return tuple(x.strip() for x in text.split(",") if x.strip())
+
+
+def choices(name: str, text: str, allowed) -> None:
+    """ValueError naming `name` unless `text` lists distinct items of `allowed`, comma-separated."""
+    got = items(text)
+    require(name, text, bool(got) and all(x in allowed for x in got) and len(set(got)) == len(got),
+            f"a comma-separated list of {', '.join(allowed)}")
+
+
 def integer(name: str, value, minimum: int) -> None:
     """An int (not a bool) of at least `minimum` (1: positive, 0: non-negative)."""
     kind = {1: "a positive integer", 0: "a non-negative integer"}.get(minimum, f"an integer >= {minimum}")

@@ -58,16 +58,18 @@ def constant_walk(speed) -> Walk:
                 jnp.full(PAUSES, _NEVER), jnp.zeros(PAUSES))
 
 
-def sample_walk(key, speed_range, swing_max, pause_prob, pause_s, horizon_s) -> Walk:
+def sample_walk(key, speed_range, swing_max, pause_prob, pause_s, horizon_s, speed_max=float("inf")) -> Walk:
     """A random walk profile: base speed uniform in `speed_range` (m/s), swing uniform up to
     `swing_max`, period 8-20 s; each pause slot used with probability `pause_prob`, starting
-    uniformly in [5 s, horizon_s], lasting uniformly in `pause_s` (s)."""
+    uniformly in [5 s, horizon_s], lasting uniformly in `pause_s` (s). The walk never exceeds
+    `speed_max` (m/s): the base is at most that, and the swing at most what keeps its peaks there."""
     u = jax.random.uniform(key, (4 + 3 * PAUSES,))
-    base = speed_range[0] + (speed_range[1] - speed_range[0]) * u[0]
+    base = jnp.minimum(speed_range[0] + (speed_range[1] - speed_range[0]) * u[0], speed_max)
+    swing = jnp.minimum(swing_max * u[1], jnp.maximum(speed_max / base - 1.0, 0.0))
     used = u[4:4 + PAUSES] < pause_prob
     at = 5.0 + (horizon_s - 5.0) * u[4 + PAUSES:4 + 2 * PAUSES]
     length = pause_s[0] + (pause_s[1] - pause_s[0]) * u[4 + 2 * PAUSES:]
-    return Walk(base, swing_max * u[1], 8.0 + 12.0 * u[2], 2 * jnp.pi * u[3], jnp.where(used, at, _NEVER), length)
+    return Walk(base, swing, 8.0 + 12.0 * u[2], 2 * jnp.pi * u[3], jnp.where(used, at, _NEVER), length)
 
 
 def walk_speed(walk: Walk, t) -> jnp.ndarray:

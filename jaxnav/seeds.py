@@ -17,6 +17,7 @@ PURPOSES = {
     "tuning": "the PD tuner's episodes (python -m train.pd)",
     "expert": "the PD episodes that behaviour cloning learns from, and its split and batches",
     "training": "the DDPG's networks, envs, exploration noise and replay sampling",
+    "recording": "the closed-loop detector runs that the noise model is fitted on (eval.record)",
 }
 
 

@@ -61,7 +61,7 @@ COMMANDS = {  # every `python -m` command and the config dataclass its flags com
     "detector.train": "detector.train.TrainConfig", "detector.card": "detector.card.CardConfig",
     "detector.infer": "detector.infer.InferConfig", "detector.bench": "detector.bench.BenchConfig",
     "detector.distill": "detector.distill.DistillConfig", "eval.run": "eval.config.EvalConfig",
-    "eval.history": "eval.history.HistoryConfig",
+    "eval.history": "eval.history.HistoryConfig", "eval.record": "eval.record.RecordConfig",
 }
 
 

@@ -72,7 +72,7 @@ def _learner(env, config):
     return make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
 
 
-@pytest.mark.parametrize("td3, calls", [(False, 8), (True, 12)], ids=["ddpg", "td3"])
+@pytest.mark.parametrize("td3, calls", [(False, 8), pytest.param(True, 12, marks=pytest.mark.slow)], ids=["ddpg", "td3"])
 def test_learning_on_an_easy_setting(ideal_env, td3, calls):
     """From a random actor, a short run learns to follow with the ideal detector: the random
     actor never finishes an episode of the paper scenario; after 400k env-steps (8 calls) most episodes succeed. TD3 is
@@ -124,6 +124,7 @@ def test_td3_updates_the_actor_and_the_targets_every_policy_delay_updates_after_
                     (True, True, True), (False, False, False)]
 
 
+@pytest.mark.slow
 def test_anchor_keeps_the_actor_near_its_initial_actions(env):
     """Same run, same critic, with and without the pull toward the initial actor: the anchored
     actor's actions on the replayed observations stay closer to the initial actor's."""
@@ -234,13 +235,21 @@ def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
     assert rows[-1]["eval"]["success_rate"] >= bc["success_rate"], (rows[-1]["eval"], bc)
 
 
-def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie():
+def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie_or_hold_the_pds():
     from train.ddpg import _better
 
     kept = {"success_rate": 0.995, "mean_return": 1590.0}
     assert _better({"success_rate": 0.99, "mean_return": 16795.0}, kept)  # one episode less: a tie
     assert not _better({"success_rate": 0.97, "mean_return": 16795.0}, kept)  # 5 episodes less: worse
     assert _better({"success_rate": 1.0, "mean_return": 0.0}, {"success_rate": 0.98, "mean_return": 9e4})
+    # Beside the PD's figures: holding its success (within the tie) comes first, then return.
+    pd = {"success_rate": 0.84, "mean_return": 10000.0}
+    early = {"success_rate": 0.85, "mean_return": -961.0}  # a degenerate actor that succeeds a point more
+    late = {"success_rate": 0.835, "mean_return": 10803.0}
+    assert _better(late, early, pd) and not _better(early, late, pd)
+    assert not _better(late, early)  # without the reference: success first
+    assert _better({"success_rate": 0.84, "mean_return": 0.0}, {"success_rate": 0.80, "mean_return": 9e4}, pd)
+    assert _better({"success_rate": 0.80, "mean_return": 0.0}, {"success_rate": 0.70, "mean_return": 9e4}, pd)
 
 
 @pytest.mark.parametrize("overrides, terminal", [({"time_limit": 0.5}, False), ({"d_ped_max": 1.2}, True)],

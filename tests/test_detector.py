@@ -161,6 +161,22 @@ def test_detector_takes_one_frame_or_a_batch():
         detector(frames[:, :1])  # one polarity only
 
 
+def test_onnxruntime_gives_the_same_boxes_as_torch():
+    pytest.importorskip("onnxruntime")
+    torch.manual_seed(0)
+    model = yolo.Yolo(yolo.VARIANTS["yolov5n"])
+    frames = np.random.default_rng(0).uniform(0, 255, (3, 2, 260, 346)).astype(np.float32)
+    torch_boxes = Detector(model, image_size=128, score_threshold=0.0)(frames)
+    onnx = Detector(model, image_size=128, score_threshold=0.0, threads=1, runtime="onnxruntime")
+    for a, b in zip(torch_boxes, onnx(frames)):
+        assert len(a.score) > 10 and len(a.score) == len(b.score)
+        np.testing.assert_allclose(b.xyxy, a.xyxy, atol=1e-2)
+        np.testing.assert_allclose(b.score, a.score, atol=1e-4)
+    assert len(onnx(frames[:1])) == 1  # the batch axis is dynamic
+    with pytest.raises(ValueError, match="runtime: expected one of torch, onnxruntime"):
+        Detector(model, runtime="tensorrt")
+
+
 def test_the_card_counts_every_test_frame_once(data, tmp_path):
     from detector import card
 
@@ -222,7 +238,8 @@ def test_the_shipped_weights_find_a_person_2_m_ahead():
         clip.segments, clip.circles, clip.view, clip.look, clip.pose, clip.robot_vel, clip.person_xy,
         clip.person_heading, clip.person_speed, jax.random.key(0)))
     assert dataset.label_of(boxes[0], body[0]) is not None
-    found = Detector(yolo.load_weights(infer.WEIGHTS), image_size=256)(images[0])
-    assert len(found.xyxy) >= 1
-    assert metrics.box_iou(found.xyxy[:1], boxes[:1]).max() >= 0.5, (found.xyxy[:3], boxes[0])
+    for runtime in ("torch", "onnxruntime"):
+        found = Detector(yolo.load_weights(infer.WEIGHTS), image_size=256, runtime=runtime)(images[0])
+        assert len(found.xyxy) >= 1
+        assert metrics.box_iou(found.xyxy[:1], boxes[:1]).max() >= 0.5, (runtime, found.xyxy[:3], boxes[0])
 

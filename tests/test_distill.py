@@ -178,6 +178,22 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     weights = np.asarray(again["samples_per_bin"])
     assert abs(np.average(again["p_stay"], weights=weights) - 0.9) < 0.02 and abs(again["rho"] - 0.6) < 0.05
     assert again["card"]["fit_sequences"] == 400 and said[-2].startswith("rho")
+    # A list of records files fits their union (open-loop and closed-loop records, say).
+    twin = tmp_path / "twin.npz"
+    np.savez_compressed(twin, **saved)
+    both = distill.distill(dataclasses.replace(config, refit=True, overwrite=True,
+                                               records=f"{config.records},{twin}"), "refit both", log=said.append)
+    assert both["card"]["fit_sequences"] == 800
+    assert [s["file"] for s in both["card"]["sources"]] == [config.records, str(twin)]
+    assert abs(both["rho"] - 0.6) < 0.05 and abs(np.average(both["p_stay"], weights=weights) - 0.9) < 0.02
+    assert f"`{twin}`: 500 sequences" in (out.parent / "README.md").read_text()
+    short = tmp_path / "short.npz"
+    np.savez_compressed(short, **{**saved, **{k: v[:, :10] for k, v in stand_in._asdict().items()}})
+    with pytest.raises(detection.NoiseModelError, match=r"sequences of different lengths \[10, 30\]"):
+        distill.distill(dataclasses.replace(config, refit=True, overwrite=True, records=f"{config.records},{short}"),
+                        "refit", log=said.append)
+    with pytest.raises(ValueError, match="records: expected one file to render into"):
+        dataclasses.replace(config, records=f"{config.records},{twin}")
 
 
 @pytest.mark.parametrize("changes, message", [

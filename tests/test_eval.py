@@ -27,7 +27,11 @@ pytestmark = pytest.mark.xdist_group("eval")
     ({"detection": "oracle"}, "detection: expected a comma-separated list of yolo, noise-model"),
     ({"window": "sliding"}, "window: expected one of time, count, adaptive"),
     ({"episodes": 0}, "episodes: expected a positive integer"),
-    ({"scenario": "heldout"}, "scenario: expected one map .* not a pool, got 'heldout'"),
+    ({"scenario": "heldout"}, "scenario: expected a comma-separated list of maps .* no pool, got 'heldout'"),
+    ({"scenario": "paper,paper"}, "scenario: expected a comma-separated list of maps"),
+    ({"motion": "brisk"}, "motion: expected one of auto, constant, varied"),
+    ({"runtime": "tensorrt"}, "runtime: expected one of onnxruntime, torch"),
+    ({"loop_from": "/no/such/run"}, "loop_from: expected an earlier run's directory"),
 ])
 def test_bad_config_names_the_field_before_any_work(changes, match):
     with pytest.raises(ValueError, match=match):
@@ -92,6 +96,13 @@ def test_fidelity_relative_differences():
     assert data["pd"]["success_rate"]["relative"] == pytest.approx(-0.05) and data["pd"]["success_rate"]["within"]
     assert "+15.0%" in text and "-5.0%" in text
     assert report.relative(0.0, 0.0) == 0.0 and report.relative(1.0, 0.0) == float("inf")
+    assert data["_ranking"]["within"] == len(keys) - 1 and data["_ranking"]["same"]
+    two = {"pd": dict.fromkeys(keys, 10.0), "rl": {**dict.fromkeys(keys, 10.0), "mean_return": 20.0}}
+    flipped = {"pd": {**two["pd"], "mean_return": 30.0}, "rl": two["rl"]}
+    ci = {"controllers": {"rl": {"mean_return": [15.0, 25.0]}}}
+    text, data = report.fidelity(two, flipped, loop_ci=ci)
+    assert data["_ranking"]["loop"] == ["rl", "pd"] and data["_ranking"]["model"] == ["pd", "rl"]
+    assert not data["_ranking"]["same"] and "| RL | return | 20 [15, 25] | 20 |" in text and "not the same" in text
 
 
 @pytest.fixture(scope="module")
@@ -137,6 +148,38 @@ def test_the_outputs_exist_and_open(evaluated):
     assert "| RL | success |" in (out / "fidelity.md").read_text()
 
 
+def test_a_later_run_reuses_the_loop_episodes_it_shares(evaluated, tmp_path):
+    from eval.run import LoopRunError, evaluate
+
+    out, summary = evaluated
+    said = []
+    config = EvalConfig(controllers="pd,rl", episodes=1, max_steps=20, out=str(tmp_path / "again"),
+                        detection="yolo,noise-model", loop_from=str(out), video=False, resamples=10)
+    again = evaluate(config, log=said.append)
+    assert any(line.startswith(f"from {out}: pd, rl") for line in said)
+    for name in ("pd", "rl"):  # read back, not run again (a run would draw other DVS noise)
+        assert again["controllers"][name]["mean_return"] == summary["controllers"][name]["mean_return"]
+        assert again["controllers"][name]["detector"] == summary["controllers"][name]["detector"]
+    assert (tmp_path / "again" / "fidelity.md").is_file()
+    with pytest.raises(LoopRunError, match="ran with seed 0, this run with 1"):
+        evaluate(dataclasses.replace(config, seed=1, out=str(tmp_path / "other")), log=said.append)
+
+
+def test_several_maps_run_in_turn_each_in_its_own_directory(tmp_path):
+    from eval.run import evaluate
+
+    config = EvalConfig(controllers="pd", episodes=2, max_steps=20, out=str(tmp_path), detection="noise-model",
+                        scenario="paper,procedural:1000000", resamples=10)
+    summary = evaluate(config, log=lambda line: None)
+    assert list(summary["maps"]) == ["paper", "procedural:1000000"]
+    assert summary["maps"]["procedural:1000000"]["config"]["motion"] == "varied"  # auto: varied on generated maps
+    assert summary["maps"]["paper"]["config"]["motion"] == "constant"
+    for sub in ("paper", "procedural_1000000"):
+        saved = json.loads((tmp_path / sub / "summary.json").read_text())
+        assert saved["noise_model"]["pd"]["episodes"] == 2
+    assert json.loads((tmp_path / "summary.json").read_text())["maps"].keys() == summary["maps"].keys()
+
+
 def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
     env = make_env("paper", detector=ExternalDetector(), ped_speed=0.0)
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), window="time")
@@ -147,7 +190,7 @@ def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
         return [type("B", (), {"score": np.ones(1), "xyxy": np.array([[160.0, 50.0, 186.0, 200.0]])})()
                 for _ in frames]
 
-    still = lambda obs: jnp.zeros((obs.shape[0], 2))  # noqa: E731  (v and w stay 0)
+    still = lambda obs, key: jnp.zeros((obs.shape[0], 2))  # noqa: E731  (v and w stay 0)
     runs = {}
     for window in ("time", "adaptive"):
         state = loop.starts(env, jax.random.key(0), 2, 1)
@@ -166,7 +209,7 @@ def test_both_histories_make_an_sae_with_events_on_the_person(history):
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), history=history)
     state = loop.starts(env, jax.random.key(0), 1, 1)
     sim = state.pipeline_state
-    step = cam.Step(sim.pose, sim.vel, sim.vel + jnp.array([[0.7, 0.2]]), sim.ped_s)
+    step = cam.Step(sim.pose, sim.vel, sim.vel + jnp.array([[0.7, 0.2]]), sim.ped_s, jnp.full(1, env.params.ped_speed))
     pixels = camera.power_on(step, jax.random.split(jax.random.key(1), 1)) if history == "full" else None
     intensity, boxes = camera.frames(step)
     assert intensity.shape[1] == (40 if history == "full" else 13)
@@ -179,6 +222,7 @@ def test_both_histories_make_an_sae_with_events_on_the_person(history):
     assert inside > 100 and int(shot.active[0]) > inside / 2
 
 
+@pytest.mark.slow
 def test_history_compares_every_variant_with_the_full_simulation():
     """`python -m eval.history` on 4 steps: the full simulation agrees with itself entirely; a
     second full simulation (other pixel thresholds) and the shortcuts share only part of its

@@ -183,6 +183,7 @@ def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
     assert run.returncode != 0 and "s1.npy: expected an (N, 4) array" in run.stderr
 
 
+@pytest.mark.slow
 def test_few_subframes_count_and_report_the_events_they_drop(env):
     """At 1 sub-frame per 10 ms a pixel can pass 11 events an interval (1 ms refractory) but
     keeps 3: the run counts what it dropped and says so; at 4 sub-frames nothing is dropped."""

@@ -73,6 +73,11 @@ def test_walking_profiles_are_reproducible_and_within_bounds():
     v = np.asarray(jax.vmap(lambda w: jax.vmap(lambda s: pedestrian.walk_speed(w, s))(t))(walks))
     assert np.all((walks.base >= 0.3) & (walks.base <= 1.4))
     assert v.min() >= 0.0 and v.max() <= 1.4 * 1.3 + 1e-6
+    capped = jax.vmap(lambda k: pedestrian.sample_walk(k, (0.3, 1.4), 0.3, 0.5, (1.0, 4.0), 120.0, 0.9))(keys)
+    v_capped = np.asarray(jax.vmap(lambda w: jax.vmap(lambda s: pedestrian.walk_speed(w, s))(t))(capped))
+    assert v_capped.max() <= 0.9 + 1e-6 and v_capped.max() > 0.85  # the cap binds, and is reached
+    slow = np.asarray(walks.base) * (1 + np.asarray(walks.swing)) <= 0.9  # walks under the cap are unchanged
+    np.testing.assert_allclose(v_capped[slow], v[slow], rtol=1e-6)
     assert (v == 0).any(axis=1).mean() > 0.5  # most episodes pause at least once
     # Each used pause stops the walk for its whole length: zero speed from pause_at to its end.
     i, j = np.argwhere(np.asarray(walks.pause_at) < 100.0)[0]

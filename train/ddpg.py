@@ -105,11 +105,20 @@ def beats(a: dict, b: dict) -> bool:
 SUCCESS_TIE = 0.01  # success rates this close count as equal when choosing the kept actor
 
 
-def _better(a: dict, b: dict) -> bool:
-    """Which evaluation keeps its actor: success first, then return; success rates within
-    SUCCESS_TIE (2 of the 200 selection episodes) are a tie, decided by return. With the
+def _better(a: dict, b: dict, reference: dict | None = None) -> bool:
+    """Which evaluation keeps its actor. With `reference` (the PD's selection figures): one that
+    holds the reference's success rate (within SUCCESS_TIE) beats one that does not, and between
+    two that do, the higher return wins (the task `beats` states: success at least the PD's, then
+    return). Otherwise, and between two that do not: success first, then return; success rates
+    within SUCCESS_TIE (2 of the 200 selection episodes) are a tie, decided by return. With the
     distilled detector, a point of success is often one unlucky episode, while the return
     tells centring and distance apart."""
+    if reference is not None:
+        holds_a, holds_b = (x["success_rate"] >= reference["success_rate"] - SUCCESS_TIE for x in (a, b))
+        if holds_a != holds_b:
+            return holds_a
+        if holds_a:
+            return a["mean_return"] > b["mean_return"]
     if abs(a["success_rate"] - b["success_rate"]) > SUCCESS_TIE:
         return a["success_rate"] > b["success_rate"]
     return a["mean_return"] > b["mean_return"]
@@ -204,7 +213,7 @@ def train(config: DDPGConfig, log=print) -> dict:
             line += (f"  | eval success {ev['success_rate']:.1%} return {ev['mean_return']:.0f} "
                      f"|e_x| {ev['mean_abs_e_x_px']:.2f} px "
                      f"|e_d| {ev['mean_abs_e_d_m']:.4f} m")
-            if host["best"] is None or _better(ev, host["best"]):
+            if host["best"] is None or _better(ev, host["best"], pd_reference):
                 save_actor(out / "actor", jax.device_get(state.agent.actor), HIDDEN,
                            {"trained_by": "train.ddpg", "call": call, "env_steps": env_steps, "eval": ev})
                 host["best"] = {"call": call, "env_steps": env_steps, **ev}
