@@ -31,7 +31,7 @@ import numpy as np
 
 from detector import dataset, metrics, noise_fit, yolo
 from detector.detector import RUNTIMES, Detector
-from jaxnav import camera, detection
+from jaxnav import camera, detection, flags
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 from jaxnav.eventcam import dvs
@@ -104,8 +104,6 @@ class DistillConfig:
                     raise ValueError(f"records: no such file {path} to refit (run without --refit first)")
         elif len(paths) != 1:
             raise ValueError(f"records: expected one file to render into (a list only with --refit), got {self.records!r}")
-        from jaxnav import flags
-
         flags.output_file("out", self.out, (".json",), self.overwrite)
         flags.output_file("plot", self.plot, (".png",))
         if not self.refit:
@@ -113,7 +111,7 @@ class DistillConfig:
 
     @property
     def record_paths(self) -> list[pathlib.Path]:
-        return [pathlib.Path(p.strip()) for p in self.records.split(",") if p.strip()]
+        return [pathlib.Path(p) for p in flags.items(self.records)]
 
 
 def held_out(seed: int) -> bool:
@@ -213,28 +211,23 @@ def read_records(path: pathlib.Path) -> tuple[noise_fit.Records, np.ndarray, dic
       NoiseModelError: a file that is not such records, named with what is wrong.
     """
     try:
-        with np.load(path, allow_pickle=False) as saved:
-            missing = [k for k in (*noise_fit.Records._fields, "held_out", "timing", "command") if k not in saved]
-            if missing:
-                raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
-            records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
-            held, info, command = saved["held_out"], json.loads(str(saved["timing"])), str(saved["command"])
+        with np.load(path, allow_pickle=False) as stored:
+            saved = dict(stored)
     except (OSError, ValueError, EOFError) as e:
-        if isinstance(e, detection.NoiseModelError):
-            raise
         raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
+    missing = [k for k in (*noise_fit.Records._fields, "held_out", "timing", "command") if k not in saved]
+    if missing:
+        raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
+    try:
+        info = json.loads(str(saved["timing"]))
+    except ValueError as e:
+        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
+    records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
+    held, command = saved["held_out"], str(saved["command"])
     shape = records.visible.shape
     if len(shape) != 2 or any(np.shape(a) != shape for a in records) or held.shape != shape[:1]:
         raise detection.NoiseModelError(f"{path}: records of mismatched shapes (expected (S, T) arrays and (S,) held_out)")
     return records, held.astype(bool), info, command
-
-
-def union(parts: list[noise_fit.Records]) -> noise_fit.Records:
-    steps = {p.visible.shape[1] for p in parts}
-    if len(steps) > 1:
-        raise detection.NoiseModelError(f"records: sequences of different lengths {sorted(steps)}; "
-                                        "record them with the same --steps / --chunk")
-    return noise_fit.Records(*(np.concatenate(x) for x in zip(*parts)))
 
 
 def subset(records: noise_fit.Records, rows: np.ndarray) -> noise_fit.Records:
@@ -394,7 +387,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
         read = [read_records(path) for path in config.record_paths]
         for path, (r, _, _, made_by) in zip(config.record_paths, read):
             log(f"refitting {path}: {r.visible.shape[0]} sequences of {r.visible.shape[1]} steps (made by {made_by})")
-        records, held = union([r[0] for r in read]), np.concatenate([r[1] for r in read])
+        records, held = noise_fit.union([r[0] for r in read]), np.concatenate([r[1] for r in read])
         sources = [{"file": str(path), "sequences": int(r[0].visible.shape[0]), "command": r[3], "info": r[2]}
                    for path, r in zip(config.record_paths, read)]
     else:
@@ -431,8 +424,6 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
 
 
 def main(argv=None) -> None:
-    from jaxnav import flags
-
     argv = sys.argv[1:] if argv is None else argv
     config = flags.parse(DistillConfig, argv, "python -m detector.distill", __doc__.splitlines()[0])
     try:

@@ -58,6 +58,15 @@ class Records(NamedTuple):
     iou_top: np.ndarray  # the best box's IoU with the person's label (0 where none)
 
 
+def union(parts: list[Records]) -> Records:
+    """Records of several runs as one (their sequences concatenated; the same length each)."""
+    steps = {p.visible.shape[1] for p in parts}
+    if len(steps) > 1:
+        raise detection.NoiseModelError(f"records: sequences of different lengths {sorted(steps)}; "
+                                        "record them with the same --steps / --chunk")
+    return Records(*(np.concatenate(x) for x in zip(*parts)))
+
+
 def conditions(records: Records) -> tuple[np.ndarray, ...]:
     return records.range_m, records.offset, np.abs(records.image_speed), records.walk_speed
 

@@ -18,6 +18,11 @@ MOTIONS = ("auto", "constant", "varied")
 RUNTIMES = ("onnxruntime", "torch")  # detector.detector.RUNTIMES (not imported: torch loads only with yolo)
 
 
+def check_latency(name: str, value) -> None:
+    """ValueError naming `name` unless `value` is -1 (the shipped noise model's latency) or in [0, 60) ms."""
+    require(name, value, finite(value) and (value >= 0 or value == -1.0) and value < 60, "-1 or a number in [0, 60)")
+
+
 def check_maps(name: str, text: str) -> None:
     """ValueError naming `name` unless `text` lists distinct single maps, comma-separated."""
     maps = items(text)
@@ -111,8 +116,7 @@ class EvalConfig:
         require("score", self.score, finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
         require("adaptive_change", self.adaptive_change, finite(self.adaptive_change) and self.adaptive_change > 0,
                 "a positive number")
-        require("latency_ms", self.latency_ms, finite(self.latency_ms) and (self.latency_ms >= 0 or
-                self.latency_ms == -1.0) and self.latency_ms < 60, "-1 or a number in [0, 60)")
+        check_latency("latency_ms", self.latency_ms)
         check_maps("scenario", self.scenario)
         require("motion", self.motion, self.motion in MOTIONS, f"one of {', '.join(MOTIONS)}")
         require("runtime", self.runtime, self.runtime in RUNTIMES, f"one of {', '.join(RUNTIMES)}")

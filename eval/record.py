@@ -27,13 +27,13 @@ import numpy as np
 from detector import metrics, noise_fit
 from eval import loop
 from eval import camera as cam
-from eval.config import ACTORS, WEIGHTS, check_maps
+from eval.config import ACTORS, RUNTIMES, WEIGHTS, check_latency, check_maps
+from eval.run import batched_policy, latency_s, load_controllers, make_detector
 from jaxnav import flags, seeds
 from jaxnav.detection import ExternalDetector
-from jaxnav.env import default_detector, make_env
+from jaxnav.env import make_env
 from jaxnav.flags import choices, finite, integer, items, require
-from jaxnav.policies import make_pd_policy
-from train.checkpoint import CheckpointError, load_actor
+from train.checkpoint import CheckpointError
 
 CONTROLLERS = ("pd", "il", "rl", "rl-explore")
 EXTRA = ("turn_rate", "controller", "scene")  # kept beside the Records fields
@@ -94,9 +94,8 @@ class RecordConfig:
         require("explore_sigma", self.explore_sigma, len(self.explore_sigma) == 2
                 and all(finite(x) and x >= 0 for x in self.explore_sigma), "two non-negative numbers")
         require("score", self.score, finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
-        require("runtime", self.runtime, self.runtime in ("onnxruntime", "torch"), "onnxruntime or torch")
-        require("latency_ms", self.latency_ms, finite(self.latency_ms) and (self.latency_ms >= 0 or
-                self.latency_ms == -1.0) and self.latency_ms < 60, "-1 or a number in [0, 60)")
+        require("runtime", self.runtime, self.runtime in RUNTIMES, f"one of {', '.join(RUNTIMES)}")
+        check_latency("latency_ms", self.latency_ms)
         require("weights", self.weights, pathlib.Path(self.weights).is_file(), "an existing weights file")
         for name in ("il", "rl"):
             if name in names or (name == "rl" and "rl-explore" in names):
@@ -126,29 +125,20 @@ def explore(policy, sigma):
 
 
 def controllers(config: RecordConfig, params) -> dict:
-    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work."""
-    from jaxnav.policies import PDGains
-
-    out = {}
-    for name in config.controller_names:
-        if name == "pd":
-            out[name] = make_pd_policy(params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
-            continue
-        base = "rl" if name == "rl-explore" else name
-        try:
-            actor = load_actor(getattr(config, base))[0]
-        except CheckpointError as e:
-            raise CheckpointError(f"{base}: {e}") from e
-        out[name] = explore(actor, config.explore_sigma) if name == "rl-explore" else actor
-    return out
+    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work
+    (`eval.run.load_controllers`; rl-explore is the rl actor with `explore`)."""
+    base = {name: "rl" if name == "rl-explore" else name for name in config.controller_names}
+    loaded = load_controllers(config, params, names=dict.fromkeys(base.values()))
+    return {name: explore(loaded[b], config.explore_sigma) if name == "rl-explore" else loaded[b]
+            for name, b in base.items()}
 
 
 def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[noise_fit.Records, np.ndarray,
                                                                                np.ndarray]:
     """The run's episodes cut into sequences of `chunk` steps: `Records` (S, chunk), each
-    sequence's episode (S,) (row of the batch) and its steps (S, chunk) in the episode. The box column the model perturbs is where the body
-    was when the read window ended (the env's column less image speed x latency), as the model
-    applies its latency."""
+    sequence's episode (S,) (row of the batch) and its steps (S, chunk) in the episode. The box
+    column the model perturbs is where the body was when the read window ended (the env's column
+    less image speed x latency), as the model applies its latency."""
     rec, ep = run.record, run.episodes
     rows, starts = [], []
     for b, length in enumerate(np.asarray(ep.length)):
@@ -176,9 +166,6 @@ def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[
 
 def record(config: RecordConfig, command: str, log=print) -> dict:
     """The whole of `python -m eval.record`; returns the counts written."""
-    from detector import yolo
-    from detector.detector import Detector
-
     envs = {}
     for spec in config.scenarios:  # every map read before any work
         try:
@@ -187,12 +174,8 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
             raise ValueError(f"scenario: {spec}: {e}") from e
     first = next(iter(envs.values()))
     policies = controllers(config, first.params)
-    latency = default_detector().latency_s if config.latency_ms < 0 else config.latency_ms * 1e-3
-    model = yolo.load_weights(config.weights, expect_classes=("person",))
-    detector = Detector(model, config.image_size, score_threshold=config.score, threads=config.threads,
-                        runtime=config.runtime)
-    from eval.run import batched_policy
-
+    latency = latency_s(config.latency_ms)
+    detector = make_detector(config)
     names, e = list(policies), config.episodes
     parts, extra, held, t0 = [], {k: [] for k in EXTRA}, [], time.perf_counter()
     key = seeds.stream(config.seed, "recording")
@@ -212,7 +195,7 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
         speed = sum(run.seconds.values()) / max(float(run.episodes.alive.sum()), 1) * 1e3
         log(f"  {len(rows)} sequences of {config.chunk} steps, {speed:.1f} ms per episode-step "
             f"({', '.join(f'{k} {1e3 * v / run.episodes.alive.sum():.1f}' for k, v in run.seconds.items())})")
-    records = noise_fit.Records(*(np.concatenate(x) for x in zip(*parts)))
+    records = noise_fit.union(parts)
     if not len(records.visible):
         raise ValueError(f"chunk: no episode lasted {config.chunk} steps: nothing to record")
     info = {"controllers": names, "scenarios": list(envs), "seconds": round(time.perf_counter() - t0, 1)}

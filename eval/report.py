@@ -147,6 +147,11 @@ def relative(a: float, b: float) -> float:
     return (a - b) / abs(b)
 
 
+def order(names) -> str:
+    """A ranking as text, best first: "RL > IL > PD"."""
+    return " > ".join(NAMES.get(n, n) for n in names)
+
+
 def fidelity(loop: dict, model: dict, loop_ci: dict | None = None, model_ci: dict | None = None,
              tolerance: float = 0.1) -> tuple[str, dict]:
     """Per controller, the noise model's figures beside the detector-in-the-loop ones (each with its
@@ -178,8 +183,7 @@ def fidelity(loop: dict, model: dict, loop_ci: dict | None = None, model_ci: dic
              (("loop", loop), ("model", model))}
     data["_ranking"] = {**ranks, "same": ranks["loop"] == ranks["model"], "within": within,
                         "figures": sum(len(d) for k, d in data.items() if not k.startswith("_"))}
-    order = {k: " > ".join(NAMES.get(n, n) for n in v) for k, v in ranks.items()}
     lines += ["", f"{within} of {data['_ranking']['figures']} figures within 10 %. Ranking by return: in the loop "
-              f"{order['loop']}; under the noise model {order['model']} "
+              f"{order(ranks['loop'])}; under the noise model {order(ranks['model'])} "
               f"({'the same' if data['_ranking']['same'] else 'not the same'})."]
     return "\n".join(lines) + "\n", data

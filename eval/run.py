@@ -26,8 +26,7 @@ import numpy as np
 from eval import camera as cam
 from eval import loop, plots, report
 from eval.config import EvalConfig
-from jaxnav.detection import ExternalDetector
-from jaxnav.detection import NoiseModelError, load_noise_model
+from jaxnav.detection import ExternalDetector, NoiseModelError, load_noise_model
 from jaxnav.env import default_detector, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
@@ -49,12 +48,13 @@ def _digest(*parts) -> str:
     return h.hexdigest()[:16]
 
 
-def load_controllers(config: EvalConfig, params, digests: dict | None = None) -> dict:
-    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work;
-    `digests` (if given) gets name -> a hash of what the controller computes (gains, or network
-    settings and weights)."""
+def load_controllers(config: EvalConfig, params, digests: dict | None = None, names=None) -> dict:
+    """name -> policy (obs (6,), key) -> action (2,) for `names` (pd, il, rl; by default the
+    config's controllers), every checkpoint read before any work; `digests` (if given) gets name ->
+    a hash of what the controller computes (gains, or network settings and weights). `config` needs
+    `pd_gains`, `il` and `rl`."""
     out = {}
-    for name in config.controller_names:
+    for name in config.controller_names if names is None else names:
         if name == "pd":
             gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
             out[name] = make_pd_policy(params, gains)
@@ -80,7 +80,8 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
     name -> metrics with "_episodes", and that run's timing."""
     try:
         saved = json.loads((source / "summary.json").read_text())
-        arrays = np.load(source / "loop_episodes.npz", allow_pickle=False)
+        with np.load(source / "loop_episodes.npz", allow_pickle=False) as stored:
+            arrays = dict(stored)
     except (OSError, ValueError) as e:
         raise LoopRunError(f"loop_from: {source}: not a python -m eval run with the detector in the loop ({e})") from None
     theirs = saved["config"]
@@ -126,10 +127,16 @@ def make_detector(config: EvalConfig):
                     runtime=config.runtime)
 
 
+def latency_s(latency_ms: float) -> float:
+    """The read window's lead on the control instant [s]: `latency_ms`, or with -1 the shipped
+    noise model's latency."""
+    return default_detector().latency_s if latency_ms < 0 else latency_ms * 1e-3
+
+
 def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathlib.Path, log) -> tuple[dict, dict]:
     """The detector-in-the-loop run of `policies`: per controller its metrics and detector figures,
     and timing."""
-    latency = default_detector().latency_s if config.latency_ms < 0 else config.latency_ms * 1e-3
+    latency = latency_s(config.latency_ms)
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), config.preset,
                              config.history, config.window, config.count, latency)
     names = list(policies)
@@ -320,9 +327,8 @@ def summary_lines(summary: dict) -> list[str]:
             lines += report.interval_lines(summary["intervals"][key])
     if "fidelity" in summary:
         r = summary["fidelity"]["_ranking"]
-        order = {k: " > ".join(report.NAMES.get(n, n) for n in r[k]) for k in ("loop", "model")}
         lines.append(f"fidelity: {r['within']} of {r['figures']} figures within 10 %; ranking by return "
-                     f"{order['loop']} in the loop, {order['model']} under the model")
+                     f"{report.order(r['loop'])} in the loop, {report.order(r['model'])} under the model")
     if "timing" in summary:
         t = summary["timing"]
         parts = ", ".join(f"{k} {v:.1f}" for k, v in t["ms_per_episode_step"].items())
