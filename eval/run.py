@@ -232,18 +232,23 @@ def evaluate(config: EvalConfig, log=print) -> dict:
     noise = None
     if "noise-model" in config.detection_modes:
         noise = load_noise_model(config.noise_model) if config.noise_model else default_detector()
+    one = len(envs) == 1
+    reused = {}  # spec -> (results, timing) of --loop-from, every source read before any work
+    if config.loop_from and "yolo" in config.detection_modes:
+        for spec, env in envs.items():
+            source = pathlib.Path(config.loop_from) / ("" if one else slug(spec))
+            reused[spec] = reused_loop(config, source, spec, env, digests)
+            log(f"from {source}: {', '.join(reused[spec][0]) or 'no controller'} (the same settings and controllers)")
     detector = make_detector(config) if "yolo" in config.detection_modes else None
     out = pathlib.Path(config.out)
-    if len(envs) == 1:
+    if one:
         spec, env = next(iter(envs.items()))
-        source = pathlib.Path(config.loop_from) if config.loop_from else None
-        return evaluate_map(config, spec, env, policies, digests, detector, noise, out, source, log)
+        return evaluate_map(config, spec, env, policies, digests, detector, noise, out, reused.get(spec), log)
     maps = {}
     for spec, env in envs.items():
         log(f"== {spec} ({env.config.motion} walks)")
-        source = pathlib.Path(config.loop_from) / slug(spec) if config.loop_from else None
-        maps[spec] = evaluate_map(config, spec, env, policies, digests, detector, noise, out / slug(spec), source,
-                                  log)
+        maps[spec] = evaluate_map(config, spec, env, policies, digests, detector, noise, out / slug(spec),
+                                  reused.get(spec), log)
     summary = {"config": dataclasses.asdict(config), "maps": maps}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     log(f"wrote {out}")
@@ -251,19 +256,16 @@ def evaluate(config: EvalConfig, log=print) -> dict:
 
 
 def evaluate_map(config: EvalConfig, spec: str, env, policies: dict, digests: dict, detector, noise,
-                 out: pathlib.Path, source: pathlib.Path | None = None, log=print) -> dict:
+                 out: pathlib.Path, reused: tuple[dict, dict] | None = None, log=print) -> dict:
     """`python -m eval` on one map: its files in `out`, and what its summary.json holds. With
-    `source` (an earlier run's directory), the controllers it ran as this run would are taken from
-    it instead of running again."""
+    `reused` (`reused_loop`'s results and timing of an earlier run), those controllers are taken
+    from it instead of running again."""
     out.mkdir(parents=True, exist_ok=True)
     summary = {"config": {**dataclasses.asdict(config), "scenario": spec, "motion": env.config.motion},
                "digests": digests, "controllers": {}, "noise_model": {}}
     loop_results = {}
     if "yolo" in config.detection_modes:
-        timing = {}
-        if source is not None:
-            loop_results, timing = reused_loop(config, source, spec, env, digests)
-            log(f"from {source}: {', '.join(loop_results) or 'no controller'} (the same settings and controllers)")
+        loop_results, timing = (dict(reused[0]), reused[1]) if reused else ({}, {})
         todo = {k: v for k, v in policies.items() if k not in loop_results}
         if todo:
             ran, timing = with_detector(config, env, todo, detector, out, log)

@@ -163,6 +163,10 @@ def test_a_later_run_reuses_the_loop_episodes_it_shares(evaluated, tmp_path):
     assert (tmp_path / "again" / "fidelity.md").is_file()
     with pytest.raises(LoopRunError, match="ran with seed 0, this run with 1"):
         evaluate(dataclasses.replace(config, seed=1, out=str(tmp_path / "other")), log=said.append)
+    two = dataclasses.replace(config, scenario="procedural:1000000,paper", out=str(tmp_path / "two"))
+    with pytest.raises(LoopRunError, match="procedural_1000000: not a python -m eval run"):
+        evaluate(two, log=said.append)  # every map's source is read before any map runs
+    assert not (tmp_path / "two").exists()
 
 
 def test_several_maps_run_in_turn_each_in_its_own_directory(tmp_path):
