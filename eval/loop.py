@@ -4,7 +4,9 @@ with that detection (`jaxnav.detection.ExternalDetector`: the depth read at the 
 the LIDAR, reward and termination are the env's own code).
 
 Every controller's episodes run side by side in one batch: one vmapped render and one batched
-detector call per step serve them all.
+detector call per step serve them all. The camera renders only the episodes still running, gathered
+into a batch padded to a power of two (one compilation per size that occurs), so that a batch whose
+episodes end at different times costs what its running episodes cost.
 """
 
 from __future__ import annotations
@@ -57,9 +59,14 @@ def starts(env, key: jax.Array, episodes: int, copies: int):
     return jax.tree.map(lambda x: jnp.concatenate([x] * copies), state)
 
 
+def bucket(n: int, size: int) -> int:
+    """The camera's batch for `n` running episodes of `size`: the next power of two, at most `size`."""
+    return min(size, 1 << max(n - 1, 0).bit_length())
+
+
 def run(env, act: Callable, state, camera, detect: Callable | None, *, window: str = "time",
         adaptive_change: float = 0.3, adaptive_hold: int = 5, max_steps: int, key: jax.Array,
-        on_step: Callable | None = None, progress: bool = True) -> Run:
+        on_step: Callable | None = None, progress: bool = True, compact: bool = True) -> Run:
     """Steps the batch `state` until every episode ends (at most `max_steps`).
 
     Args:
@@ -70,7 +77,10 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
       window: "time" or "count" run the detector on every step; "adaptive" only where the read
         window's active pixels changed by more than `adaptive_change` (relative) since the
         episode's last call, or `adaptive_hold` steps have passed; otherwise the last box stays.
-      on_step: called as on_step(t, sae (B, 2, H, W), true_box, det_box, pose, ped_xy, alive).
+      on_step: called as on_step(t, sae (B, 2, H, W), true_box, det_box, pose, ped_xy, alive);
+        the rows of ended episodes hold their last values.
+      compact: render only the running episodes (`bucket`); False renders the whole batch every
+        step (the same episodes: every episode keeps its own random stream).
     """
     frames, events, shot, power_on, history = camera.frames, camera.events, camera.shot, camera.power_on, camera.history
     batch = OneEpisode(env, 1)  # stepping only; the batch size comes from `state`
@@ -99,23 +109,42 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         key, key_on = jax.random.split(key)
         zero = jnp.zeros((size, 2))
         pixels = power_on(cam.Step(sim0.pose, zero, zero, sim0.ped_s, walking(sim0)), jax.random.split(key_on, size))
-    # Compile every stage and warm the detector up before the clock starts.
+
+    def camera_of(rows, step, pixels, keys):
+        """The camera's stages on the episodes `rows` (all of them unless `compact`), padded to a
+        bucket: (rows, their pixels after the step, (sae, box, active) of each row, stage times)."""
+        rows = rows if compact else np.arange(size)
+        picked = np.concatenate([rows, np.full(bucket(len(rows), size) - len(rows), rows[0])])
+        pick = lambda tree: jax.tree.map(lambda x: x[picked], tree)  # noqa: E731
+        intensity, boxes = jax.block_until_ready(frames(pick(step)))
+        t_frames = time.perf_counter()
+        pixels_next, dense = jax.block_until_ready(events(None if pixels is None else pick(pixels), intensity,
+                                                          keys[picked]))
+        t_events = time.perf_counter()
+        got = jax.block_until_ready(shot(dense, boxes))
+        n = len(rows)
+        return rows, jax.tree.map(lambda x: x[:n], pixels_next), tuple(np.asarray(x)[:n] for x in got), \
+            (t_frames, t_events)
+
+    # Compile every stage (each bucket when it first occurs) and warm the detector up off the clock.
     t_compile = time.perf_counter()
     action, step, _ = prepare(state, key)
-    intensity, boxes = frames(step)
-    _, dense = events(pixels, intensity, jax.random.split(key, size))
-    warm = np.asarray(shot(dense, boxes).sae)
+    _, _, (warm, _, _), _ = camera_of(np.arange(size), step, pixels, jax.random.split(key, size))
     if detect is not None:
         detect(warm[:1])
     jax.block_until_ready(step_fn(state, action, Given(jnp.zeros(size, bool), jnp.zeros(size))))
+    compiled = {size}
     compile_s = time.perf_counter() - t_compile
+    sae_np = np.zeros_like(warm, shape=(size, *warm.shape[1:]))
+    true_box = np.full((size, 4), -1.0, np.float32)
+    active = np.zeros(size, np.int32)
     last_det = np.zeros(size, bool)
     last_x = np.zeros(size, np.float32)
     last_box = np.full((size, 4), np.nan, np.float32)
     last_score = np.full(size, np.nan, np.float32)
     last_active = np.full(size, -1.0)
     since = np.zeros(size, np.int64)
-    rows, calls, batches = [], 0, 0
+    kept, calls, batches = [], 0, 0
     t_start = time.perf_counter()
     for t in range(max_steps):
         t0 = time.perf_counter()
@@ -124,13 +153,16 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         alive = np.asarray(alive)
         if not alive.any():
             break
+        rows = np.flatnonzero(alive)
+        keys = jax.random.split(key_dvs, size)  # each episode's own, whichever of them run
+        if compact and bucket(len(rows), size) not in compiled:
+            t_compile = time.perf_counter()
+            camera_of(rows, step, pixels, keys)
+            compiled.add(bucket(len(rows), size))
+            compile_s += time.perf_counter() - t_compile
         t1 = time.perf_counter()
-        intensity, boxes = jax.block_until_ready(frames(step))
-        t2 = time.perf_counter()
-        pixels_next, dense = jax.block_until_ready(events(pixels, intensity, jax.random.split(key_dvs, size)))
-        t3 = time.perf_counter()
-        got = jax.block_until_ready(shot(dense, boxes))
-        sae_np, true_box, active = (np.asarray(x) for x in got)
+        rendered, pixels_next, (sae_rows, box_rows, active_rows), (t2, t3) = camera_of(rows, step, pixels, keys)
+        sae_np[rendered], true_box[rendered], active[rendered] = sae_rows, box_rows, active_rows
         t4 = time.perf_counter()
         if window == "adaptive":
             change = np.abs(active - last_active) > adaptive_change * np.maximum(last_active, 1.0)
@@ -150,11 +182,11 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         batches += int(run_now.any())
         given = Given(jnp.asarray(last_det), jnp.asarray(last_x))
         state, target = step_fn(state, action, given)
-        if history == "full":
-            pixels = pixels_next
+        if history == "full":  # the running episodes' pixels move on
+            pixels = jax.tree.map(lambda p, q: p.at[rendered].set(q), pixels, pixels_next)
         sim = state.pipeline_state
-        rows.append((state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s,
-                     true_box, last_box.copy(), last_score.copy(), run_now, active, target))
+        kept.append((state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s,
+                     true_box.copy(), last_box.copy(), last_score.copy(), run_now, active.copy(), target))
         t6 = time.perf_counter()
         if on_step is not None:
             on_step(t, sae_np, true_box, last_box, np.asarray(sim.pose), np.asarray(sim.ped_xy), alive)
@@ -167,8 +199,8 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
                   f"({1e3 * elapsed / (t + 1):5.1f} ms per step of the batch)", end="", file=sys.stderr, flush=True)
     if progress:
         print(file=sys.stderr)
-    cols = [jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[r[i] for r in rows])
-            for i in range(len(rows[0]))]
+    cols = [jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[r[i] for r in kept])
+            for i in range(len(kept[0]))]
     obs, action, reward, detected, alive, pose, ped_s, true_box, det_box, det_score, called, active, target = cols
     sim = state.pipeline_state
     episodes = Episodes(obs, action, reward, detected, alive, pose, ped_s, start_obs, start_pose, start_ped_s,

@@ -208,6 +208,38 @@ def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
 
 
 @pytest.mark.parametrize("history", ["shortcut", "full"])
+def test_rendering_only_the_running_episodes_changes_nothing(history):
+    """One episode charges into the person (too close within a few steps), the other stands
+    still: rendering only the one still running gives the same episodes, boxes and detector calls
+    as rendering the whole batch to the end."""
+    env = make_env("paper", detector=ExternalDetector())
+    camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), history=history)
+
+    def detect(frames):  # a box where the events are, so that the detection follows the SAE
+        boxes = []
+        for f in frames:
+            cols = np.flatnonzero(f.max(axis=(0, 1)) > 0)
+            x = float(np.median(cols)) if len(cols) else 173.0
+            boxes.append(type("B", (), {"score": np.ones(1), "xyxy": np.array([[x - 10, 50.0, x + 10, 200.0]])})())
+        return boxes
+
+    charge = lambda obs, key: jnp.array([[1.0, 0.0], [-1.0, 0.0]])  # noqa: E731  (row 1 brakes to a stop)
+    runs = {}
+    for compact in (True, False):
+        state = loop.starts(env, jax.random.key(0), 2, 1)
+        runs[compact] = loop.run(env, charge, state, camera, detect, max_steps=40, key=jax.random.key(1),
+                                 progress=False, compact=compact)
+    lengths = runs[True].episodes.length
+    assert lengths[0] < lengths[1], lengths  # the first ended while the other ran on
+    for a, b in zip(jax.tree.leaves(runs[True].episodes), jax.tree.leaves(runs[False].episodes)):
+        np.testing.assert_array_equal(a, b)
+    alive = runs[True].episodes.alive
+    for a, b in zip(jax.tree.leaves(runs[True].record), jax.tree.leaves(runs[False].record)):
+        np.testing.assert_array_equal(np.asarray(a)[alive], np.asarray(b)[alive])
+    assert runs[True].detector_calls == runs[False].detector_calls == int(alive.sum())
+
+
+@pytest.mark.parametrize("history", ["shortcut", "full"])
 def test_both_histories_make_an_sae_with_events_on_the_person(history):
     env = make_env("paper", detector=ExternalDetector())
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), history=history)
