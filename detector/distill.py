@@ -31,7 +31,7 @@ import numpy as np
 
 from detector import dataset, metrics, noise_fit, yolo
 from detector.detector import RUNTIMES, Detector
-from jaxnav import camera, detection, flags
+from jaxnav import camera, detection, flags, lidar
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 from jaxnav.eventcam import dvs
@@ -121,7 +121,7 @@ def held_out(seed: int) -> bool:
 def make_sequence_renderer(params, steps: int, preset: str):
     """A jitted function of a clip's arrays -> per step (T, ...): the SAE (2, H, W) of the window
     ending at the step, the renderer's box (4,), the body's unclipped width [px] and the env's
-    conditions (x_true, offset, range, image speed, walk speed) at that instant."""
+    conditions (x_true, offset, range, image speed, walk speed, behind) at that instant."""
     clip = dataset.make_clip_renderer(params, 1, {preset: dvs.PRESETS[preset]}, jit=False)[preset]
     lead = (dataset.WARMUP + 1) * dataset.WINDOW_US * 1e-6  # s from power-on to the window's end
     ends = jnp.asarray(params.dt * np.arange(1, steps + 1), jnp.float32)
@@ -140,8 +140,10 @@ def make_sequence_renderer(params, steps: int, preset: str):
         box, _ = jax.vmap(lambda a, b: camera.project_body(params, a, b))(x, y)
         x_true = 0.5 * (box[:, 0] + box[:, 2])
         speed_px = jax.vmap(lambda a, b, pv: camera.image_speed(params, a, b, vel, pv))(x, y, ped_vel)
+        behind = jax.vmap(lambda p, xy: camera.behind(params, lidar.to_local(segments, circles, p, xy,
+                                                                             params.ped_radius)))(pose, person.xy)
         return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.davis.cx) / params.davis.cx,
-                jnp.sqrt(x * x + y * y), speed_px, jnp.full(steps, speed))
+                jnp.sqrt(x * x + y * y), speed_px, jnp.full(steps, speed), behind)
 
     return jax.jit(run)
 
@@ -164,7 +166,7 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
         out = jax.block_until_ready(render(clip.segments, clip.circles, clip.view, clip.look, clip.pose,
                                            clip.robot_vel, clip.person_xy, clip.person_heading, clip.person_speed,
                                            jax.random.key(seed)))
-        images, boxes, body, x_true, offset, range_m, speed_px, walk = (np.asarray(a) for a in out)
+        images, boxes, body, x_true, offset, range_m, speed_px, walk, behind = (np.asarray(a) for a in out)
         t2 = time.perf_counter()
         found = detector(images)
         t3 = time.perf_counter()
@@ -176,7 +178,7 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
         fields["iou_top"].append([float(metrics.box_iou(f.xyxy[:1], lab[None]).max()) if len(f.score) and
                                   lab is not None else 0.0 for f, lab in zip(found, labels)])
         for name, value in (("x_true", x_true), ("offset", offset), ("range_m", range_m),
-                            ("image_speed", speed_px), ("walk_speed", walk)):
+                            ("image_speed", speed_px), ("walk_speed", walk), ("behind", behind)):
             fields[name].append(value)
         held.append(held_out(seed))
         turn.append(np.full(config.steps, clip.robot_vel[1], np.float32))
@@ -216,6 +218,9 @@ def read_records(path: pathlib.Path) -> tuple[noise_fit.Records, np.ndarray, dic
     except (OSError, ValueError, EOFError) as e:
         raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
     missing = [k for k in (*noise_fit.Records._fields, "held_out", "timing", "command") if k not in saved]
+    if missing == ["behind"]:
+        raise detection.NoiseModelError(f"{path}: records without the behind condition (made before it existed); "
+                                        "record them again")
     if missing:
         raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
     try:

@@ -38,6 +38,7 @@ EDGES = {  # inner bin edges per axis of jaxnav.detection.AXES
     "offset": (0.4, 0.8),
     "image_speed_pxps": (30.0, 100.0),
     "walk_speed_mps": (0.15,),
+    "behind_m": (3.0,),  # a wall or obstacle within 3 m behind the person: fewer and wilder boxes in the loop
 }
 PSEUDO_COUNT = 20.0
 WRONG_IOU = 0.1  # the best box overlaps the person's label less than this: a box on something else
@@ -53,6 +54,7 @@ class Records(NamedTuple):
     range_m: np.ndarray  # m
     image_speed: np.ndarray  # px/s, signed
     walk_speed: np.ndarray  # m/s
+    behind: np.ndarray  # m from the person to the background behind them (jaxnav.camera.behind)
     detected: np.ndarray  # bool: any box with score >= the threshold
     x_top: np.ndarray  # px, the best box's centre column (nan: none)
     iou_top: np.ndarray  # the best box's IoU with the person's label (0 where none)
@@ -68,7 +70,7 @@ def union(parts: list[Records]) -> Records:
 
 
 def conditions(records: Records) -> tuple[np.ndarray, ...]:
-    return records.range_m, records.offset, np.abs(records.image_speed), records.walk_speed
+    return records.range_m, records.offset, np.abs(records.image_speed), records.walk_speed, records.behind
 
 
 def bin_index(edges: dict, values) -> np.ndarray:
@@ -221,7 +223,8 @@ def sample_model(model: detection.TableDetector, records: Records, key: jax.Arra
                      offset=jnp.asarray(records.offset, jnp.float32), box=jnp.zeros((*zeros.shape, 4)),
                      depth=zeros, range=jnp.asarray(records.range_m, jnp.float32), bearing=zeros,
                      image_speed=jnp.asarray(records.image_speed, jnp.float32),
-                     walk_speed=jnp.asarray(records.walk_speed, jnp.float32), row=zeros)
+                     walk_speed=jnp.asarray(records.walk_speed, jnp.float32), row=zeros,
+                     behind=jnp.asarray(records.behind, jnp.float32))
 
     start = np.ones(records.visible.shape[0], bool) if start_detected is None else start_detected
 

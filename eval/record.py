@@ -7,7 +7,7 @@ normalised action each step, clipped to [-1, 1]). Per step it keeps what the noi
 needs: the env's ideal view after the step (`jaxnav.env.target_of`: visibility, box column,
 offset, range, image speed, walking speed; the conditions the model looks up there), the
 detector's best box and score, the renderer's box of the person in the read window and the
-robot's velocity. Episodes are cut into sequences of `--chunk` steps (`detector.noise_fit.Records`,
+robot's velocity and pose. Episodes are cut into sequences of `--chunk` steps (`detector.noise_fit.Records`,
 (S, T)); one episode in five is held out. The file has the layout of `detector.distill`'s records:
 `python -m detector.distill --refit --records OPEN.npz,LOOP.npz` fits the union.
 """
@@ -36,7 +36,7 @@ from jaxnav.flags import choices, finite, integer, items, require
 from train.checkpoint import CheckpointError
 
 CONTROLLERS = ("pd", "il", "rl", "rl-explore")
-EXTRA = ("turn_rate", "controller", "scene")  # kept beside the Records fields
+EXTRA = ("turn_rate", "pose", "controller", "scene")  # kept beside the Records fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +160,7 @@ def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[
     records = noise_fit.Records(
         visible=np.asarray(target.visible, bool), x_true=x_true.astype(np.float32),
         offset=np.abs(x_true - cx).astype(np.float32) / cx, range_m=target.range, image_speed=target.image_speed,
-        walk_speed=target.walk_speed, detected=detected, x_top=x_top.astype(np.float32), iou_top=iou)
+        walk_speed=target.walk_speed, behind=target.behind, detected=detected, x_top=x_top.astype(np.float32), iou_top=iou)
     return records, b[:, 0], t
 
 
@@ -189,6 +189,7 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
         records, rows, steps = to_records(run, latency, env.params.davis.cx, config.chunk)
         parts.append(records)
         extra["turn_rate"].append(run.episodes.obs[steps, rows[:, None], 1])
+        extra["pose"].append(run.episodes.pose[steps, rows[:, None]])
         extra["controller"].append(rows // e)
         extra["scene"].append(np.full(len(rows), m))
         held.append((m * len(names) * e + rows) % 5 == 0)  # by episode: its sequences stay together

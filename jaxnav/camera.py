@@ -31,6 +31,7 @@ class Target(NamedTuple):
     image_speed: jnp.ndarray  # () px/s, how fast the body's centre column moves in the image
     walk_speed: jnp.ndarray  # () m/s, the pedestrian's own speed (gait: events even at rest in the image)
     row: jnp.ndarray  # () px, centre row of the visible box
+    behind: jnp.ndarray  # () m, from the pedestrian's centre to the first wall or obstacle behind them (`behind`)
 
 
 @struct.dataclass
@@ -98,7 +99,22 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
         image_speed=image_speed(params, x, y, vel, ped_vel_local),
         walk_speed=jnp.sqrt(ped_vel_local[0] ** 2 + ped_vel_local[1] ** 2),
         row=0.5 * (v0 + v1),
+        behind=behind(params, local),
     )
+
+
+def behind(params, local: lidar.Local) -> jnp.ndarray:
+    """() m from the pedestrian's centre to the first wall or obstacle behind them, on the
+    camera's ray through that centre: a near background fires events beside the body, where the
+    detector loses and misplaces it. Nothing within the world's culling radius (or the depth
+    camera's range) reads as far as `rs_range_max` from the camera."""
+    x, y = local.pedestrian
+    dist = jnp.sqrt(x * x + y * y)
+    ux, uy = x / jnp.maximum(dist, 1e-6), y / jnp.maximum(dist, 1e-6)
+    hits = jnp.concatenate([lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by),
+                            lidar.ray_circles(ux, uy, local.cx[:-1], local.cy[:-1], local.cr[:-1])])
+    first = jnp.min(jnp.where(hits > dist, hits, jnp.inf))
+    return jnp.minimum(first, params.rs_range_max) - dist
 
 
 def project_body(params, x, y):

@@ -5,14 +5,16 @@ A detection model is a pytree (so it can live in the env's `Params` and be vmapp
 episode's start) and `sample(u, target, state) -> (Detection, state)`. The state rides in the
 episode state, so a model can carry misses and errors in time; the env draws the uniforms with
 its own per-step draw, so a model adds no random key splits to the step. `jaxnav.camera.Target`
-carries the conditions a model looks up: range, true x_box, image speed, walking speed.
+carries the conditions a model looks up: range, true x_box, image speed, walking speed, and how
+far behind the person the background is.
 
 Three models:
 - `ExternalDetector`: detections made outside the env (the real YOLOv5s on rendered events, in
   `python -m eval`), handed to each step through the model's state.
 - `GaussianDetector`: an ideal detector plus Gaussian pixel noise, independent from step to step.
 - `TableDetector`: the YOLOv5s distilled by `python -m detector.distill` into tables over bins of
-  (range, offset of the box from the image centre, image speed, walking speed). Per bin: a
+  (range, offset of the box from the image centre, image speed, walking speed, distance from the
+  person to the wall or obstacle behind them: `jaxnav.camera.behind`). Per bin: a
   two-state Markov chain on detected / missed (P(detect | detected before), P(detect | missed
   before)); the box-centre error as bias + scale x (an AR(1) standard normal, replaced with
   probability p_wide by a `wide` times wider draw: the heavy tail); the chance that the best box
@@ -37,8 +39,10 @@ from flax import struct
 from jaxnav.camera import DAVIS346, Target
 
 DEFAULT_NOISE_MODEL = pathlib.Path(__file__).parent / "noise" / "yolov5s_sae.json"
-FORMAT, VERSION = "jaxnav.noise_model", 1
-AXES = ("range_m", "offset", "image_speed_pxps", "walk_speed_mps")  # the bins' conditions, in this order
+FORMAT, VERSION = "jaxnav.noise_model", 2
+AXES = ("range_m", "offset", "image_speed_pxps", "walk_speed_mps", "behind_m")  # the bins' conditions, in order
+# Version 1 files have no behind_m axis: they load as one bin along it (the tables do not depend on it).
+AXES_V1 = AXES[:4]
 PER_BIN = ("p_stay", "p_recover", "bias_px", "scale_px", "p_wrong", "p_wide")  # tables of one value per bin
 SCALARS = ("rho", "wide", "fp_start", "fp_stay", "latency_s")
 PER_BIN_RANGES = {"p_stay": (0.0, 1.0), "p_recover": (0.0, 1.0), "p_wrong": (0.0, 1.0), "p_wide": (0.0, 1.0),
@@ -136,7 +140,7 @@ class TableDetector:
 
     def bin_of(self, target: Target) -> jnp.ndarray:
         """() int32, the flat bin index of the target's conditions."""
-        values = (target.range, target.offset, jnp.abs(target.image_speed), target.walk_speed)
+        values = (target.range, target.offset, jnp.abs(target.image_speed), target.walk_speed, target.behind)
         index = jnp.zeros((), jnp.int32)
         for value, inner in zip(values, self.edges):
             index = index * (inner.shape[0] + 1) + jnp.sum(value >= inner).astype(jnp.int32)
@@ -204,11 +208,14 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
     checks them; `path` names the source in errors)."""
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         _fail(path, f"expected format {FORMAT!r}, got {data.get('format') if isinstance(data, dict) else data!r}")
-    if data.get("version") != VERSION:
-        _fail(path, f"expected version {VERSION}, got {data.get('version')!r} (re-run python -m detector.distill)")
+    version = data.get("version")
+    if version not in (1, VERSION):
+        _fail(path, f"expected version 1 or {VERSION}, got {version!r} (re-run python -m detector.distill)")
+    expected = AXES_V1 if version == 1 else AXES
     axes = data.get("axes")
-    if not isinstance(axes, dict) or tuple(axes) != AXES:
-        _fail(path, f"axes: expected {', '.join(AXES)} in that order, got {axes if axes is None else list(axes)}")
+    if not isinstance(axes, dict) or tuple(axes) != expected:
+        _fail(path, f"axes: expected {', '.join(expected)} in that order (version {version}), got "
+                    f"{axes if axes is None else list(axes)}")
     edges = []
     for name, inner in axes.items():
         inner = np.asarray(inner, np.float32)
@@ -216,6 +223,7 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
             _fail(path, f"axes.{name}: expected increasing inner bin edges, got {axes[name]!r}")
         edges.append(inner)
     shape = tuple(len(e) + 1 for e in edges)
+    edges += [np.zeros(0, np.float32)] * (len(AXES) - len(edges))  # version 1: one bin along behind_m
     tables = {}
     for name in PER_BIN:
         if name not in data:

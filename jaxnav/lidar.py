@@ -63,6 +63,12 @@ def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -
     ix = jnp.clip((pose[0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip((pose[1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
     seg, circ = worlds.cells(world, ix, iy)  # (K, 4), (Kc, 3)
+    return to_local(seg, circ, pose, ped_xy, ped_radius)
+
+
+def to_local(seg: jnp.ndarray, circ: jnp.ndarray, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius) -> Local:
+    """Segments (K, 4) and circles (Kc, 3) in world coordinates, in the frame at `pose`, with the
+    pedestrian appended as the last circle."""
     px, py = to_frame(seg[:, 0], seg[:, 1], pose)
     qx, qy = to_frame(seg[:, 2], seg[:, 3], pose)
     area = px * qy - py * qx

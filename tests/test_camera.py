@@ -83,6 +83,20 @@ def test_a_depth_read_beside_the_body_reads_the_wall_behind(params):
     assert float(far) == params.rs_range_max
 
 
+def test_behind_is_the_distance_from_the_person_to_the_background_on_the_cameras_ray(params):
+    # Robot at (10, 10) facing +x, person at (12, 11): the ray through the person's centre goes on
+    # to the wall x = 14 at (14, 12), sqrt(5) m beyond the person; a pillar nearer on that ray
+    # counts instead; one beside the ray or in front of the person does not.
+    wall = ((14.0, 0.0, 14.0, 30.0),)
+    assert abs(float(_target(params, (12.0, 11.0), walls=wall).behind) - math.sqrt(5.0)) < 1e-4
+    on_ray = _target(params, (12.0, 11.0), walls=wall, circles=[(13.0, 11.5, 0.2)])
+    assert abs(float(on_ray.behind) - (math.sqrt(1.25) - 0.2)) < 1e-4
+    aside = _target(params, (12.0, 11.0), walls=wall, circles=[(13.0, 10.5, 0.2), (11.0, 10.5, 0.1)])
+    assert abs(float(aside.behind) - math.sqrt(5.0)) < 1e-4
+    # Nothing within the depth camera's range: as far as rs_range_max from the camera.
+    assert abs(float(_target(params, (12.0, 10.0)).behind) - (params.rs_range_max - 2.0)) < 1e-4
+
+
 def test_both_cameras_share_one_intrinsics_type_and_bad_ones_are_named():
     from jaxnav.camera import DAVIS346, REALSENSE, Intrinsics
 

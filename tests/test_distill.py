@@ -14,17 +14,22 @@ from jaxnav import detection
 
 
 def _stand_in(seed=0, sequences=400, steps=30, p_stay=0.9, p_recover=0.4, bias=2.0, sigma=5.0, rho=0.6,
-              fp_rate=0.0, visible=None):
+              fp_rate=0.0, visible=None, near=None):
     """Records of a detector with known behaviour: a Markov chain on detected / missed, a Gaussian
-    AR(1) box-centre error, conditions spread over every bin."""
+    AR(1) box-centre error, conditions spread over every bin. `near`: (p_stay, sigma) where the
+    background is within 3 m behind the person (`behind` drawn per sequence: 0-6 m)."""
     rng = np.random.default_rng(seed)
     shape = (sequences, steps)
     vis = np.ones(shape, bool) if visible is None else visible
+    behind = np.broadcast_to(rng.uniform(0, 6, (sequences, 1)), shape)
+    close = behind[:, 0] < 3.0
+    stay = np.where(close, near[0], p_stay) if near else np.full(sequences, p_stay)
+    spread = np.where(close, near[1], sigma)[:, None] if near else sigma
     det = np.zeros(shape, bool)
     z = np.zeros(shape)
     state, zt = np.ones(sequences, bool), rng.normal(size=sequences)
     for t in range(steps):
-        p = np.where(state, p_stay, p_recover)
+        p = np.where(state, stay, p_recover)
         now = np.where(vis[:, t], rng.uniform(size=sequences) < p, rng.uniform(size=sequences) < fp_rate)
         zt = rho * zt + np.sqrt(1 - rho**2) * rng.normal(size=sequences)
         det[:, t], z[:, t], state = now, zt, now
@@ -32,8 +37,8 @@ def _stand_in(seed=0, sequences=400, steps=30, p_stay=0.9, p_recover=0.4, bias=2
     return noise_fit.Records(
         visible=vis, x_true=x_true, offset=np.abs(x_true - 173) / 173,
         range_m=rng.uniform(1, 5, shape), image_speed=rng.uniform(-150, 150, shape),
-        walk_speed=rng.choice([0.0, 0.7], shape), detected=det,
-        x_top=np.where(det, np.where(vis, x_true + bias + sigma * z, rng.uniform(0, 346, shape)), np.nan),
+        walk_speed=rng.choice([0.0, 0.7], shape), behind=behind, detected=det,
+        x_top=np.where(det, np.where(vis, x_true + bias + spread * z, rng.uniform(0, 346, shape)), np.nan),
         iou_top=np.where(det & vis, 0.8, 0.0))
 
 
@@ -44,10 +49,10 @@ def _model(fields, tmp_path, name="model.json"):
 
 
 def test_fitting_a_stand_in_detector_recovers_its_numbers(tmp_path):
-    records = _stand_in(sequences=1000)
+    records = _stand_in(sequences=2000)
     fields = noise_fit.fit(records)
     p_stay, p_recover = np.asarray(fields["p_stay"]), np.asarray(fields["p_recover"])
-    weights = np.asarray(fields["samples_per_bin"])  # about 400 steps in each of the 72 bins
+    weights = np.asarray(fields["samples_per_bin"])  # about 400 steps in each of the 144 bins
     assert abs(np.average(p_stay, weights=weights) - 0.9) < 0.01
     assert abs(np.average(p_recover, weights=weights) - 0.4) < 0.02
     assert np.all(np.abs(p_stay - 0.9) < 0.08) and np.all(np.abs(p_recover - 0.4) < 0.25)  # 4 sigma per bin
@@ -67,6 +72,24 @@ def test_fitting_a_stand_in_detector_recovers_its_numbers(tmp_path):
     assert abs(noise_fit.miss_runs(np.broadcast_to(records.visible, m_det.shape), m_det).mean() - 2.5) < 0.25
     err = (m_x - records.x_true)[m_det]
     assert abs(err.mean() - 2.0) < 0.3 and abs(err.std() - 5.0) < 0.5
+
+
+def test_the_fit_tells_a_near_background_from_a_far_one(tmp_path):
+    """Where the background is within 3 m behind the person the stand-in detects less often and
+    misplaces more (p_stay 0.75 against 0.9, sigma 9 against 5): the fit's behind_m axis splits
+    the two, and the model sampled on the same conditions gives both back."""
+    records = _stand_in(sequences=1500, near=(0.75, 9.0))
+    fields = noise_fit.fit(records)
+    assert fields["axes"]["behind_m"] == [3.0]
+    weights = np.asarray(fields["samples_per_bin"])
+    for index, (p_stay, sigma) in ((0, (0.75, 9.0)), (1, (0.9, 5.0))):  # behind_m is the last axis
+        w = weights[..., index]
+        assert abs(np.average(np.asarray(fields["p_stay"])[..., index], weights=w) - p_stay) < 0.02
+        assert abs(np.average(np.asarray(fields["scale_px"])[..., index], weights=w) - sigma) < 0.5
+    _, m_x, m_on = noise_fit.sample_model(_model(fields, tmp_path), records, jax.random.key(0), replicates=4)
+    close = np.broadcast_to(records.behind < 3.0, m_x.shape)
+    err = m_x - records.x_true
+    assert abs(err[m_on & close].std() - 9.0) < 0.6 and abs(err[m_on & ~close].std() - 5.0) < 0.4
 
 
 def test_validation_finds_the_model_inside_the_detectors_intervals(tmp_path):
@@ -90,7 +113,7 @@ def test_false_positives_follow_their_chain_where_nobody_is_visible(tmp_path):
 
 
 def _table(**changes):
-    shape = (1, 1, 1, 1)
+    shape = (1,) * len(detection.AXES)
     one = np.ones(shape).tolist()
     fields = {"format": detection.FORMAT, "version": detection.VERSION,
               "axes": {name: [] for name in detection.AXES}, "p_stay": one, "p_recover": one,
@@ -122,9 +145,20 @@ def test_a_bad_noise_file_is_named_with_its_field(tmp_path, changes, message):
         detection.load_noise_model(path)
 
 
+def test_a_version_1_file_loads_as_one_bin_along_behind(tmp_path):
+    one = np.ones((1, 1, 1, 1)).tolist()
+    old = _table(version=1, axes={name: [] for name in detection.AXES_V1}, p_stay=one, p_recover=one,
+                 bias_px=one, scale_px=one, p_wrong=np.zeros((1, 1, 1, 1)).tolist(),
+                 p_wide=np.zeros((1, 1, 1, 1)).tolist())
+    model = _model(old, tmp_path)
+    assert len(model.edges) == len(detection.AXES) and model.edges[-1].shape == (0,)
+    with pytest.raises(detection.NoiseModelError, match="axes: expected range_m, .*behind_m in that order"):
+        _model({**old, "version": 2}, tmp_path)
+
+
 def test_the_markov_state_carries_across_steps_and_resets_with_the_episode(tmp_path):
     # Never recovers once missed, never misses once detected: the episode's first miss decides all.
-    model = _model(_table(p_stay=[[[[1.0]]]], p_recover=[[[[0.0]]]]), tmp_path)
+    model = _model(_table(p_stay=[[[[[1.0]]]]], p_recover=[[[[[0.0]]]]]), tmp_path)
     env = jaxnav.make_env(detector=model, lidar_noise=0.0)
     state = env.reset(jax.random.key(0))
     assert bool(state.pipeline_state.tracker.detected)
@@ -142,7 +176,7 @@ def test_the_markov_state_carries_across_steps_and_resets_with_the_episode(tmp_p
 
 def test_the_depth_follows_a_box_that_misses_the_body(tmp_path):
     # every detection lands at column 60, where the RealSense sees the wall behind the person
-    model = _model(_table(p_wrong=[[[[1.0]]]], fp_columns=[60.0, 60.0]), tmp_path)
+    model = _model(_table(p_wrong=[[[[[1.0]]]]], fp_columns=[60.0, 60.0]), tmp_path)
     env = jaxnav.make_env(detector=model, lidar_noise=0.0, depth_noise_2m=0.0)
     truth = jaxnav.make_env(detector=jaxnav.GaussianDetector(sigma_px=0.0), lidar_noise=0.0, depth_noise_2m=0.0)
     state, true_state = env.reset(jax.random.key(3)), truth.reset(jax.random.key(3))
@@ -160,7 +194,7 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     said = []
     fields = distill.distill(config, "python -m detector.distill --sequences 5 --steps 3", log=said.append)
     model = detection.load_noise_model(out)
-    assert model.p_stay.shape == (72,) and model.latency_s == pytest.approx(0.0229)  # stated, not timed
+    assert model.p_stay.shape == (144,) and model.latency_s == pytest.approx(0.0229)  # stated, not timed
     assert fields["card"]["weights_sha256"] and fields["card"]["fit_sequences"] == 4
     assert (tmp_path / "plot.png").stat().st_size > 0
     assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()

@@ -27,6 +27,7 @@ def test_twenty_closed_loop_steps_record_true_and_detected_boxes(tmp_path, capsy
     assert np.isnan(records.x_top[~records.detected]).all()
     with np.load(out) as saved:
         assert saved["turn_rate"].shape == (2, 20) and saved["controller"].tolist() == [0, 1]
+        assert saved["pose"].shape == (2, 20, 3)
     with pytest.raises(SystemExit):
         record.main(["--scenario", "paper", "--out", str(out)])
     assert "out: expected a new file (it exists; pass --overwrite" in capsys.readouterr().err
