@@ -74,10 +74,13 @@ class DistillConfig:
     """Fit and validate the records saved in RECORDS again instead of rendering."""
     latency_ms: float = 22.9
     """The detector's latency [ms] the model delays its boxes by (the shipped model's, the batch-1 median measured when it was distilled)."""
+    conditions: str = "range_m,offset,image_speed_pxps,walk_speed_mps"
+    """Comma-separated conditions to bin (jaxnav.detection.AXES, edges in detector.noise_fit.EDGES); the others get one bin. Add behind_m for the background's distance (docs/noise_model.md measures both)."""
     overwrite: bool = False
     """Replace the noise-model file OUT if it exists (the shipped one by default); without it an existing OUT is refused."""
 
     def __post_init__(self):
+        flags.choices("conditions", self.conditions, detection.AXES)
         for name in ("sequences", "steps", "image_size", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -112,6 +115,12 @@ class DistillConfig:
     @property
     def record_paths(self) -> list[pathlib.Path]:
         return [pathlib.Path(p) for p in flags.items(self.records)]
+
+    @property
+    def edges(self) -> dict:
+        """Inner bin edges per axis: noise_fit.EDGES for the binned conditions, none for the others."""
+        binned = flags.items(self.conditions)
+        return {name: noise_fit.EDGES[name] if name in binned else () for name in detection.AXES}
 
 
 def held_out(seed: int) -> bool:
@@ -403,7 +412,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
                             **records._asdict())
         sources = [{"file": str(path), "sequences": config.sequences, "command": command, "info": timing}]
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
-    fields = noise_fit.fit(subset(records, fit_rows), latency_s=config.latency_ms * 1e-3)
+    fields = noise_fit.fit(subset(records, fit_rows), config.edges, latency_s=config.latency_ms * 1e-3)
     report = noise_fit.validate(fields, subset(records, val_rows), jax.random.key(config.seed))
     lines = summary_lines(fields, report, subset(records, fit_rows))
     for line in lines:

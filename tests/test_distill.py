@@ -194,7 +194,8 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     said = []
     fields = distill.distill(config, "python -m detector.distill --sequences 5 --steps 3", log=said.append)
     model = detection.load_noise_model(out)
-    assert model.p_stay.shape == (144,) and model.latency_s == pytest.approx(0.0229)  # stated, not timed
+    assert model.p_stay.shape == (72,) and model.latency_s == pytest.approx(0.0229)  # stated, not timed
+    assert fields["axes"]["behind_m"] == []  # not among the default conditions: one bin
     assert fields["card"]["weights_sha256"] and fields["card"]["fit_sequences"] == 4
     assert (tmp_path / "plot.png").stat().st_size > 0
     assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()
@@ -228,6 +229,14 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
                         "refit", log=said.append)
     with pytest.raises(ValueError, match="records: expected one file to render into"):
         dataclasses.replace(config, records=f"{config.records},{twin}")
+    # --conditions chooses the binned conditions: with behind_m the stand-in's near/far split is found.
+    near = _stand_in(sequences=1000, near=(0.75, 9.0))
+    np.savez_compressed(twin, **{**saved, **near._asdict(), "held_out": np.arange(1000) % 5 == 0})
+    binned = distill.distill(dataclasses.replace(config, refit=True, overwrite=True, records=str(twin),
+                                                 conditions=",".join(detection.AXES)), "refit", log=said.append)
+    p_stay, weights = np.asarray(binned["p_stay"]), np.asarray(binned["samples_per_bin"])
+    assert binned["axes"]["behind_m"] == [3.0] and p_stay.shape[-1] == 2
+    assert np.average(p_stay[..., 0], weights=weights[..., 0]) < np.average(p_stay[..., 1], weights=weights[..., 1]) - 0.1
 
 
 @pytest.mark.parametrize("changes, message", [
@@ -236,6 +245,7 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     ({"preset": "foggy"}, "preset: expected one of clean, noisy"),
     ({"weights": "nowhere.pt"}, "weights: no such file nowhere.pt"),
     ({"latency_ms": -1.0}, r"latency_ms: expected a number in \[0, 1000\) ms"),
+    ({"conditions": "range_m,clutter"}, "conditions: expected a comma-separated list of range_m, offset"),
 ])
 def test_a_bad_distill_config_fails_before_any_work(changes, message):
     from detector import distill
