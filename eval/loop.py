@@ -155,11 +155,12 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
             break
         rows = np.flatnonzero(alive)
         keys = jax.random.split(key_dvs, size)  # each episode's own, whichever of them run
-        if compact and bucket(len(rows), size) not in compiled:
+        if compact and bucket(len(rows), size) not in compiled:  # off the stages' clock
             t_compile = time.perf_counter()
             camera_of(rows, step, pixels, keys)
             compiled.add(bucket(len(rows), size))
             compile_s += time.perf_counter() - t_compile
+            t0 += time.perf_counter() - t_compile
         t1 = time.perf_counter()
         rendered, pixels_next, (sae_rows, box_rows, active_rows), (t2, t3) = camera_of(rows, step, pixels, keys)
         sae_np[rendered], true_box[rendered], active[rendered] = sae_rows, box_rows, active_rows

@@ -95,6 +95,9 @@ def _noise_fields():
     return json.loads(pathlib.Path(detection.DEFAULT_NOISE_MODEL).read_text())
 
 
+TABLE = np.shape(_noise_fields()["p_stay"])  # the shipped file's bins
+
+
 def _set(path, value):
     def change(fields):
         *keys, last = path
@@ -106,13 +109,13 @@ def _set(path, value):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda f: f.update(p_stay=np.full((4, 3, 3, 2), 3.0).tolist()), r"p_stay: expected values in \[0, 1\], got 3"),
-    (lambda f: f.update(p_recover=np.full((4, 3, 3, 2), -2.0).tolist()), r"p_recover: expected values in \[0, 1\]"),
-    (lambda f: f.update(scale_px=np.full((4, 3, 3, 2), -1.0).tolist()), r"scale_px: expected values in \[0, inf\]"),
+    (lambda f: f.update(p_stay=np.full(TABLE, 3.0).tolist()), r"p_stay: expected values in \[0, 1\], got 3"),
+    (lambda f: f.update(p_recover=np.full(TABLE, -2.0).tolist()), r"p_recover: expected values in \[0, 1\]"),
+    (lambda f: f.update(scale_px=np.full(TABLE, -1.0).tolist()), r"scale_px: expected values in \[0, inf\]"),
     (lambda f: f.update(latency_s=-0.1), "latency_s: expected a number >= 0, got -0.1"),
     (lambda f: f.update(fp_start=3.0), r"fp_start: expected a probability in \[0, 1\]"),
     (lambda f: f.update(fp_columns=[-50.0, 100.0, 400.0]), r"fp_columns: expected columns within the image"),
-    (_set(("bias_px", 0, 0, 0, 0), None), r"bias_px: expected finite numbers, got nan \(a null\?\)"),
+    (_set(("bias_px", 0, 0, 0, 0, 0), None), r"bias_px: expected finite numbers, got nan \(a null\?\)"),
     (lambda f: f.update(bias_px="abc"), "bias_px: expected numbers of shape .* got a ragged or non-numeric table"),
     (lambda f: f["bias_px"][0].pop(), "bias_px: expected numbers of shape .* got a ragged or non-numeric table"),
 ])
