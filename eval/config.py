@@ -30,8 +30,32 @@ def check_maps(name: str, text: str) -> None:
             "a comma-separated list of maps (paper, procedural:SEED or JSON paths), no pool")
 
 
+def check_controllers(config, actors) -> None:
+    """ValueError naming the flag unless each of `actors` (il, rl) names an actor checkpoint
+    directory and `pd_gains` is '' or an existing file: the checks `python -m eval` and
+    `python -m eval.record` share."""
+    for name in ("il", "rl"):
+        if name in actors:
+            path = pathlib.Path(getattr(config, name))
+            require(name, str(path), (path / "network.json").is_file(), "an actor checkpoint directory (with network.json)")
+    if config.pd_gains:
+        require("pd_gains", config.pd_gains, pathlib.Path(config.pd_gains).is_file(), "an existing JSON file")
+
+
+class ControllersOnMaps:
+    """The lists a config of controllers on maps reads from its `controllers` and `scenario` flags."""
+
+    @property
+    def controller_names(self) -> tuple[str, ...]:
+        return items(self.controllers)
+
+    @property
+    def scenarios(self) -> tuple[str, ...]:
+        return items(self.scenario)
+
+
 @dataclasses.dataclass(frozen=True)
-class EvalConfig:
+class EvalConfig(ControllersOnMaps):
     """Settings of `python -m eval` (each is a flag of the same name, `_` written `-`)."""
 
     controllers: str = "pd,il,rl"
@@ -129,23 +153,9 @@ class EvalConfig:
         require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(dvs.PRESETS)}")
         if "yolo" in modes:
             require("weights", self.weights, pathlib.Path(self.weights).is_file(), "an existing weights file")
-        for name in ("il", "rl"):
-            if name in names:
-                path = pathlib.Path(getattr(self, name))
-                require(name, str(path), (path / "network.json").is_file(),
-                        "an actor checkpoint directory (with network.json)")
-        if self.pd_gains:
-            require("pd_gains", self.pd_gains, pathlib.Path(self.pd_gains).is_file(), "an existing JSON file")
+        check_controllers(self, names)
         integer("resamples", self.resamples, 10)
         output_dir("out", self.out, ("summary.json",), self.overwrite)
-
-    @property
-    def controller_names(self) -> tuple[str, ...]:
-        return items(self.controllers)
-
-    @property
-    def scenarios(self) -> tuple[str, ...]:
-        return items(self.scenario)
 
     def motion_on(self, spec: str) -> str:
         """The walk on map `spec` (`motion`, with auto resolved)."""

@@ -27,12 +27,12 @@ import numpy as np
 from detector import metrics, noise_fit
 from eval import loop
 from eval import camera as cam
-from eval.config import ACTORS, RUNTIMES, WEIGHTS, check_latency, check_maps
+from eval.config import ACTORS, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency, check_maps
 from eval.run import batched_policy, latency_s, load_controllers, make_detector
 from jaxnav import flags, seeds
 from jaxnav.detection import ExternalDetector
 from jaxnav.env import make_env
-from jaxnav.flags import choices, finite, integer, items, require
+from jaxnav.flags import choices, finite, integer, require
 from train.checkpoint import CheckpointError
 
 CONTROLLERS = ("pd", "il", "rl", "rl-explore")
@@ -40,7 +40,7 @@ EXTRA = ("turn_rate", "pose", "controller", "scene")  # kept beside the Records 
 
 
 @dataclasses.dataclass(frozen=True)
-class RecordConfig:
+class RecordConfig(ControllersOnMaps):
     """Settings of `python -m eval.record` (each is a flag of the same name, `_` written `-`)."""
 
     controllers: str = "pd,il,rl,rl-explore"
@@ -97,20 +97,8 @@ class RecordConfig:
         require("runtime", self.runtime, self.runtime in RUNTIMES, f"one of {', '.join(RUNTIMES)}")
         check_latency("latency_ms", self.latency_ms)
         require("weights", self.weights, pathlib.Path(self.weights).is_file(), "an existing weights file")
-        for name in ("il", "rl"):
-            if name in names or (name == "rl" and "rl-explore" in names):
-                path = pathlib.Path(getattr(self, name))
-                require(name, str(path), (path / "network.json").is_file(),
-                        "an actor checkpoint directory (with network.json)")
+        check_controllers(self, {"rl" if name == "rl-explore" else name for name in names})
         flags.output_file("out", self.out, (".npz",), self.overwrite)
-
-    @property
-    def controller_names(self) -> tuple[str, ...]:
-        return items(self.controllers)
-
-    @property
-    def scenarios(self) -> tuple[str, ...]:
-        return items(self.scenario)
 
 
 def explore(policy, sigma):
