@@ -27,6 +27,18 @@ def _tiny(tmp_path, name, **changes):
     return DDPGConfig(out=str(tmp_path / name), **{**TINY, **changes})
 
 
+def _flags(config: DDPGConfig) -> list[str]:
+    """`config` as the command-line flags of python -m train.ddpg."""
+    out = []
+    for field in dataclasses.fields(config):
+        value, name = getattr(config, field.name), "--" + field.name.replace("_", "-")
+        if isinstance(value, bool):
+            out.append(name if value else "--no-" + name[2:])
+        else:
+            out += [name, *map(str, value)] if isinstance(value, tuple) else [name, str(value)]
+    return out
+
+
 def _params(path):
     return jax.tree.leaves(load_actor(path)[1])
 
@@ -45,6 +57,20 @@ def _params(path):
 def test_bad_config_names_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):
         DDPGConfig(**{field: value})
+
+
+@pytest.mark.parametrize("fields, match", [
+    (dict(coordinator="127.0.0.1:1234", num_processes=4), r"shards: expected a multiple of num_processes \(4\)"),
+    (dict(coordinator="127.0.0.1:1234", num_processes=2, process_id=2), r"process_id: expected a number below num_proc"),
+    (dict(coordinator="127.0.0.1", num_processes=2), "coordinator: expected HOST:PORT, 'auto' or ''"),
+    (dict(coordinator="host:99999", num_processes=2), "coordinator: expected HOST:PORT"),
+    (dict(num_processes=2), "num_processes: expected 1 without --coordinator HOST:PORT, got 2"),
+    (dict(coordinator="auto", process_id=1), r"process_id: expected 0 without --coordinator HOST:PORT \(it comes from"),
+    (dict(coordinator="127.0.0.1:1234", num_processes=2, cluster_timeout_s=0), "cluster_timeout_s: expected a positive"),
+])
+def test_bad_placement_names_the_field(fields, match):
+    with pytest.raises(ValueError, match=match):
+        DDPGConfig(**fields)
 
 
 def test_cli_parses_every_field_and_rejects_bad_values(capsys):
@@ -205,6 +231,23 @@ def test_two_devices_give_the_one_device_result(tmp_path, whole):
     subprocess.run([sys.executable, "-c", code], check=True, env=with_devices(2), timeout=600)
     for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "two" / "final_actor")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.xdist_group("whole")
+def test_two_processes_give_the_one_process_result(tmp_path, whole):
+    """The issue's test: train.launch's 2 processes of 1 device each (gloo collectives) against
+    the 1-process run; only process 0 writes the run's files."""
+    two = _tiny(tmp_path, "processes")
+    out = subprocess.run([sys.executable, "-m", "train.launch", "--processes", "2", "--", *_flags(two)],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "16 envs in 2 shards on 2 device(s) of 2 processes" in out.stdout
+    assert "[process 1]" not in out.stdout  # the other process logs nothing
+    for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "processes" / "final_actor")):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    rows = [json.loads(x) for x in (tmp_path / "processes" / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["env_steps"], r["episodes"]) for r in rows] == [
+        (r["env_steps"], r["episodes"]) for r in map(json.loads, (whole / "metrics.jsonl").read_text().splitlines())]
 
 
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):

@@ -23,11 +23,19 @@ class CheckpointError(RuntimeError):
     """A checkpoint that is missing or cannot be read; the message names the path."""
 
 
+def _checkpointer() -> ocp.StandardCheckpointer:
+    """Orbax's checkpointer for this process alone: in a run over several processes
+    (train.distributed) an actor is written or read by one process, without the others."""
+    me = jax.process_index()
+    return ocp.StandardCheckpointer(multiprocessing_options=ocp.options.MultiprocessingOptions(
+        primary_host=me, active_processes={me} if jax.process_count() > 1 else None))
+
+
 def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra: dict | None = None) -> pathlib.Path:
     """Writes `path/params` (orbax) and `path/network.json`; returns the directory."""
     path = pathlib.Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
-    checkpointer = ocp.StandardCheckpointer()
+    checkpointer = _checkpointer()
     checkpointer.save(path / "params", params, force=True)
     checkpointer.wait_until_finished()
     settings = {"network": "Actor", "hidden": list(hidden), **(extra or {})}
@@ -91,7 +99,7 @@ def load_actor(path: str | pathlib.Path):
     actor = Actor(hidden)
     template = actor.init(jax.random.key(0), jax.numpy.zeros(6))
     with _quiet_on_failure():
-        checkpointer = ocp.StandardCheckpointer()
+        checkpointer = _checkpointer()
         try:
             params = checkpointer.restore(path / "params", template)
         except Exception as e:  # orbax raises several kinds for missing or damaged files

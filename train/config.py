@@ -10,6 +10,10 @@ import dataclasses
 
 from jaxnav.flags import finite, integer, output_dir, require
 
+PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
+"""Fields that say where a run computes, not what: a run resumes, and its processes agree, whatever
+they are (the result does not depend on how the shards are placed)."""
+
 
 @dataclasses.dataclass(frozen=True)
 class DDPGConfig:
@@ -116,6 +120,19 @@ class DDPGConfig:
     tensorboard: bool = True
     """Also write the metrics.jsonl scalars as TensorBoard events in OUT/tensorboard."""
 
+    coordinator: str = ""
+    """HOST:PORT of process 0's coordination service: the run spreads over num_processes
+    processes (jax.distributed; python -m train.launch starts them on one machine). 'auto': the
+    addresses and counts of the cluster JAX detects (SLURM, Open MPI). '' (default): one process."""
+    num_processes: int = 1
+    """Processes of the run (with --coordinator HOST:PORT); each holds an equal part of the shards."""
+    process_id: int = 0
+    """This process's number, 0 to num_processes - 1 (with --coordinator HOST:PORT); process 0
+    evaluates, logs and writes the metrics, the actors and the report."""
+    cluster_timeout_s: int = 120
+    """Seconds a process waits for the others to join at the start, and for a silent one while
+    running before every process stops (the coordination service's heartbeat)."""
+
     def __post_init__(self):
         output_dir("out", self.out)
         positive = ("num_envs", "total_env_steps", "updates_per_step", "batch_size", "buffer_size",
@@ -146,8 +163,29 @@ class DDPGConfig:
                  f"at least num_envs ({self.num_envs})")
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
+        integer("cluster_timeout_s", self.cluster_timeout_s, 1)
+        integer("num_processes", self.num_processes, 1)
+        integer("process_id", self.process_id, 0)
+        if self.coordinator not in ("", "auto"):
+            host, _, port = self.coordinator.rpartition(":")
+            require("coordinator", self.coordinator, bool(host) and port.isdigit() and 0 < int(port) < 65536,
+                    "HOST:PORT, 'auto' or ''")
+            require("process_id", self.process_id, self.process_id < self.num_processes,
+                    f"a number below num_processes ({self.num_processes})")
+            require("shards", self.shards, self.shards % self.num_processes == 0,
+                    f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")
+        else:
+            for name, alone in (("num_processes", 1), ("process_id", 0)):
+                require(name, getattr(self, name), getattr(self, name) == alone,
+                        f"{alone} without --coordinator HOST:PORT" + (" (it comes from the cluster with "
+                                                                    "--coordinator auto)" if self.coordinator else ""))
         require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
                  "'bc', 'random' or a checkpoint directory")
+
+    @property
+    def distributed(self) -> bool:
+        """Whether the run joins a multi-process run (jax.distributed) before any work."""
+        return self.coordinator != ""
 
     @property
     def env_steps_per_call(self) -> int:

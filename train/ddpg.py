@@ -4,28 +4,32 @@
 first if OUT/bc does not hold it), trains on many envs at once with `train.learner`, evaluates
 periodically (keeping the best actor in OUT/actor, the last in OUT/final_actor), checkpoints the
 whole run, and ends with a comparison of the kept actor with the PD and BC actors on the final
-evaluation episodes.
+evaluation episodes. With --coordinator it is one of several processes of one run
+(`train.distributed`; `python -m train.launch` starts them on one machine).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import pathlib
 import sys
 import time
+import traceback
 
 import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from jaxnav import parallel
 from jaxnav.env import make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
 from jaxnav import flags, seeds
+from train import distributed
+from train.distributed import ClusterError
 from train.checkpoint import CheckpointError, load_actor, save_actor
-from train.config import DDPGConfig
+from train.config import PLACEMENT, DDPGConfig
 from train.evaluate import evaluate
 from train.learner import make_learner
 from train.scalars import Scalars
@@ -44,7 +48,7 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
     if config.init_actor == "random":
         key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
         return _ACTOR.init(key, jnp.zeros(6)), "random"
-    path = out / "bc" if config.init_actor == "bc" else pathlib.Path(config.init_actor)
+    path = _initial_path(config, out)
     if config.init_actor == "bc" and not (path / "network.json").is_file():
         from train.bc import BCConfig
         from train.bc import train as train_bc
@@ -61,8 +65,17 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
     return params, str(path)
 
 
+def _initial_path(config: DDPGConfig, out: pathlib.Path) -> pathlib.Path:
+    return out / "bc" if config.init_actor == "bc" else pathlib.Path(config.init_actor)
+
+
 def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
-    """Refuses to overwrite a run, or to resume one with another config, before any work."""
+    """Refuses to overwrite a run, or to resume one with another config, before any work; in a
+    run over several processes, also to start without the BC actor (one process trains it)."""
+    bc = _initial_path(config, out)
+    if config.distributed and config.init_actor == "bc" and not (bc / "network.json").is_file():
+        raise RunError(f"init_actor: {bc} holds no BC actor, and a run over several processes does not "
+                       f"train one: run python -m train.bc --out {bc} first")
     saved = out / "config.json"
     has_run = (out / "checkpoints").is_dir() and any((out / "checkpoints").iterdir())
     if config.resume:
@@ -74,7 +87,7 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
             raise RunError(f"resume: cannot read {saved} ({e})") from e
         now = _config_json(config)
         for name in sorted(set(before) | set(now)):
-            if name != "resume" and before.get(name) != now.get(name):
+            if name != "resume" and name not in PLACEMENT and before.get(name) != now.get(name):
                 raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
     elif has_run:
         raise RunError(f"out: {out} holds a run already; pass --resume to continue it, or choose another --out")
@@ -136,20 +149,31 @@ def train(config: DDPGConfig, log=print) -> dict:
     replay and updates run inside `train.learner`.
     """
     out = pathlib.Path(config.out).resolve()
-    _check_run_dir(config, out)
+    distributed.join(config)  # several processes: before JAX computes anything
+    primary = jax.process_index() == 0  # evaluates, logs and writes all but the checkpoints
+    log = log if primary else (lambda line: None)
+    problem = ""
+    try:
+        _check_run_dir(config, out)
+    except RunError as e:
+        if jax.process_count() == 1:
+            raise
+        problem = str(e)
+    distributed.agree(config, problem)  # every process the same flags, none with a problem
+    mesh = distributed.mesh(config.shards)
     env = make_env(config.scenario)
     final_env = make_env(config.final_scenario) if config.final_scenario else env
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
-    (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
+    if primary:
+        (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
 
-    mesh = parallel.env_mesh(config.shards)  # the most devices that divide the shards
     learner = make_learner(config, env, mesh, HIDDEN)
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    pd_reference = _brief(evaluate(env, pd, config.eval_episodes, config.seed, purpose="selection"))
+    pd_reference = _brief(evaluate(env, pd, config.eval_episodes, config.seed, purpose="selection")) if primary else None
 
     if config.resume:
         step = manager.latest_step()
@@ -160,23 +184,27 @@ def train(config: DDPGConfig, log=print) -> dict:
             raise CheckpointError(f"{out / 'checkpoints' / str(step)}: cannot restore the run "
                                   f"({type(e).__name__}: {e})") from e
         state, host = restored.state, dict(restored.host)
-        lines = metrics_file.read_text().splitlines()[: host["metrics_lines"]] if metrics_file.exists() else []
-        metrics_file.write_text("".join(line + "\n" for line in lines))
+        if primary:
+            lines = metrics_file.read_text().splitlines()[: host["metrics_lines"]] if metrics_file.exists() else []
+            metrics_file.write_text("".join(line + "\n" for line in lines))
         log(f"resumed {out} at call {host['call']} of {config.num_calls} ({int(state.env_steps):,} env-steps)")
     else:
         state = learner.prefill(learner.init(seeds.stream(config.seed, "training"), actor_params))
         host = {"call": 0, "metrics_lines": 0, "elapsed_s": 0.0, "best": None, "beat_pd": None}
-        metrics_file.write_text("")
+        if primary:
+            metrics_file.write_text("")
         _save(manager, state, host)
-        log(f"train.ddpg: {config.num_envs} envs in {config.shards} shards on {mesh.devices.size} device(s) "
-            f"({jax.devices()[0].platform}), actor from {actor_source}; "
+        processes = f" of {jax.process_count()} processes" if jax.process_count() > 1 else ""
+        log(f"train.ddpg: {config.num_envs} envs in {config.shards} shards on {mesh.devices.size} device(s)"
+            f"{processes} ({jax.devices()[0].platform}), actor from {actor_source}; "
             f"prefilled {int(state.env_steps):,} transitions")
-    log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): "
+    if primary:
+        log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): "
         f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
         f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
         f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
 
-    scalars = Scalars(out / "tensorboard", config.tensorboard, purge_step=int(state.env_steps) if config.resume else None)
+    scalars = Scalars(out / "tensorboard", config.tensorboard and primary, purge_step=int(state.env_steps) if config.resume else None)
     eval_calls, checkpoint_calls = config.every(config.eval_every), config.every(config.checkpoint_every)
     t_session = time.perf_counter()
     elapsed0 = host["elapsed_s"]
@@ -206,9 +234,9 @@ def train(config: DDPGConfig, log=print) -> dict:
                 f"{row['env_steps_per_s'] / 1e3:5.0f}k steps/s  {row['updates_per_s']:5.0f} upd/s  "
                 f"critic {row['critic_loss']:.4f}  Q {row['q']:7.2f}  "
                 f"episodes {row['episodes']:4d} success {row['train_success_rate'] or 0:.0%}  {elapsed:5.0f} s")
-        if call % eval_calls == 0 or call == config.num_calls:
+        if primary and (call % eval_calls == 0 or call == config.num_calls):
             ev = _brief(evaluate(env, _apply_actor, config.eval_episodes, config.seed, purpose="selection",
-                                 params=state.agent.actor))
+                                 params=jax.device_get(state.agent.actor)))
             row["eval"] = ev
             line += (f"  | eval success {ev['success_rate']:.1%} return {ev['mean_return']:.0f} "
                      f"|e_x| {ev['mean_abs_e_x_px']:.2f} px "
@@ -222,14 +250,17 @@ def train(config: DDPGConfig, log=print) -> dict:
                 host["beat_pd"] = {"call": call, "env_steps": env_steps, "elapsed_s": round(elapsed, 1)}
                 line += "  beats PD"
         log(line)
-        with metrics_file.open("a") as f:
-            f.write(json.dumps(row) + "\n")
+        if primary:
+            with metrics_file.open("a") as f:
+                f.write(json.dumps(row) + "\n")
         scalars.add(row, env_steps, skip=("env_steps",))
         host.update(call=call, metrics_lines=host["metrics_lines"] + 1, elapsed_s=elapsed)
         if call % checkpoint_calls == 0 or call == config.num_calls:
             _save(manager, state, host)
     manager.close()
     scalars.close()
+    if not primary:
+        return {}
     save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
                {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
     return _final_report(config, final_env, pd, out, host, actor_source, log)
@@ -283,11 +314,27 @@ def main(argv=None) -> None:
     config = parse_config(argv)
     try:
         train(config)
-    except (RunError, CheckpointError, ScenarioError, FloatingPointError, ValueError) as e:
-        sys.exit(f"error: {e}")
+    except (RunError, CheckpointError, ScenarioError, ClusterError, FloatingPointError, ValueError) as e:
+        _stop(config, f"error: {e}")
     except KeyboardInterrupt:
-        sys.exit(f"interrupted: {config.out}/checkpoints keeps the run's last checkpoint (one every "
-                 f"{config.checkpoint_every:,} env-steps); continue it with the same flags and --resume")
+        _stop(config, f"interrupted: {config.out}/checkpoints keeps the run's last checkpoint (one every "
+                      f"{config.checkpoint_every:,} env-steps); continue it with the same flags and --resume")
+    except Exception:
+        if not config.distributed:
+            raise
+        traceback.print_exc()
+        _stop(config, "error: see the traceback above")
+
+
+def _stop(config: DDPGConfig, message: str) -> None:
+    """Ends the command with `message`. A process of a run over several processes names itself
+    and ends at once (os._exit): a normal exit would wait at JAX's shutdown barrier for the
+    others, which may wait in a collective for this one; the coordination service stops them
+    within --cluster-timeout-s (python -m train.launch at once)."""
+    if not (config.distributed and jax.process_count() > 1):
+        sys.exit(message)
+    print(f"process {jax.process_index()} of {jax.process_count()}: {message}", file=sys.stderr, flush=True)
+    os._exit(1)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,129 @@
+"""One run over several processes: JAX's multi-controller runtime (`jax.distributed`) for
+`train.ddpg`.
+
+Every process runs the same program on the same config. `join` connects it to the others (CPU
+collectives through gloo) before JAX computes anything; `mesh` is then the one mesh over every
+process's devices, so the learner's `shard_map` places each process's shards on its own devices
+and averages the gradients over all of them, as it does over one process's devices. `agree`
+compares what the processes were told before any work, so a run whose processes differ stops
+with the field and the processes named.
+
+Failures do not hang: a process that does not join within `cluster_timeout_s` ends with the
+coordinator's address named, and one that dies while running stops the others within the same
+time (the coordination service's heartbeat); `train.launch` stops them at once on one machine.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import sys
+import threading
+
+import jax
+import numpy as np
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh
+
+from train.config import PLACEMENT, DDPGConfig
+
+
+class ClusterError(RuntimeError):
+    """Processes that cannot form one run, or that were told different things; the message names
+    the process, the setting and the values."""
+
+
+def join(config: DDPGConfig) -> None:
+    """Joins the multi-process run `config` names (nothing without --coordinator). Must run before
+    JAX computes anything in this process; a process that has not joined within
+    `config.cluster_timeout_s` prints why and exits with status 1 (JAX itself would abort)."""
+    if not config.distributed:
+        return
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    timeout = config.cluster_timeout_s
+    if config.coordinator == "auto":
+        where, options = "the coordinator of the cluster JAX detects", {}
+    else:
+        where = f"coordinator {config.coordinator}"
+        options = dict(coordinator_address=config.coordinator, num_processes=config.num_processes,
+                       process_id=config.process_id)
+    me = f"process {config.process_id} of {config.num_processes}" if options else "this process"
+
+    def too_late():
+        reachable = options and _answers(config.coordinator)
+        why = ("it answers, but not every process joined it" if reachable else
+               "nothing answers there (is process 0 running, and the address one the others reach?)")
+        print(f"error: {me}: {where} did not form the run within {timeout} s (--cluster-timeout-s): "
+              f"{why if options else 'see JAX log above'}", file=sys.stderr, flush=True)
+        os._exit(1)
+
+    watchdog = threading.Timer(timeout, too_late)
+    watchdog.daemon = True
+    watchdog.start()
+    try:
+        jax.distributed.initialize(**options, initialization_timeout=timeout + 30, heartbeat_timeout_seconds=timeout,
+                                   shutdown_timeout_seconds=timeout)
+    finally:
+        watchdog.cancel()
+
+
+def _answers(address: str) -> bool:
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=2).close()
+        return True
+    except OSError:
+        return False
+
+
+def mesh(shards: int) -> Mesh:
+    """The run's mesh (axis "env") over every process's devices, each process's own together.
+
+    Raises:
+      ClusterError: if the devices of all processes do not divide `shards`.
+    """
+    devices = jax.devices()
+    if jax.process_count() > 1 and shards % len(devices):
+        per = ", ".join(str(len([d for d in devices if d.process_index == p])) for p in range(jax.process_count()))
+        raise ClusterError(f"shards: {shards} shards do not divide over the {len(devices)} devices of "
+                           f"{jax.process_count()} processes ({per} each); choose a multiple of {len(devices)}")
+    if jax.process_count() == 1:
+        from jaxnav import parallel
+
+        return parallel.env_mesh(shards)  # the most devices that divide the shards
+    return Mesh(np.array(sorted(devices, key=lambda d: (d.process_index, d.id))), ("env",))
+
+
+def gather(text: str) -> list[str]:
+    """Every process's `text`, in process order (each process calls it with its own)."""
+    if jax.process_count() == 1:
+        return [text]
+    data = np.frombuffer(text.encode(), np.uint8)
+    longest = int(np.max(multihost_utils.process_allgather(np.array([data.size]))))
+    padded = np.zeros(longest + 1, np.int32)  # + 1: never empty
+    padded[: data.size] = data
+    padded[-1] = data.size
+    rows = np.asarray(multihost_utils.process_allgather(padded))
+    return [bytes(row[: row[-1]].astype(np.uint8)).decode() for row in rows]
+
+
+def agree(config: DDPGConfig, problem: str = "") -> None:
+    """Before any work: every process has the same config (PLACEMENT apart) and none found a
+    `problem` (its message, '' for none) with the run directory; called by every process.
+
+    Raises:
+      ClusterError: on every process alike, naming the field and the processes that differ, or
+        the process and its problem.
+    """
+    own = {k: v for k, v in json.loads(json.dumps(vars(config))).items() if k not in PLACEMENT}
+    told = [json.loads(x) for x in gather(json.dumps({"config": own, "problem": problem}))]
+    for p, other in enumerate(told[1:], 1):
+        for name in sorted(set(own) | set(other["config"])):
+            first, here = told[0]["config"].get(name), other["config"].get(name)
+            if first != here:
+                raise ClusterError(f"{name} is {here!r} in process {p} but {first!r} in process 0: every "
+                                   f"process of a run must be given the same flags")
+    for p, other in enumerate(told):
+        if other["problem"]:
+            raise ClusterError(f"process {p}: {other['problem']}")
