@@ -4,6 +4,8 @@ import os
 import pytest
 
 from jaxnav import bench, plot
+from train import bench as train_bench
+from train import launch
 
 
 def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path, capsys):
@@ -19,6 +21,24 @@ def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path,
     assert f"best policy-obs: {r['steps_per_s']:,} env-steps/s at 2 envs" in out
 
 
+def test_train_bench_all_reduces_what_the_learner_does(capsys):
+    import jax
+    from jax.sharding import Mesh
+
+    from jaxnav import make_env
+    from train.config import DDPGConfig
+    from train.learner import make_learner
+
+    agent = make_learner(DDPGConfig(), make_env(), Mesh(jax.devices()[:1], ("env",))).abstract.agent
+    count = lambda tree: sum(x.size for x in jax.tree.leaves(tree))  # noqa: E731
+    sizes = (2 + count(agent.critic), 1 + count(agent.actor))  # + the losses and the mean Q
+    assert train_bench.vector_sizes() == sizes
+    train_bench.main(["--no-learner", "--updates", "10", "--repeats", "1"])
+    out = capsys.readouterr().out
+    assert f"all-reduced per update: {sizes[0]:,} + {sizes[1]:,} floats ({4 * sum(sizes):,} bytes)" in out
+    assert "us per update with the two all-reduces" in out
+
+
 def test_plot_writes_a_png(tmp_path):
     out = tmp_path / "map.png"
     plot.main(["--out", str(out), "--steps", "50"])
@@ -27,6 +47,8 @@ def test_plot_writes_a_png(tmp_path):
 
 @pytest.mark.parametrize("main, argv", [
     (bench.main, ["--batch", "0"]), (bench.main, ["--devices", "0"]), (plot.main, ["--out", "x.png", "--steps", "0"]),
+    (launch.main, ["--processes", "0", "--", "--out", "x"]), (launch.main, ["--module", "train/ddpg"]),
+    (train_bench.main, ["--updates", "0"]),
 ])
 def test_bad_arguments_are_rejected_before_work(main, argv, capsys):
     with pytest.raises(SystemExit):
@@ -62,6 +84,7 @@ COMMANDS = {  # every `python -m` command and the config dataclass its flags com
     "detector.infer": "detector.infer.InferConfig", "detector.bench": "detector.bench.BenchConfig",
     "detector.distill": "detector.distill.DistillConfig", "eval.run": "eval.config.EvalConfig",
     "eval.history": "eval.history.HistoryConfig", "eval.record": "eval.record.RecordConfig",
+    "train.launch": "train.launch.LaunchConfig", "train.bench": "train.bench.BenchConfig",
 }
 
 

@@ -2,9 +2,12 @@
 
 import dataclasses
 import json
+import os
 import pathlib
+import signal
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -236,18 +239,47 @@ def test_two_devices_give_the_one_device_result(tmp_path, whole):
 @pytest.mark.xdist_group("whole")
 def test_two_processes_give_the_one_process_result(tmp_path, whole):
     """The issue's test: train.launch's 2 processes of 1 device each (gloo collectives) against
-    the 1-process run; only process 0 writes the run's files."""
-    two = _tiny(tmp_path, "processes")
+    the 1-process run; only process 0 writes the run's files, and the others wait for its final
+    comparison."""
+    two = _tiny(tmp_path, "processes", final_episodes=4)
     out = subprocess.run([sys.executable, "-m", "train.launch", "--processes", "2", "--", *_flags(two)],
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "16 envs in 2 shards on 2 device(s) of 2 processes" in out.stdout
     assert "[process 1]" not in out.stdout  # the other process logs nothing
+    assert "final comparison on paper, 4 evaluation episodes" in out.stdout
     for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "processes" / "final_actor")):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
     rows = [json.loads(x) for x in (tmp_path / "processes" / "metrics.jsonl").read_text().splitlines()]
     assert [(r["env_steps"], r["episodes"]) for r in rows] == [
         (r["env_steps"], r["episodes"]) for r in map(json.loads, (whole / "metrics.jsonl").read_text().splitlines())]
+
+
+@pytest.mark.xdist_group("whole")
+def test_a_run_over_two_processes_resumes_after_one_is_killed(tmp_path, whole):
+    config = _tiny(tmp_path, "cut")
+    launch = [sys.executable, "-m", "train.launch", "--processes", "2", "--"]
+    run = subprocess.Popen(launch + _flags(config), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    pids, deadline = None, time.monotonic() + 300
+    while pids is None and time.monotonic() < deadline:
+        line = run.stderr.readline()
+        if line.startswith("train.launch:"):
+            pids = [int(p) for p in line.split("(pids ")[1].rstrip(")\n").split(", ")]
+    while not (tmp_path / "cut" / "checkpoints" / "1").is_dir() and run.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.02)
+    os.kill(pids[1], signal.SIGKILL)  # process 0 is then in call 2 or evaluating after it
+    _, err = run.communicate(timeout=120)
+    assert run.returncode != 0, "the run ended before the kill"
+    assert "train.launch: process 1 of 2 failed (killed by SIGKILL)" in err, err[-2000:]
+    done = max(int(p.name) for p in (tmp_path / "cut" / "checkpoints").iterdir() if p.name.isdigit())
+    assert 1 <= done < 3
+
+    out = subprocess.run(launch + _flags(dataclasses.replace(config, resume=True)), capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.startswith(f"resumed {tmp_path / 'cut'} at call {done} of 3")
+    for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "cut" / "final_actor")):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):

@@ -149,7 +149,8 @@ def train(config: DDPGConfig, log=print) -> dict:
     replay and updates run inside `train.learner`.
     """
     out = pathlib.Path(config.out).resolve()
-    distributed.join(config)  # several processes: before JAX computes anything
+    distributed.join(config.coordinator, config.num_processes, config.process_id,  # before JAX computes anything
+                     config.cluster_timeout_s)
     primary = jax.process_index() == 0  # evaluates, logs and writes all but the checkpoints
     log = log if primary else (lambda line: None)
     problem = ""
@@ -259,11 +260,13 @@ def train(config: DDPGConfig, log=print) -> dict:
             _save(manager, state, host)
     manager.close()
     scalars.close()
-    if not primary:
-        return {}
-    save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
-               {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
-    return _final_report(config, final_env, pd, out, host, actor_source, log)
+    report = {}
+    if primary:
+        save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
+                   {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
+        report = _final_report(config, final_env, pd, out, host, actor_source, log)
+    distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
+    return report
 
 
 def _save(manager, state, host) -> None:

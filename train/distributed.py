@@ -34,36 +34,35 @@ class ClusterError(RuntimeError):
     the process, the setting and the values."""
 
 
-def join(config: DDPGConfig) -> None:
-    """Joins the multi-process run `config` names (nothing without --coordinator). Must run before
-    JAX computes anything in this process; a process that has not joined within
-    `config.cluster_timeout_s` prints why and exits with status 1 (JAX itself would abort)."""
-    if not config.distributed:
+def join(coordinator: str, num_processes: int = 1, process_id: int = 0, timeout_s: int = 120) -> None:
+    """Joins the multi-process run at `coordinator` (HOST:PORT of process 0, 'auto' for the
+    cluster JAX detects; '': none, nothing happens), as `DDPGConfig`'s fields of those names say.
+    Must run before JAX computes anything in this process; a process that has not joined within
+    `timeout_s` prints why and exits with status 1 (JAX itself would abort)."""
+    if not coordinator:
         return
     jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    timeout = config.cluster_timeout_s
-    if config.coordinator == "auto":
+    if coordinator == "auto":
         where, options = "the coordinator of the cluster JAX detects", {}
     else:
-        where = f"coordinator {config.coordinator}"
-        options = dict(coordinator_address=config.coordinator, num_processes=config.num_processes,
-                       process_id=config.process_id)
-    me = f"process {config.process_id} of {config.num_processes}" if options else "this process"
+        where = f"coordinator {coordinator}"
+        options = dict(coordinator_address=coordinator, num_processes=num_processes, process_id=process_id)
+    me = f"process {process_id} of {num_processes}" if options else "this process"
 
     def too_late():
-        reachable = options and _answers(config.coordinator)
+        reachable = options and _answers(coordinator)
         why = ("it answers, but not every process joined it" if reachable else
                "nothing answers there (is process 0 running, and the address one the others reach?)")
-        print(f"error: {me}: {where} did not form the run within {timeout} s (--cluster-timeout-s): "
+        print(f"error: {me}: {where} did not form the run within {timeout_s} s (--cluster-timeout-s): "
               f"{why if options else 'see JAX log above'}", file=sys.stderr, flush=True)
         os._exit(1)
 
-    watchdog = threading.Timer(timeout, too_late)
+    watchdog = threading.Timer(timeout_s, too_late)
     watchdog.daemon = True
     watchdog.start()
     try:
-        jax.distributed.initialize(**options, initialization_timeout=timeout + 30, heartbeat_timeout_seconds=timeout,
-                                   shutdown_timeout_seconds=timeout)
+        jax.distributed.initialize(**options, initialization_timeout=timeout_s + 30, heartbeat_timeout_seconds=timeout_s,
+                                   shutdown_timeout_seconds=timeout_s)
     finally:
         watchdog.cancel()
 
@@ -93,6 +92,13 @@ def mesh(shards: int) -> Mesh:
 
         return parallel.env_mesh(shards)  # the most devices that divide the shards
     return Mesh(np.array(sorted(devices, key=lambda d: (d.process_index, d.id))), ("env",))
+
+
+def barrier(name: str) -> None:
+    """Every process waits here until all have come (nothing with one process). A process that
+    leaves early would wait at JAX's shutdown barrier, which gives up after --cluster-timeout-s."""
+    if jax.process_count() > 1:
+        multihost_utils.sync_global_devices(name)
 
 
 def gather(text: str) -> list[str]:
