@@ -7,7 +7,8 @@ cheap proportional follower as the policy:
 - `policy-ideal`: the same with the ideal-plus-Gaussian detector (the table's cost is the gap);
 - `full-scan`: the 683-beam scan computed every step as well (default detection model);
 - `policy-maps`: `policy-obs` with domain randomisation: each episode on its own map of the 64
-  procedural training maps (padded to common shapes) with its own walking-speed profile.
+  procedural training maps (padded to common shapes) with its own walking-speed profile;
+- `crowd-4`, `crowd-8`, `crowd-16`: `policy-obs` with that many others walking (`jaxnav.crowd`).
 Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
 is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`).
 """
@@ -32,7 +33,8 @@ from jaxnav.wrappers import AutoReset
 CASES = {"policy-obs": {"lidar_mode": "nearest"},
          "policy-ideal": {"lidar_mode": "nearest", "detector": GaussianDetector()},
          "full-scan": {"lidar_mode": "scan"},
-         "policy-maps": {"lidar_mode": "nearest", "scenario": "procedural"}}
+         "policy-maps": {"lidar_mode": "nearest", "scenario": "procedural"},
+         **{f"crowd-{n}": {"lidar_mode": "nearest", "crowd": n} for n in (4, 8, 16)}}
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -77,7 +79,7 @@ class BenchConfig:
     batch: tuple[int, ...] = (1, 256, 4096, 16384)
     """Numbers of parallel envs, each timed on its own."""
     cases: tuple[str, ...] = tuple(CASES)
-    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks)."""
+    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks), crowd-N (policy-obs with N others)."""
     env_steps: int = 2_000_000
     """Env-steps per timed run, per batch size (50 to 20,000 steps each)."""
     repeats: int = 3

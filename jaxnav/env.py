@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import camera, lidar, pedestrian, reward, robot
+from jaxnav import camera, crowd, lidar, pedestrian, reward, robot
 from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
 from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_route
@@ -28,6 +28,7 @@ with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its 
     from brax.envs import base as brax_base
 
 OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s, px, m, m, rad
+MAX_CROWD = 64  # other pedestrians at most (EnvConfig.crowd)
 
 
 @struct.dataclass
@@ -92,6 +93,17 @@ class Params:
     ped_swing: float = 0.3  # the speed swings by up to this fraction of the base, over 8-20 s
     ped_pause_prob: float = 0.5  # each of the pedestrian.PAUSES pauses happens with this probability
     ped_pause_s: tuple = (1.0, 4.0)  # s, a pause's length
+    # The crowd (EnvConfig.crowd others; jaxnav.crowd: Helbing and Molnar 1995's social force model)
+    crowd_radius: float = 0.25  # m, each other's body, as the followed person's
+    crowd_lane: float = 0.6  # m, each walks a lane up to this far beside the route
+    crowd_speed_range: tuple = (0.5, 1.3)  # m/s, each one's desired speed (ours)
+    sf_tau: float = 0.5  # s, relaxation time toward the desired velocity (Helbing and Molnar)
+    sf_v0: float = 2.1  # m^2/s^2, strength of the repulsion between people (V0)
+    sf_sigma: float = 0.3  # m, its range
+    sf_u0: float = 10.0  # m^2/s^2, strength of the repulsion of walls and obstacles (U0)
+    sf_r: float = 0.2  # m, its range (R)
+    sf_view: float = math.radians(200.0)  # rad, the view cone 2 phi: pushes from outside count sf_behind
+    sf_behind: float = 0.5  # weight c of a push from outside the view cone
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,8 +114,11 @@ class EnvConfig:
     lidar_mode: str = "nearest"  # "nearest": closest return only; "scan": every beam each step
     band: str = "true"  # which distance ends an episode outside [d_ped_min, d_ped_max]: "true" or "measured"
     motion: str = "constant"  # the pedestrian's speed: "constant" (ped_speed, the paper) or "varied" (per episode)
+    crowd: int = 0  # other pedestrians in every episode (jaxnav.crowd); 0: the paper's one person
 
     def __post_init__(self):
+        if isinstance(self.crowd, bool) or not isinstance(self.crowd, int) or not 0 <= self.crowd <= MAX_CROWD:
+            raise ValueError(f"crowd: expected an integer in [0, {MAX_CROWD}] (other pedestrians), got {self.crowd!r}")
         if self.motion not in ("constant", "varied"):
             raise ValueError(f"motion: expected 'constant' or 'varied', got {self.motion!r}")
         if self.band not in ("true", "measured"):
@@ -132,6 +147,7 @@ class Sim:
     world_id: jnp.ndarray  # () int32, the episode's map in a pool of worlds (0 for one map)
     walk: pedestrian.Walk  # the episode's walking-speed profile ("varied" motion)
     ped_v: jnp.ndarray  # () m/s, the pedestrian's speed over the last step
+    crowd: Any = None  # jaxnav.crowd.Crowd of EnvConfig.crowd others (None: none)
 
 
 def _lerp(lo_hi, u):
@@ -166,8 +182,9 @@ class Sensed(struct.PyTreeNode):
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
 
-def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian) -> tuple[lidar.Local, camera.Target]:
-    local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius)
+def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian, others=None) -> tuple[lidar.Local, camera.Target]:
+    local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius,
+                                  None if others is None else crowd.circles(others, params.crowd_radius))
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
     return local, camera.observe_target(params, local, vel, ped_vel)
@@ -178,13 +195,16 @@ def target_of(params: Params, sim: Sim) -> camera.Target:
     the detection model looked up at that step (one episode; vmap for a batch)."""
     params = _on_map(params, sim.world_id)
     ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
-    return _sense_target(params, sim.pose, sim.vel, ped)[1]
+    return _sense_target(params, sim.pose, sim.vel, ped, sim.crowd)[1]
 
 
-def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key) -> Sensed:
+def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key,
+            others=None) -> Sensed:
     """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
-    None means use the truth. The depth is read at the detected box's centre column."""
-    local, target = _sense_target(params, pose, vel, ped)
+    None means use the truth. The depth is read at the detected box's centre column. `others`:
+    the crowd (a `jaxnav.crowd.Crowd`), seen by the LIDAR and the depth camera, hiding the
+    pedestrian where it crosses the line of sight."""
+    local, target = _sense_target(params, pose, vel, ped, others)
     # One draw per step for every noise source: depth, LIDAR, scan offset, then the detector's.
     u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
     det, tracker = params.detector.sample(u[3:], target, tracker)
@@ -262,11 +282,15 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     v0 = _walk_speed(params, config, walk, 0.0)
     ped = pedestrian.locate(params.world, s0, v0, params.ped_stride)
     vel = jnp.zeros(2)
-    sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs)
+    others = None
+    if config.crowd:
+        others = crowd.init(params.world, jax.random.fold_in(key_start, 3), config.crowd, params,
+                            jnp.stack([ped.xy, pose[:2]]))
+    sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
     zero = jnp.zeros((), jnp.int32)
     sim = Sim(pose, vel, s0, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, zero, sensed.tracker,
               zero, zero, key,
-              world_id.astype(jnp.int32), walk, v0)
+              world_id.astype(jnp.int32), walk, v0, others)
     return _state(sim, sensed, 0.0)
 
 
@@ -280,7 +304,10 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     ped_v = _walk_speed(params, config, sim.walk, sim.steps * params.dt)
     ped_s = sim.ped_s + ped_v * params.dt
     ped = pedestrian.locate(params.world, ped_s, ped_v, params.ped_stride)
-    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs)
+    others = None
+    if config.crowd:
+        others = crowd.step(params.world, sim.crowd, params, jnp.stack([ped.xy, pose[:2]]))
+    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs, others)
     lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
     r, cause = reward.evaluate(
@@ -289,7 +316,7 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
         d_band=sensed.true_distance if config.band == "true" else None,
     )
     sim = Sim(pose, vel, ped_s, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, lost_steps,
-              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v)
+              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v, others)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 
@@ -334,14 +361,17 @@ _PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
 
 
-_RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s")
+_RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s",
+           "crowd_speed_range")
 _START = {"start_distance": "distance", "start_lateral": "lateral", "start_heading": "heading",
           "start_fraction": "path_fraction"}  # Params field -> StartRegion field
 _POSITIVE = ("dt", "dv_max", "dw_max", "v_max", "w_max", "robot_radius", "ped_radius", "ped_half_width", "ped_height",
              "ped_stride", "cam_mount", "cam_near", "rs_range_max", "lidar_fov", "lidar_range_max", "d_ped_min",
-             "d_ped_max", "success_px", "success_m", "lost_time", "time_limit")
-_NON_NEGATIVE = ("v_min", "depth_noise_2m", "lidar_range_min", "lidar_noise", "d_col_min", "k_dist", "k_x", "alpha")
-_FRACTIONS = ("min_visible", "ped_swing", "ped_pause_prob")
+             "d_ped_max", "success_px", "success_m", "lost_time", "time_limit", "crowd_radius", "sf_tau", "sf_sigma",
+             "sf_r", "sf_view")
+_NON_NEGATIVE = ("v_min", "depth_noise_2m", "lidar_range_min", "lidar_noise", "d_col_min", "k_dist", "k_x", "alpha",
+                 "crowd_lane", "sf_v0", "sf_u0")
+_FRACTIONS = ("min_visible", "ped_swing", "ped_pause_prob", "sf_behind")
 
 
 def _check_ranges(v: dict) -> None:
@@ -365,6 +395,9 @@ def _check_ranges(v: dict) -> None:
     need("ped_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
     need("ped_speed_max", 0 < v["ped_speed_max"] <= MAX_WALK_SPEED, f"a walking speed in (0, {MAX_WALK_SPEED:g}] m/s")
     need("ped_pause_s", v["ped_pause_s"][0] >= 0, "non-negative pause lengths [s]")
+    need("crowd_speed_range", 0 < v["crowd_speed_range"][0] and v["crowd_speed_range"][1] <= MAX_WALK_SPEED,
+         f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
+    need("sf_view", v["sf_view"] <= 2 * math.pi, "at most 2 pi rad")
     need("start_distance", v["start_distance"][0] > 0, "positive distances [m]")
     need("start_fraction", 0 <= v["start_fraction"][0] and v["start_fraction"][1] <= 1, "fractions within [0, 1]")
     need("start_heading", -math.pi <= v["start_heading"][0] and v["start_heading"][1] <= math.pi,

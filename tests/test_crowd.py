@@ -1,0 +1,124 @@
+"""The crowd (jaxnav.crowd): the social force model against hand-worked cases, no overlap over a
+long rollout, the crowd in the sensors (line of sight, LIDAR), compile-once, bad crowd settings."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import crowd, lidar, make_env
+from jaxnav.env import _sense_target
+from jaxnav.pedestrian import locate
+from jaxnav.policies import follower
+from jaxnav.scenario import Scenario
+from jaxnav.wrappers import AutoReset
+
+# An open 20 x 10 m room, the route straight along y = 5, a wall 1 m above it from x = 3 to 17.
+ROOM = Scenario(name="room", size=(20.0, 10.0), walls=((0, 0, 20, 0), (20, 0, 20, 10), (20, 10, 0, 10), (0, 10, 0, 0),
+                                                        (3, 6, 17, 6)),
+                boxes=(), circles=(), path=((1.0, 5.0), (19.0, 5.0)))
+FAR = jnp.array([[1.0, 1.0], [1.0, 2.0]])  # the followed person and the robot, out of the way
+
+
+def _people(env, xy, s, direction, lane, speed):
+    n = len(xy)
+    return crowd.Crowd(jnp.asarray(xy, jnp.float32), jnp.zeros((n, 2)), jnp.asarray(s, jnp.float32),
+                       jnp.asarray(direction, jnp.float32), jnp.asarray(lane, jnp.float32),
+                       jnp.asarray(speed, jnp.float32), jnp.zeros(n))
+
+
+def _walk(env, people, steps):
+    step = jax.jit(lambda c: crowd.step(env.params.world, c, env.params, FAR))
+    out = [people]
+    for _ in range(steps):
+        out.append(step(out[-1]))
+    return out
+
+
+def test_two_people_walking_head_on_pass_each_other_without_overlap():
+    env = make_env(ROOM)
+    # Face to face on nearly the same lane (5 cm apart: an exact mirror image never breaks).
+    path = _walk(env, _people(env, [[5.0, 5.02], [13.0, 4.98]], [4.0, 12.0], [1, -1], [0.02, -0.02], [1.0, 1.0]), 150)
+    xy = np.stack([np.asarray(c.xy) for c in path])  # (T, 2, 2)
+    gap = np.linalg.norm(xy[:, 0] - xy[:, 1], axis=-1)
+    assert gap.min() >= 0.5 - 1e-4  # two bodies of 0.25 m never overlap
+    assert xy[-1, 0, 0] > 13.0 and xy[-1, 1, 0] < 5.0  # each walked past the other's start
+    level = int(np.argmax(xy[:, 0, 0] > xy[:, 1, 0]))  # the step at which they are side by side
+    assert abs(xy[level, 0, 1] - xy[level, 1, 1]) > 0.45  # each stepped aside to pass
+
+
+def test_one_walking_at_a_wall_slides_along_it_without_going_through():
+    env = make_env(ROOM)
+    # Its lane (1.5 m left of the route) lies beyond the wall at y = 6: it steers into the wall.
+    path = _walk(env, _people(env, [[5.0, 5.5]], [4.0], [1], [1.5], [1.0]), 100)
+    xy = np.stack([np.asarray(c.xy[0]) for c in path])
+    assert xy[:, 1].max() <= 6.0 - 0.25 + 1e-3  # the body stays on its side of the wall
+    assert xy[-1, 0] - xy[0, 0] > 4.0  # and walks on along it, 10 s later more than 4 m on
+
+
+def test_no_two_people_overlap_over_a_long_random_rollout():
+    env = make_env("paper", crowd=16)
+    batch = AutoReset(env, 4)
+    params = env.params
+
+    def one(b, _):
+        b = batch.step(b, jax.vmap(follower)(b.state.obs))
+        c, sim = b.state.pipeline_state.crowd, b.state.pipeline_state
+        d = jnp.linalg.norm(c.xy[:, :, None] - c.xy[:, None], axis=-1) + 9 * jnp.eye(16)
+        to_ped = jnp.linalg.norm(c.xy - sim.ped_xy[:, None], axis=-1)
+        to_robot = jnp.linalg.norm(c.xy - sim.pose[:, None, :2], axis=-1)
+        wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy, params.crowd_radius)[0])(c.xy)
+        return b, (d.min(), to_ped.min(), to_robot.min(), wall.min())
+
+    b = batch.reset(jax.random.key(3))
+    _, (people, ped, robot, wall) = jax.jit(lambda b: jax.lax.scan(one, b, None, length=1500))(b)
+    assert float(people.min()) >= 2 * params.crowd_radius - 0.01  # within 1 cm over 6000 crowd-steps
+    assert float(ped.min()) >= params.crowd_radius + params.ped_radius - 0.01
+    assert float(robot.min()) >= params.crowd_radius + params.robot_radius - 0.01
+    assert float(wall.min()) >= -0.01
+
+
+def test_a_person_between_the_robot_and_the_target_hides_it_and_the_lidar_sees_them():
+    env = make_env("paper", crowd=1, lidar_noise=0.0)
+    state = env.reset(jax.random.key(0))
+    sim = state.pipeline_state
+    ped = locate(env.params.world, sim.ped_s, sim.ped_v, env.params.ped_stride)
+    between = 0.5 * (sim.pose[:2] + ped.xy)
+    people = sim.crowd._replace(xy=between[None])
+    _, seen = _sense_target(env.params, sim.pose, sim.vel, ped, None)
+    local, hidden = _sense_target(env.params, sim.pose, sim.vel, ped, people)
+    assert bool(seen.visible) and not bool(hidden.visible)
+    near = lidar.nearest(local, env.params.lidar_fov)
+    gap = float(jnp.linalg.norm(between - sim.pose[:2])) - env.params.crowd_radius
+    assert float(near.distance) == pytest.approx(gap, abs=1e-4)  # the closest return is the person's body
+    aside = sim.crowd._replace(xy=(between + 3.0 * jnp.array([jnp.cos(sim.pose[2] + 1.5), jnp.sin(sim.pose[2] + 1.5)]))[None])
+    assert bool(_sense_target(env.params, sim.pose, sim.vel, ped, aside)[1].visible)  # off the line: seen again
+
+
+def test_step_with_a_crowd_compiles_once():
+    env = make_env("paper", crowd=4)
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(state, action):
+        return env.step(state, action)
+
+    state = env.reset(jax.random.key(1))
+    for a in ([0.5, 0.0], [1.0, -1.0], [0.0, 0.3]):
+        state = step(state, jnp.array(a))
+    chex.clear_trace_counter()
+    assert bool(jnp.all(jnp.isfinite(state.pipeline_state.crowd.xy)))
+
+
+@pytest.mark.parametrize("overrides, match", [
+    (dict(crowd=-1), r"crowd: expected an integer in \[0, 64\]"),
+    (dict(crowd=65), r"crowd: expected an integer in \[0, 64\]"),
+    (dict(crowd=True), "crowd: expected an integer"),
+    (dict(crowd_speed_range=(0.0, 1.0)), r"crowd_speed_range: expected speeds in \(0, 3\]"),
+    (dict(sf_tau=0.0), "sf_tau: expected a positive number"),
+    (dict(sf_behind=2.0), r"sf_behind: expected a number in \[0, 1\]"),
+])
+def test_bad_crowd_settings_name_the_field(overrides, match):
+    with pytest.raises(ValueError, match=match):
+        make_env("paper", **overrides)
