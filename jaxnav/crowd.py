@@ -53,137 +53,149 @@ class Crowd(NamedTuple):
 
 
 def _lane_point(world, s, lane):
-    """Points (N, 2) at arc lengths s (N,) along the route, offset `lane` (N,) to its left, and the
-    route's unit tangents (N, 2) there."""
+    """Points x, y (N,) at arc lengths s (N,) along the route, offset `lane` (N,) to its left, and
+    the route's unit tangent tx, ty (N,) there. Here and below x and y are apart: XLA's CPU code
+    vectorises poorly over a trailing axis of 2 (as in jaxnav.lidar)."""
     s = jnp.clip(s, 0.0, world.path_length)
     last = world.path_xy.shape[-2] - 1
     i = jnp.clip(jnp.round(s / world.path_ds).astype(jnp.int32), 0, last)
     xy, heading = path_rows(world, i)
-    tangent = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
-    normal = jnp.stack([-tangent[:, 1], tangent[:, 0]], -1)
-    return xy + lane[:, None] * normal, tangent
+    tx, ty = jnp.cos(heading), jnp.sin(heading)
+    return xy[:, 0] - lane * ty, xy[:, 1] + lane * tx, tx, ty
 
 
-def _nearest_obstacle(world, xy, radius):
-    """For each person (N, 2): the distance (N,) from its body's surface to the nearest wall or
-    obstacle [m] (negative: overlapping) and the unit direction (N, 2) away from it. The nearest
-    only, as Helbing and Molnar's border term (a cell's lists repeat entries as padding)."""
+def _nearest_obstacle(world, x, y, radius):
+    """For each person at x, y (N,): the distance (N,) from its body's surface to the nearest wall
+    or obstacle [m] (negative: overlapping) and the unit direction wx, wy (N,) away from it. The
+    nearest only, as Helbing and Molnar's border term (a cell's lists repeat entries as padding)."""
     gx, gy = world.cell_segments.shape[-4:-2]
-    ix = jnp.clip((xy[:, 0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
-    iy = jnp.clip((xy[:, 1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
+    ix = jnp.clip((x / world.cell_size).astype(jnp.int32), 0, gx - 1)
+    iy = jnp.clip((y / world.cell_size).astype(jnp.int32), 0, gy - 1)
     seg, circ = jax.vmap(lambda i, j: worlds.cells(world, i, j))(ix, iy)  # (N, K, 4), (N, Kc, 3)
-    a, e = seg[..., :2], seg[..., 2:] - seg[..., :2]
-    p = xy[:, None, :]
-    t = jnp.clip(jnp.sum((p - a) * e, -1) / jnp.maximum(jnp.sum(e * e, -1), _TINY), 0.0, 1.0)
-    away = jnp.concatenate([p - (a + t[..., None] * e), p - circ[..., :2]], -2)  # (N, K + Kc, 2)
-    centre = jnp.sqrt(jnp.sum(away**2, -1))
-    d = centre - jnp.concatenate([jnp.zeros(seg.shape[:2]), circ[..., 2]], -1) - radius
+    ax, ay = seg[..., 0], seg[..., 1]
+    ex, ey = seg[..., 2] - ax, seg[..., 3] - ay
+    px, py = x[:, None], y[:, None]
+    t = jnp.clip(((px - ax) * ex + (py - ay) * ey) / jnp.maximum(ex * ex + ey * ey, _TINY), 0.0, 1.0)
+    dx = jnp.concatenate([px - ax - t * ex, px - circ[..., 0]], -1)  # (N, K + Kc) from the obstacle to the person
+    dy = jnp.concatenate([py - ay - t * ey, py - circ[..., 1]], -1)
+    centre = jnp.sqrt(dx * dx + dy * dy)
+    d = centre - jnp.concatenate([jnp.zeros_like(ax), circ[..., 2]], -1) - radius
     nearest = jnp.min(d, -1)
-    pick = (d <= nearest[:, None]).astype(d.dtype)  # one-hot but for exact ties: no gathers (slow on CPU)
-    direction = jnp.sum((pick / jnp.maximum(centre, _TINY))[..., None] * away, 1)
-    direction = direction / jnp.maximum(jnp.sqrt(jnp.sum(direction**2, -1)), _TINY)[:, None]
-    return nearest, direction
+    pick = jnp.where(d <= nearest[:, None], 1.0 / jnp.maximum(centre, _TINY), 0.0)  # no gathers: slow on CPU
+    wx, wy = jnp.sum(pick * dx, -1), jnp.sum(pick * dy, -1)
+    norm = jnp.maximum(jnp.sqrt(wx * wx + wy * wy), _TINY)
+    return nearest, wx / norm, wy / norm
+
+
+def _other_radii(params, m: int) -> jnp.ndarray:
+    """(M,) radii of the bodies that push and are not pushed: the followed person(s), the robot last."""
+    return jnp.concatenate([jnp.full(m - 1, params.ped_radius), jnp.array([params.robot_radius])])
 
 
 def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray) -> Crowd:
     """`count` others at random places along the route, in random lanes and directions, at random
-    desired speeds, none overlapping each other, `avoid_xy` (M, 2) (the followed person and the
-    robot, each within `params.crowd_radius + params.robot_radius` counted) or an obstacle."""
+    desired speeds, none overlapping each other, `avoid_xy` (M, 2) (the followed person, then the
+    robot) or an obstacle."""
     key_s, key_lane, key_dir, key_speed, key_phase = jax.random.split(key, 5)
     s = jax.random.uniform(key_s, (count,)) * world.path_length
     lane = (2.0 * jax.random.uniform(key_lane, (count,)) - 1.0) * params.crowd_lane
     direction = jnp.where(jax.random.bernoulli(key_dir, 0.5, (count,)), 1.0, -1.0)
     lo, hi = params.crowd_speed_range
     speed = lo + (hi - lo) * jax.random.uniform(key_speed, (count,))
-    xy, _ = _lane_point(world, s, lane)
+    x, y, _, _ = _lane_point(world, s, lane)
     # Where the lane runs too close to a wall for a body, walk the route itself (kept clear of walls).
-    d, _ = _nearest_obstacle(world, xy, params.crowd_radius)
-    on_route, _ = _lane_point(world, s, jnp.zeros_like(lane))
+    d, _, _ = _nearest_obstacle(world, x, y, params.crowd_radius)
     cramped = d < 0.05
-    xy = jnp.where(cramped[:, None], on_route, xy)
     lane = jnp.where(cramped, 0.0, lane)
-    crowd = Crowd(xy, jnp.zeros((count, 2)), s, direction, lane, speed,
-                  2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
+    x, y, _, _ = _lane_point(world, s, lane)
     for _ in range(4):
-        crowd = separate(crowd, params, avoid_xy, _nearest_obstacle(world, crowd.xy, params.crowd_radius) + (crowd.xy,),
-                         iterations=2)
-    return crowd
+        d, wx, wy = _nearest_obstacle(world, x, y, params.crowd_radius)
+        x, y = _separate(x, y, params, avoid_xy, (d, wx, wy, x, y), iterations=2)
+    return Crowd(jnp.stack([x, y], -1), jnp.zeros((count, 2)), s, direction, lane, speed,
+                 2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
 
 
-def separate(crowd: Crowd, params, others_xy: jnp.ndarray, wall, iterations: int = SEPARATION_ITERATIONS) -> Crowd:
+def _separate(x, y, params, others_xy, wall, iterations: int = SEPARATION_ITERATIONS):
     """Moves overlapping bodies apart: each pair of the crowd half each way, a person off
-    `others_xy` (M, 2) (the followed person first, then the robot: not moved) and off its nearest
-    wall or obstacle. A few rounds; what a round leaves is left to the next step's forces.
+    `others_xy` (M, 2) (not moved) and off its nearest wall or obstacle. A few rounds; what a
+    round leaves is left to the next step's forces.
 
     Args:
-      wall: (gap (N,), away (N, 2), at (N, 2)): `_nearest_obstacle` at positions `at`; the gap
-        elsewhere is taken along `away` (exact for a flat face), so a round needs no lookup.
+      wall: (gap, wx, wy, at_x, at_y), each (N,): `_nearest_obstacle` at positions `at`; the gap
+        elsewhere is taken along (wx, wy) (exact for a flat face), so a round needs no lookup.
     """
-    gap0, away, at = wall
+    gap0, wx, wy, at_x, at_y = wall
     r = params.crowd_radius
-    other_r = jnp.concatenate([jnp.full(others_xy.shape[0] - 1, params.ped_radius), jnp.array([params.robot_radius])])
-    n = crowd.xy.shape[0]
-    xy = crowd.xy
+    n = x.shape[0]
+    ox, oy = others_xy[:, 0], others_xy[:, 1]
+    reach = r + _other_radii(params, others_xy.shape[0])
+    self_pair = jnp.eye(n, dtype=bool)
     for _ in range(iterations):
-        diff = xy[:, None, :] - xy[None, :, :]  # (N, N, 2) from j to i
-        dist = jnp.sqrt(jnp.sum(diff**2, -1) + jnp.eye(n))
-        depth = jnp.where(jnp.eye(n, dtype=bool), 0.0, jnp.maximum(2 * r - dist, 0.0))
-        xy = xy + jnp.sum(0.5 * depth[..., None] * diff / dist[..., None], 1)
-        diff = xy[:, None, :] - others_xy[None, :, :]  # (N, M, 2)
-        dist = jnp.sqrt(jnp.sum(diff**2, -1))
-        depth = jnp.maximum(r + other_r[None, :] - dist, 0.0)
-        xy = xy + jnp.sum(depth[..., None] * diff / jnp.maximum(dist, _TINY)[..., None], 1)
-        gap = gap0 + jnp.sum((xy - at) * away, -1)
-        xy = xy + jnp.maximum(-gap, 0.0)[:, None] * away
-    return crowd._replace(xy=xy)
+        dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]  # (N, N) from j to i
+        dist = jnp.sqrt(dx * dx + dy * dy + self_pair)
+        push = jnp.where(self_pair, 0.0, 0.5 * jnp.maximum(2 * r - dist, 0.0) / dist)
+        x, y = x + jnp.sum(push * dx, 1), y + jnp.sum(push * dy, 1)
+        dx, dy = x[:, None] - ox[None, :], y[:, None] - oy[None, :]  # (N, M)
+        dist = jnp.maximum(jnp.sqrt(dx * dx + dy * dy), _TINY)
+        push = jnp.maximum(reach[None, :] - dist, 0.0) / dist
+        x, y = x + jnp.sum(push * dx, 1), y + jnp.sum(push * dy, 1)
+        out = jnp.maximum(-(gap0 + (x - at_x) * wx + (y - at_y) * wy), 0.0)
+        x, y = x + out * wx, y + out * wy
+    return x, y
 
 
-def _social(diff, dist, heading_xy, params):
-    """Helbing and Molnar's repulsion (N, 2) from bodies at `diff` (N, M, 2) = me - them, surface
-    distances `dist` (N, M), for people walking along unit `heading_xy` (N, 2)."""
-    n_away = diff / jnp.maximum(jnp.sqrt(jnp.sum(diff**2, -1)), _TINY)[..., None]
-    push = params.sf_v0 / params.sf_sigma * jnp.exp(-jnp.maximum(dist, 0.0) / params.sf_sigma)
-    # In view when the other is within phi of the walking direction: cos(angle to them) >= cos(phi).
-    seen = -jnp.sum(n_away * heading_xy[:, None, :], -1) >= jnp.cos(params.sf_view / 2)
-    weight = jnp.where(seen, 1.0, params.sf_behind)
-    return jnp.sum((weight * push)[..., None] * n_away, 1)
+def separate(world, crowd: Crowd, params, others_xy: jnp.ndarray, iterations: int = SEPARATION_ITERATIONS) -> Crowd:
+    """`crowd` with overlapping bodies moved apart (each other, `others_xy` (M, 2): the followed
+    person, then the robot, and the walls and obstacles); `step` ends with it."""
+    x, y = crowd.xy[:, 0], crowd.xy[:, 1]
+    wall = _nearest_obstacle(world, x, y, params.crowd_radius) + (x, y)
+    return crowd._replace(xy=jnp.stack(_separate(x, y, params, others_xy, wall, iterations), -1))
 
 
 def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
-    """One control period `params.dt` of the social force model, then `separate`.
+    """One control period `params.dt` of the social force model, then overlapping bodies apart.
 
     Args:
       others_xy: (M, 2) m, the followed person then the robot: they push and are not pushed.
     """
     r, dt = params.crowd_radius, params.dt
-    target, tangent = _lane_point(world, crowd.s + crowd.direction * LOOKAHEAD_M, crowd.lane)
-    to_target = target - crowd.xy
-    e = to_target / jnp.maximum(jnp.sqrt(jnp.sum(to_target**2, -1)), _TINY)[:, None]
-    force = (crowd.speed[:, None] * e - crowd.velocity) / params.sf_tau
+    x, y = crowd.xy[:, 0], crowd.xy[:, 1]
+    vx, vy = crowd.velocity[:, 0], crowd.velocity[:, 1]
+    goal_x, goal_y, tx, ty = _lane_point(world, crowd.s + crowd.direction * LOOKAHEAD_M, crowd.lane)
+    gx, gy = goal_x - x, goal_y - y
+    norm = jnp.maximum(jnp.sqrt(gx * gx + gy * gy), _TINY)
+    ex, ey = gx / norm, gy / norm  # where it wants to go
+    fx, fy = (crowd.speed * ex - vx) / params.sf_tau, (crowd.speed * ey - vy) / params.sf_tau
 
-    n = crowd.xy.shape[0]
-    diff = crowd.xy[:, None, :] - crowd.xy[None, :, :]
-    dist = jnp.sqrt(jnp.sum(diff**2, -1)) - 2 * r
-    dist = jnp.where(jnp.eye(n, dtype=bool), jnp.inf, dist)
-    other_r = jnp.concatenate([jnp.full(others_xy.shape[0] - 1, params.ped_radius), jnp.array([params.robot_radius])])
-    diff_o = crowd.xy[:, None, :] - others_xy[None, :, :]
-    dist_o = jnp.sqrt(jnp.sum(diff_o**2, -1)) - r - other_r[None, :]
-    force += _social(jnp.concatenate([diff, diff_o], 1), jnp.concatenate([dist, dist_o], 1), e, params)
-    d, away = _nearest_obstacle(world, crowd.xy, r)
-    force += (params.sf_u0 / params.sf_r * jnp.exp(-jnp.maximum(d, 0.0) / params.sf_r))[:, None] * away
+    # People: the crowd, then the followed person and the robot; b between the bodies' surfaces.
+    n = x.shape[0]
+    ox, oy = others_xy[:, 0], others_xy[:, 1]
+    dx = jnp.concatenate([x[:, None] - x[None, :], x[:, None] - ox[None, :]], 1)  # (N, N + M) from them to me
+    dy = jnp.concatenate([y[:, None] - y[None, :], y[:, None] - oy[None, :]], 1)
+    reach = jnp.concatenate([jnp.full(n, 2 * r), r + _other_radii(params, others_xy.shape[0])])
+    centre = jnp.maximum(jnp.sqrt(dx * dx + dy * dy), _TINY)
+    b = jnp.maximum(centre - reach[None, :], 0.0)
+    strength = params.sf_v0 / params.sf_sigma * jnp.exp(-b / params.sf_sigma) / centre
+    # In view when the other is within phi of the walking direction: cos(angle to them) >= cos(phi).
+    seen = -(dx * ex[:, None] + dy * ey[:, None]) >= jnp.cos(params.sf_view / 2) * centre
+    strength = jnp.where(seen, strength, params.sf_behind * strength)
+    strength = strength.at[:, :n].multiply(1.0 - jnp.eye(n))  # not oneself
+    fx, fy = fx + jnp.sum(strength * dx, 1), fy + jnp.sum(strength * dy, 1)
+    d, wx, wy = _nearest_obstacle(world, x, y, r)
+    wall = params.sf_u0 / params.sf_r * jnp.exp(-jnp.maximum(d, 0.0) / params.sf_r)
+    fx, fy = fx + wall * wx, fy + wall * wy
 
-    velocity = crowd.velocity + force * dt
-    speed = jnp.sqrt(jnp.sum(velocity**2, -1))
-    cap = SPEED_CAP * crowd.speed
-    velocity = velocity * jnp.minimum(1.0, cap / jnp.maximum(speed, _TINY))[:, None]
-    moved = separate(crowd._replace(xy=crowd.xy + velocity * dt), params, others_xy, (d, away, crowd.xy))
-    velocity = (moved.xy - crowd.xy) / dt  # what the body did, pushes apart included
+    vx, vy = vx + fx * dt, vy + fy * dt
+    cap = jnp.minimum(1.0, SPEED_CAP * crowd.speed / jnp.maximum(jnp.sqrt(vx * vx + vy * vy), _TINY))
+    nx, ny = _separate(x + cap * vx * dt, y + cap * vy * dt, params, others_xy, (d, wx, wy, x, y))
+    vx, vy = (nx - x) / dt, (ny - y) / dt  # what the body did, pushes apart included
     # Progress along the lane: the part of the motion along the route, in the walking direction.
-    ahead = jnp.maximum(crowd.direction * jnp.sum(velocity * tangent, -1), 0.0)
+    ahead = jnp.maximum(crowd.direction * (vx * tx + vy * ty), 0.0)
     s = crowd.s + crowd.direction * ahead * dt
     turn = ((s >= world.path_length) & (crowd.direction > 0)) | ((s <= 0.0) & (crowd.direction < 0))
-    walked = jnp.sqrt(jnp.sum((moved.xy - crowd.xy) ** 2, -1))
-    return moved._replace(velocity=velocity, s=jnp.clip(s, 0.0, world.path_length),
+    walked = jnp.sqrt(vx * vx + vy * vy) * dt
+    return crowd._replace(xy=jnp.stack([nx, ny], -1), velocity=jnp.stack([vx, vy], -1),
+                          s=jnp.clip(s, 0.0, world.path_length),
                           direction=jnp.where(turn, -crowd.direction, crowd.direction),
                           gait_phase=(crowd.gait_phase + 2 * jnp.pi * walked / params.ped_stride) % (2 * jnp.pi))
 
