@@ -21,7 +21,7 @@ from flax import struct
 from jaxnav import camera, crowd, lidar, pedestrian, reward, robot
 from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
-from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_route
+from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_crowd, check_route
 from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
@@ -413,10 +413,12 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         "procedural:LOW-HIGH"), where each episode draws its map at reset and the pedestrian's
         motion is "varied" unless `motion="constant"` is given.
       **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
-        or `EnvConfig` field (`num_beams`, `lidar_mode`, `motion`). Without `detector`, the
-        distilled YOLOv5s (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
+        or `EnvConfig` field (`num_beams`, `lidar_mode`, `motion`, `crowd`: others walking, by
+        default the scenario's `crowd`). Without `detector`, the distilled YOLOv5s
+        (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
     Raises:
-      TypeError: an override that is neither; ValueError: a value of the wrong kind.
+      TypeError: an override that is neither; ValueError: a value of the wrong kind;
+      ScenarioError: a crowd that does not fit a map's route.
     """
     unknown = sorted(set(overrides) - _PARAM_FIELDS - _CONFIG_FIELDS)
     if unknown:
@@ -427,8 +429,11 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     config_values = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     if is_pool:
         config_values.setdefault("motion", "varied")
-    config = EnvConfig(**config_values)
     first = maps[0]
+    config_values.setdefault("crowd", first.crowd)
+    config = EnvConfig(**config_values)
+    for s in maps if config.crowd else ():
+        check_crowd(s, config.crowd)
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
     if "detector" not in values:
         values["detector"] = default_detector()

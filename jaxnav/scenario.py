@@ -53,6 +53,7 @@ class Scenario:
     corner_radius: float = 1.5  # m, the path's corners are rounded with arcs of this radius
     speed: float = 0.7  # m/s, pedestrian walking speed
     start: StartRegion = StartRegion()
+    crowd: int = 0  # other pedestrians walking the route's lanes (jaxnav.crowd)
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -69,6 +70,7 @@ def paper_scenario() -> Scenario:
 
 BUILTIN = {"paper": paper_scenario}
 MAX_WALK_SPEED = 3.0  # m/s: a brisk run; a faster "walk" is a typo
+CROWD_SPACING_M = 1.0  # m of route per other pedestrian at most: a longer crowd does not fit
 MAX_AREA_M2 = 62_500  # m^2: 250 x 250 m, 250,000 cells of the 0.5 m obstacle grid (jaxnav.world)
 
 
@@ -184,12 +186,31 @@ def scenario_from_dict(data: Any) -> Scenario:
         raise ScenarioError(f"field 'start.path_fraction': expected within [0, 1], got {(lo, hi)}")
     if start.distance[0] <= 0:
         raise ScenarioError(f"field 'start.distance': must be positive, got {start.distance}")
+    count = data.get("crowd", 0)
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        raise ScenarioError(f"field 'crowd': expected a number of other pedestrians (an integer >= 0), got {count!r}")
     scenario = Scenario(
         name=data["name"], size=size, walls=walls, boxes=boxes, circles=circles, path=path,
-        corner_radius=corner_radius, speed=speed, start=start,
+        corner_radius=corner_radius, speed=speed, start=start, crowd=count,
     )
     check_route(scenario)
+    check_crowd(scenario, count)
     return scenario
+
+
+def check_crowd(scenario: Scenario, count: int) -> None:
+    """`count` others must fit the route: at most one per CROWD_SPACING_M of it (they start along
+    its lanes, jaxnav.crowd).
+
+    Raises:
+      ScenarioError: naming the field 'crowd', the count and the room there is.
+    """
+    xy, _, ds = smooth_path(np.asarray(scenario.path, np.float64), scenario.corner_radius, 0.05)
+    length = ds * (len(xy) - 1)
+    room = int(length // CROWD_SPACING_M)
+    if count > room:
+        raise ScenarioError(f"field 'crowd': {count} other pedestrians do not fit the {length:.1f} m route of "
+                            f"'{scenario.name}' (at most {room}: one per {CROWD_SPACING_M:g} m)")
 
 
 # ----------------------------------------------------------------------------------------------

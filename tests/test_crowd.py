@@ -11,7 +11,7 @@ from jaxnav import crowd, lidar, make_env
 from jaxnav.env import _sense_target
 from jaxnav.pedestrian import locate
 from jaxnav.policies import follower
-from jaxnav.scenario import Scenario
+from jaxnav.scenario import Scenario, ScenarioError, read_scenario, save_scenario
 from jaxnav.wrappers import AutoReset
 
 # An open 20 x 10 m room, the route straight along y = 5, a wall 1 m above it from x = 3 to 17.
@@ -122,3 +122,22 @@ def test_step_with_a_crowd_compiles_once():
 def test_bad_crowd_settings_name_the_field(overrides, match):
     with pytest.raises(ValueError, match=match):
         make_env("paper", **overrides)
+
+
+def test_a_crowd_the_route_cannot_hold_is_named_in_the_file_and_as_an_override(tmp_path):
+    import dataclasses
+    import json
+
+    path = tmp_path / "room.json"
+    save_scenario(dataclasses.replace(ROOM, crowd=4), path)
+    assert make_env(str(path)).config.crowd == 4  # the file's crowd, unless overridden
+    assert make_env(str(path), crowd=0).config.crowd == 0
+    data = json.loads(path.read_text())
+    for value, match in ((30, r"field 'crowd': 30 other pedestrians do not fit the 18.0 m route of 'room' \(at most 18"),
+                         (-1, "field 'crowd': expected a number of other pedestrians"),
+                         (2.5, "field 'crowd': expected a number of other pedestrians")):
+        path.write_text(json.dumps({**data, "crowd": value}))
+        with pytest.raises(ScenarioError, match=match):
+            read_scenario(path)
+    with pytest.raises(ScenarioError, match="field 'crowd': 19 other pedestrians do not fit the 18.0 m route"):
+        make_env(ROOM, crowd=19)
