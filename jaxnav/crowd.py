@@ -67,24 +67,23 @@ def _lane_point(world, s, lane):
 def _nearest_obstacle(world, x, y, radius):
     """For each person at x, y (N,): the distance (N,) from its body's surface to the nearest wall
     or obstacle [m] (negative: overlapping) and the unit direction wx, wy (N,) away from it. The
-    nearest only, as Helbing and Molnar's border term (a cell's lists repeat entries as padding)."""
-    gx, gy = world.cell_segments.shape[-4:-2]
+    nearest only, as Helbing and Molnar's border term: of the two nearest its grid cell's centre
+    (`World.cell_nearest`), one gather per person."""
+    gx, gy = world.cell_nearest.shape[-4:-2]
     ix = jnp.clip((x / world.cell_size).astype(jnp.int32), 0, gx - 1)
     iy = jnp.clip((y / world.cell_size).astype(jnp.int32), 0, gy - 1)
-    seg, circ = jax.vmap(lambda i, j: worlds.cells(world, i, j))(ix, iy)  # (N, K, 4), (N, Kc, 3)
-    ax, ay = seg[..., 0], seg[..., 1]
-    ex, ey = seg[..., 2] - ax, seg[..., 3] - ay
+    near = jax.vmap(lambda i, j: worlds.nearest_obstacles(world, i, j))(ix, iy)  # (N, 2, 5)
+    ax, ay, r = near[..., 0], near[..., 1], near[..., 4]
+    ex, ey = near[..., 2] - ax, near[..., 3] - ay
     px, py = x[:, None], y[:, None]
     t = jnp.clip(((px - ax) * ex + (py - ay) * ey) / jnp.maximum(ex * ex + ey * ey, _TINY), 0.0, 1.0)
-    dx = jnp.concatenate([px - ax - t * ex, px - circ[..., 0]], -1)  # (N, K + Kc) from the obstacle to the person
-    dy = jnp.concatenate([py - ay - t * ey, py - circ[..., 1]], -1)
+    dx, dy = px - ax - t * ex, py - ay - t * ey  # (N, 2) from the obstacle to the person
     centre = jnp.sqrt(dx * dx + dy * dy)
-    d = centre - jnp.concatenate([jnp.zeros_like(ax), circ[..., 2]], -1) - radius
-    nearest = jnp.min(d, -1)
-    pick = jnp.where(d <= nearest[:, None], 1.0 / jnp.maximum(centre, _TINY), 0.0)  # no gathers: slow on CPU
-    wx, wy = jnp.sum(pick * dx, -1), jnp.sum(pick * dy, -1)
-    norm = jnp.maximum(jnp.sqrt(wx * wx + wy * wy), _TINY)
-    return nearest, wx / norm, wy / norm
+    d = centre - r - radius
+    first = d[:, 0] <= d[:, 1]
+    pick = lambda v: jnp.where(first, v[:, 0], v[:, 1])  # noqa: E731
+    norm = jnp.maximum(pick(centre), _TINY)
+    return pick(d), pick(dx) / norm, pick(dy) / norm
 
 
 def _other_radii(params, m: int) -> jnp.ndarray:

@@ -30,6 +30,8 @@ class World:
     cell_size: float = struct.field(pytree_node=False)  # m, side of a visibility-grid cell
     cell_segments: jnp.ndarray  # (Gx, Gy, K, 4) the segments a sensor in that cell may see
     cell_circles: jnp.ndarray  # (Gx, Gy, Kc, 3) the circles a sensor in that cell may see
+    cell_nearest: jnp.ndarray  # (Gx, Gy, 2, 5) the two walls or obstacles nearest the cell's centre:
+    # x0, y0, x1, y1, radius (a circle as a zero-length segment); what a walking person is pushed by
     size: jnp.ndarray  # (2,) map width, height [m]
     noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
     # In a map picked from a pool (`pick`): its index; the tables above keep the pool's leading
@@ -130,9 +132,28 @@ def build_world(
         # Coordinates stored per cell (not indices): one contiguous block to gather per step.
         cell_segments=jnp.asarray(segs_np[seg_grid], jnp.float32),
         cell_circles=jnp.asarray(circles_np[circ_grid], jnp.float32),
+        cell_nearest=jnp.asarray(_nearest_obstacles(seg_grid.shape[:2], segs_np, circles_np, cell), jnp.float32),
         size=jnp.asarray(scenario.size, jnp.float32),
         noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
     )
+
+
+def _nearest_obstacles(grid: tuple[int, int], segs: np.ndarray, circles: np.ndarray, cell: float,
+                       count: int = 2) -> np.ndarray:
+    """(Gx, Gy, count, 5): for each cell, the `count` segments or circles whose surfaces are nearest
+    its centre, as x0, y0, x1, y1, radius (a circle as a zero-length segment)."""
+    items = np.concatenate([np.concatenate([segs, np.zeros((len(segs), 1))], 1),
+                            np.concatenate([circles[:, :2], circles[:, :2], circles[:, 2:]], 1)])
+    while len(items) < count:
+        items = np.concatenate([items, items[:1]])
+    gx, gy = grid
+    centre = np.stack(np.meshgrid((np.arange(gx) + 0.5) * cell, (np.arange(gy) + 0.5) * cell, indexing="ij"), -1)
+    p = centre.reshape(-1, 1, 2)
+    a, e = items[None, :, :2], items[None, :, 2:4] - items[None, :, :2]
+    t = np.clip(((p - a) * e).sum(-1) / np.maximum((e * e).sum(-1), 1e-12), 0.0, 1.0)
+    gap = np.linalg.norm(p - a - t[..., None] * e, axis=-1) - items[None, :, 4]
+    nearest = np.argsort(gap, axis=1, kind="stable")[:, :count]
+    return items[nearest].reshape(gx, gy, count, 5)
 
 
 def stack_worlds(worlds: list[World]) -> World:
@@ -174,6 +195,8 @@ def stack_worlds(worlds: list[World]) -> World:
         "path_length": [np.float32(a.path_length) for a in arrays],
         "cell_segments": [cells(a.cell_segments, gx, gy, k, None) for a in arrays],
         "cell_circles": [cells(a.cell_circles, gx, gy, kc, far_circle) for a in arrays],
+        "cell_nearest": [np.pad(a.cell_nearest, ((0, gx - a.cell_nearest.shape[0]), (0, gy - a.cell_nearest.shape[1]),
+                                                 (0, 0), (0, 0)), mode="edge") for a in arrays],
         "size": [a.size for a in arrays],
     }
     return World(**{name: jnp.asarray(np.stack(v)) for name, v in stacked.items()}, cell_size=arrays[0].cell_size,
@@ -197,6 +220,13 @@ def cells(world: World, ix, iy) -> tuple[jnp.ndarray, jnp.ndarray]:
     if world.index is None:
         return world.cell_segments[ix, iy], world.cell_circles[ix, iy]
     return world.cell_segments[world.index, ix, iy], world.cell_circles[world.index, ix, iy]
+
+
+def nearest_obstacles(world: World, ix, iy) -> jnp.ndarray:
+    """The two walls or obstacles (2, 5) nearest grid cell (ix, iy)'s centre (`World.cell_nearest`)."""
+    if world.index is None:
+        return world.cell_nearest[ix, iy]
+    return world.cell_nearest[world.index, ix, iy]
 
 
 def path_rows(world: World, i) -> tuple[jnp.ndarray, jnp.ndarray]:
