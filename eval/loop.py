@@ -159,8 +159,9 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
             t_compile = time.perf_counter()
             camera_of(rows, step, pixels, keys)
             compiled.add(bucket(len(rows), size))
-            compile_s += time.perf_counter() - t_compile
-            t0 += time.perf_counter() - t_compile
+            spent = time.perf_counter() - t_compile
+            compile_s += spent
+            t0 += spent
         t1 = time.perf_counter()
         rendered, pixels_next, (sae_rows, box_rows, active_rows), (t2, t3) = camera_of(rows, step, pixels, keys)
         sae_np[rendered], true_box[rendered], active[rendered] = sae_rows, box_rows, active_rows

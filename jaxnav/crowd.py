@@ -46,11 +46,6 @@ class Crowd(NamedTuple):
     speed: jnp.ndarray  # (N,) m/s, desired speed v0
     gait_phase: jnp.ndarray  # (N,) rad, for the renderer
 
-    @property
-    def heading(self) -> jnp.ndarray:
-        """(N,) rad, walking direction (the lane's where standing)."""
-        return jnp.arctan2(self.velocity[:, 1], self.velocity[:, 0])
-
 
 def _lane_point(world, s, lane):
     """Points x, y (N,) at arc lengths s (N,) along the route, offset `lane` (N,) to its left, and
@@ -141,14 +136,6 @@ def _separate(x, y, params, others_xy, wall, iterations: int = SEPARATION_ITERAT
         out = jnp.maximum(-(gap0 + (x - at_x) * wx + (y - at_y) * wy), 0.0)
         x, y = x + out * wx, y + out * wy
     return x, y
-
-
-def separate(world, crowd: Crowd, params, others_xy: jnp.ndarray, iterations: int = SEPARATION_ITERATIONS) -> Crowd:
-    """`crowd` with overlapping bodies moved apart (each other, `others_xy` (M, 2): the followed
-    person, then the robot, and the walls and obstacles); `step` ends with it."""
-    x, y = crowd.xy[:, 0], crowd.xy[:, 1]
-    wall = _nearest_obstacle(world, x, y, params.crowd_radius) + (x, y)
-    return crowd._replace(xy=jnp.stack(_separate(x, y, params, others_xy, wall, iterations), -1))
 
 
 def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:

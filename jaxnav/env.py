@@ -432,8 +432,9 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     first = maps[0]
     config_values.setdefault("crowd", first.crowd)
     config = EnvConfig(**config_values)
-    for s in maps if config.crowd else ():
-        check_crowd(s, config.crowd)
+    if config.crowd:
+        for s in maps:
+            check_crowd(s, config.crowd)
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
     if "detector" not in values:
         values["detector"] = default_detector()

@@ -42,6 +42,9 @@ def _flags(config: DDPGConfig) -> list[str]:
     return out
 
 
+LAUNCH = [sys.executable, "-m", "train.launch", "--processes", "2", "--"]  # then python -m train.ddpg's flags
+
+
 def _params(path):
     return jax.tree.leaves(load_actor(path)[1])
 
@@ -242,8 +245,7 @@ def test_two_processes_give_the_one_process_result(tmp_path, whole):
     the 1-process run; only process 0 writes the run's files, and the others wait for its final
     comparison."""
     two = _tiny(tmp_path, "processes", final_episodes=4)
-    out = subprocess.run([sys.executable, "-m", "train.launch", "--processes", "2", "--", *_flags(two)],
-                         capture_output=True, text=True, timeout=600)
+    out = subprocess.run(LAUNCH + _flags(two), capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "16 envs in 2 shards on 2 device(s) of 2 processes" in out.stdout
     assert "[process 1]" not in out.stdout  # the other process logs nothing
@@ -258,8 +260,7 @@ def test_two_processes_give_the_one_process_result(tmp_path, whole):
 @pytest.mark.xdist_group("whole")
 def test_a_run_over_two_processes_resumes_after_one_is_killed(tmp_path, whole):
     config = _tiny(tmp_path, "cut")
-    launch = [sys.executable, "-m", "train.launch", "--processes", "2", "--"]
-    run = subprocess.Popen(launch + _flags(config), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = subprocess.Popen(LAUNCH + _flags(config), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     pids, deadline = None, time.monotonic() + 300
     while pids is None and time.monotonic() < deadline:
         line = run.stderr.readline()
@@ -274,7 +275,7 @@ def test_a_run_over_two_processes_resumes_after_one_is_killed(tmp_path, whole):
     done = max(int(p.name) for p in (tmp_path / "cut" / "checkpoints").iterdir() if p.name.isdigit())
     assert 1 <= done < 3
 
-    out = subprocess.run(launch + _flags(dataclasses.replace(config, resume=True)), capture_output=True, text=True,
+    out = subprocess.run(LAUNCH + _flags(dataclasses.replace(config, resume=True)), capture_output=True, text=True,
                          timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.startswith(f"resumed {tmp_path / 'cut'} at call {done} of 3")

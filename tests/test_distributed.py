@@ -8,13 +8,12 @@ import sys
 import time
 
 from conftest import with_devices
-from test_ddpg import _flags, _tiny
+from test_ddpg import LAUNCH, _flags, _tiny
 from train.launch import free_port
 
 
-def _launch(config, processes=2, env=None, **popen):
-    return subprocess.Popen([sys.executable, "-m", "train.launch", "--processes", str(processes), "--",
-                             *_flags(config)], text=True, env=env, **popen)
+def _launch(config, env=None, **popen):
+    return subprocess.Popen(LAUNCH + _flags(config), text=True, env=env, **popen)
 
 
 def _process(config, i, port, n=2, *extra, env=None):

@@ -25,10 +25,11 @@ from jax.sharding import PartitionSpec
 from jaxnav import flags
 from jaxnav.flags import integer
 from train import distributed
+from train.config import check_placement
+from train.ddpg import HIDDEN
 from train.learner import AXIS
 from train.networks import Actor, Critic
 
-HIDDEN = (30, 30)  # train.ddpg's networks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,10 +56,10 @@ class BenchConfig:
     """Seconds to wait for the other processes, as train.ddpg's."""
 
     def __post_init__(self):
-        for name in ("updates", "repeats", "num_processes", "cluster_timeout_s"):
+        for name in ("updates", "repeats"):
             integer(name, getattr(self, name), 1)
         integer("shards", self.shards, 0)
-        integer("process_id", self.process_id, 0)
+        check_placement(self)
 
 
 def vector_sizes(hidden: tuple[int, ...] = HIDDEN, num_critics: int = 1) -> tuple[int, int]:

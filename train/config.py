@@ -15,6 +15,31 @@ PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
 they are (the result does not depend on how the shards are placed)."""
 
 
+def check_placement(config) -> None:
+    """ValueError naming the field unless `config`'s PLACEMENT fields (train.ddpg's, and the
+    commands that train.launch starts the same way) make sense together."""
+    integer("cluster_timeout_s", config.cluster_timeout_s, 1)
+    integer("num_processes", config.num_processes, 1)
+    integer("process_id", config.process_id, 0)
+    if config.coordinator not in ("", "auto"):
+        host, _, port = config.coordinator.rpartition(":")
+        require("coordinator", config.coordinator, bool(host) and port.isdigit() and 0 < int(port) < 65536,
+                "HOST:PORT, 'auto' or ''")
+        require("process_id", config.process_id, config.process_id < config.num_processes,
+                f"a number below num_processes ({config.num_processes})")
+        return
+    for name, alone in (("num_processes", 1), ("process_id", 0)):
+        require(name, getattr(config, name), getattr(config, name) == alone,
+                f"{alone} without --coordinator HOST:PORT" + (" (it comes from the cluster with "
+                                                            "--coordinator auto)" if config.coordinator else ""))
+
+
+def differing_field(a: dict, b: dict, skip: tuple[str, ...] = ()) -> str | None:
+    """The first field (in sorted order) whose value differs between configs `a` and `b` (as
+    JSON dicts), `skip` apart; None if they agree."""
+    return next((name for name in sorted(set(a) | set(b)) if name not in skip and a.get(name) != b.get(name)), None)
+
+
 @dataclasses.dataclass(frozen=True)
 class DDPGConfig:
     """Settings of `python -m train.ddpg` (each is a flag of the same name, `_` written `-`)."""
@@ -163,22 +188,9 @@ class DDPGConfig:
                  f"at least num_envs ({self.num_envs})")
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
-        integer("cluster_timeout_s", self.cluster_timeout_s, 1)
-        integer("num_processes", self.num_processes, 1)
-        integer("process_id", self.process_id, 0)
-        if self.coordinator not in ("", "auto"):
-            host, _, port = self.coordinator.rpartition(":")
-            require("coordinator", self.coordinator, bool(host) and port.isdigit() and 0 < int(port) < 65536,
-                    "HOST:PORT, 'auto' or ''")
-            require("process_id", self.process_id, self.process_id < self.num_processes,
-                    f"a number below num_processes ({self.num_processes})")
-            require("shards", self.shards, self.shards % self.num_processes == 0,
-                    f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")
-        else:
-            for name, alone in (("num_processes", 1), ("process_id", 0)):
-                require(name, getattr(self, name), getattr(self, name) == alone,
-                        f"{alone} without --coordinator HOST:PORT" + (" (it comes from the cluster with "
-                                                                    "--coordinator auto)" if self.coordinator else ""))
+        check_placement(self)
+        require("shards", self.shards, self.shards % self.num_processes == 0,
+                f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")
         require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
                  "'bc', 'random' or a checkpoint directory")
 

@@ -29,7 +29,7 @@ from jaxnav import flags, seeds
 from train import distributed
 from train.distributed import ClusterError
 from train.checkpoint import CheckpointError, load_actor, save_actor
-from train.config import PLACEMENT, DDPGConfig
+from train.config import PLACEMENT, DDPGConfig, differing_field
 from train.evaluate import evaluate
 from train.learner import make_learner
 from train.scalars import Scalars
@@ -71,7 +71,7 @@ def _initial_path(config: DDPGConfig, out: pathlib.Path) -> pathlib.Path:
 
 def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
     """Refuses to overwrite a run, or to resume one with another config, before any work; in a
-    run over several processes, also to start without the BC actor (one process trains it)."""
+    run over several processes, also to start without the BC actor (such a run does not train it)."""
     bc = _initial_path(config, out)
     if config.distributed and config.init_actor == "bc" and not (bc / "network.json").is_file():
         raise RunError(f"init_actor: {bc} holds no BC actor, and a run over several processes does not "
@@ -86,9 +86,9 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
         except (OSError, ValueError) as e:
             raise RunError(f"resume: cannot read {saved} ({e})") from e
         now = _config_json(config)
-        for name in sorted(set(before) | set(now)):
-            if name != "resume" and name not in PLACEMENT and before.get(name) != now.get(name):
-                raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
+        name = differing_field(before, now, ("resume",) + PLACEMENT)
+        if name is not None:
+            raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
     elif has_run:
         raise RunError(f"out: {out} holds a run already; pass --resume to continue it, or choose another --out")
 
@@ -201,9 +201,9 @@ def train(config: DDPGConfig, log=print) -> dict:
             f"prefilled {int(state.env_steps):,} transitions")
     if primary:
         log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): "
-        f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
-        f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
-        f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
+            f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
+            f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
+            f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
 
     scalars = Scalars(out / "tensorboard", config.tensorboard and primary, purge_step=int(state.env_steps) if config.resume else None)
     eval_calls, checkpoint_calls = config.every(config.eval_every), config.every(config.checkpoint_every)

@@ -15,6 +15,7 @@ time (the coordination service's heartbeat); `train.launch` stops them at once o
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import socket
@@ -26,7 +27,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh
 
-from train.config import PLACEMENT, DDPGConfig
+from train.config import PLACEMENT, DDPGConfig, differing_field
 
 
 class ClusterError(RuntimeError):
@@ -82,15 +83,15 @@ def mesh(shards: int) -> Mesh:
     Raises:
       ClusterError: if the devices of all processes do not divide `shards`.
     """
-    devices = jax.devices()
-    if jax.process_count() > 1 and shards % len(devices):
-        per = ", ".join(str(len([d for d in devices if d.process_index == p])) for p in range(jax.process_count()))
-        raise ClusterError(f"shards: {shards} shards do not divide over the {len(devices)} devices of "
-                           f"{jax.process_count()} processes ({per} each); choose a multiple of {len(devices)}")
     if jax.process_count() == 1:
         from jaxnav import parallel
 
         return parallel.env_mesh(shards)  # the most devices that divide the shards
+    devices = jax.devices()
+    if shards % len(devices):
+        per = ", ".join(str(len([d for d in devices if d.process_index == p])) for p in range(jax.process_count()))
+        raise ClusterError(f"shards: {shards} shards do not divide over the {len(devices)} devices of "
+                           f"{jax.process_count()} processes ({per} each); choose a multiple of {len(devices)}")
     return Mesh(np.array(sorted(devices, key=lambda d: (d.process_index, d.id))), ("env",))
 
 
@@ -122,14 +123,13 @@ def agree(config: DDPGConfig, problem: str = "") -> None:
       ClusterError: on every process alike, naming the field and the processes that differ, or
         the process and its problem.
     """
-    own = {k: v for k, v in json.loads(json.dumps(vars(config))).items() if k not in PLACEMENT}
-    told = [json.loads(x) for x in gather(json.dumps({"config": own, "problem": problem}))]
+    told = [json.loads(x) for x in gather(json.dumps({"config": dataclasses.asdict(config), "problem": problem}))]
+    first = told[0]["config"]
     for p, other in enumerate(told[1:], 1):
-        for name in sorted(set(own) | set(other["config"])):
-            first, here = told[0]["config"].get(name), other["config"].get(name)
-            if first != here:
-                raise ClusterError(f"{name} is {here!r} in process {p} but {first!r} in process 0: every "
-                                   f"process of a run must be given the same flags")
+        name = differing_field(first, other["config"], PLACEMENT)
+        if name is not None:
+            raise ClusterError(f"{name} is {other['config'].get(name)!r} in process {p} but {first.get(name)!r} in "
+                               f"process 0: every process of a run must be given the same flags")
     for p, other in enumerate(told):
         if other["problem"]:
             raise ClusterError(f"process {p}: {other['problem']}")
