@@ -16,7 +16,7 @@ kept apart so that `python -m eval` can say where the time goes; each takes a ba
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -42,14 +42,24 @@ class Step(NamedTuple):
     vel: jnp.ndarray  # (2,) the velocity of this step
     ped_s: jnp.ndarray  # () the pedestrian's arc length at t_k
     ped_v: jnp.ndarray  # () m/s, the pedestrian's speed over this step (and the step before)
+    crowd: Any = None  # jaxnav.crowd.Crowd at the step's start, or None: nobody else
 
 
 def step_scene(params, world) -> eventcam.SceneAt:
-    """Robot pose and person at `t` s after a `Step`'s start (t < 0: the previous step)."""
+    """Robot pose and people at `t` s after a `Step`'s start (t < 0: the previous step). The others
+    keep the velocity of their last step through the step (their next one is not known yet:
+    0.1 s of it)."""
     def at(step: Step, t):
         pose = robot.integrate(step.pose, jnp.where(t < 0, step.vel_before, step.vel), t)
         ped = pedestrian.locate(world, step.ped_s + step.ped_v * t, step.ped_v, params.ped_stride)
-        return pose, eventcam.Person(ped.xy, ped.heading, ped.gait_phase)
+        person = eventcam.Person(ped.xy, ped.heading, ped.gait_phase)
+        if step.crowd is None:
+            return pose, person
+        c = step.crowd
+        speed = jnp.sqrt(jnp.sum(c.velocity**2, -1))
+        others = eventcam.Person(c.xy + c.velocity * t, jnp.arctan2(c.velocity[:, 1], c.velocity[:, 0]),
+                                 c.gait_phase + 2 * jnp.pi * speed * t / params.ped_stride)
+        return pose, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), person, others)
 
     return at
 

@@ -8,6 +8,7 @@ import pathlib
 from jaxnav.eventcam import dvs
 from eval.camera import HISTORIES, WINDOWS
 from jaxnav.maps import pool_seeds
+from jaxnav.env import MAX_CROWD
 from jaxnav.flags import choices, finite, integer, items, output_dir, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
@@ -67,6 +68,10 @@ class EvalConfig(ControllersOnMaps):
     scenario: str = "paper"
     """Comma-separated maps, run in turn: paper, procedural:SEED (e.g. the held-out maps
     procedural:1000000 ...) or scenario JSON paths; with several, each gets its own directory in OUT."""
+    crowd: int = 0
+    """Others walking in every episode (jaxnav.crowd), drawn by the renderer each with its own look
+    and gait; the detector's boxes (up to crowd + 2 per step) are all candidates of the robot's
+    association, and the video shows whom its box is on."""
     motion: str = "auto"
     """The walk: constant (the map's speed), varied (a speed profile per episode, never above
     ped_speed_max) or auto (varied on procedural maps, constant on the others)."""
@@ -136,6 +141,8 @@ class EvalConfig(ControllersOnMaps):
             integer(name, getattr(self, name), 1)
         integer("seed", self.seed, 0)
         integer("max_steps", self.max_steps, 0)
+        integer("crowd", self.crowd, 0)
+        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         require("image_size", self.image_size, self.image_size % 32 == 0, "a multiple of 32")
         require("score", self.score, finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
         require("adaptive_change", self.adaptive_change, finite(self.adaptive_change) and self.adaptive_change > 0,

@@ -75,7 +75,9 @@ def timeseries(path: pathlib.Path, name: str, params, ep) -> None:
 
 class Video:
     """An MP4 of one episode: the SAE composite (2x), the true box (green) and the detected one
-    (red), and a top-down inset of the map with robot and pedestrian."""
+    (red), and a top-down inset of the map with robot and pedestrian. With a crowd also the
+    others' true boxes (yellow) and positions (grey), and the robot's box centre (a magenta line)
+    with whom it is on."""
 
     SCALE, INSET = 2, 200
 
@@ -99,7 +101,8 @@ class Video:
     def _px(self, x, y):
         return int(x / self.m_per_px), int(self.inset.shape[0] - 1 - y / self.m_per_px)
 
-    def add(self, sae_frame: np.ndarray, true_box, det_box, pose, ped_xy) -> None:
+    def add(self, sae_frame: np.ndarray, true_box, det_box, pose, ped_xy, people=None) -> None:
+        """One frame; `people`: the row's `eval.loop.People`, or None."""
         gray = np.clip(0.5 * sae_frame[0] + 0.5 * sae_frame[1], 0, 255).astype(np.uint8)
         image = cv2.cvtColor(cv2.resize(gray, (self.width, self.height), interpolation=cv2.INTER_NEAREST),
                              cv2.COLOR_GRAY2BGR)
@@ -111,6 +114,18 @@ class Video:
             cv2.rectangle(image, (int(s * det_box[0]), int(s * det_box[1])), (int(s * det_box[2]), int(s * det_box[3])),
                           (0, 0, 255), 2)
         inset = self.inset.copy()
+        if people is not None and people.others_xy is not None:
+            for box in people.others_box:
+                if box[0] >= 0:
+                    cv2.rectangle(image, (int(s * box[0]), int(s * box[1])), (int(s * box[2]), int(s * box[3])),
+                                  (0, 220, 220), 1)
+            for xy in people.others_xy:
+                cv2.circle(inset, self._px(*xy), 3, (120, 120, 120), -1)
+            x = int(s * people.x_box)
+            cv2.line(image, (x, 0), (x, self.height - 1), (255, 0, 255), 1)
+            on = int(people.box_on)
+            label = "on the followed person" if on == 0 else (f"on other {on}" if on > 0 else "on no one")
+            cv2.putText(image, f"box {label}", (8, 44), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 0, 255), 1)
         cv2.circle(inset, self._px(*ped_xy), 3, (0, 0, 220), -1)
         cv2.circle(inset, self._px(pose[0], pose[1]), 3, (220, 80, 0), -1)
         tip = (pose[0] + 0.8 * np.cos(pose[2]), pose[1] + 0.8 * np.sin(pose[2]))

@@ -31,16 +31,10 @@ FIDELITY = (("success_rate", "success"), ("mean_return", "return"), ("mean_abs_e
 
 
 def metrics(episodes: Episodes, params) -> dict:
-    """The shared evaluation's metrics (`train.evaluate.summarize`) plus jerk and the detection rate
+    """The shared evaluation's metrics (`train.evaluate.summarize`) plus the detection rate
     (detected steps among the episodes' steps)."""
     out = summarize(episodes, params)
-    alive = episodes.alive
-    out["detection_rate"] = float(episodes.detected[alive].mean())
-    v = episodes.obs[..., 0]
-    # Jerk of the forward motion: the second difference of v over dt^2, inside each episode.
-    ok = alive[2:] & alive[1:-1] & alive[:-2]
-    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.dt**2
-    out["rms_jerk_mps3"] = float(np.sqrt(np.mean(jerk[ok] ** 2))) if ok.any() else 0.0
+    out["detection_rate"] = float(episodes.detected[episodes.alive].mean())
     out["std_x_box_px"] = out["table2"]["x_box"]["std"]
     out["std_d_ped_m"] = out["table2"]["d_ped"]["std"]
     return out

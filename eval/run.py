@@ -71,7 +71,7 @@ def load_controllers(config: EvalConfig, params, digests: dict | None = None, na
 
 
 SAME = ("episodes", "seed", "window", "count", "history", "preset", "latency_ms", "image_size", "score",
-        "max_steps", "adaptive_change", "adaptive_hold")  # what a reused loop run must share with this one
+        "max_steps", "adaptive_change", "adaptive_hold", "crowd")  # what a reused loop run must share with this one
 
 
 def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digests: dict) -> tuple[dict, dict]:
@@ -94,7 +94,8 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
                            f"not {spec} ({env.config.motion} walks)")
     results = {}
     for name, digest in digests.items():
-        if saved.get("digests", {}).get(name) == digest and name in saved["controllers"]:
+        complete = all(f"{name}.{field}" in arrays for field in Episodes._fields)  # older runs lack fields
+        if saved.get("digests", {}).get(name) == digest and name in saved["controllers"] and complete:
             episodes = Episodes(*(arrays[f"{name}.{field}"] for field in Episodes._fields))
             results[name] = {**saved["controllers"][name], "_episodes": episodes}
     return results, saved.get("timing", {})
@@ -149,10 +150,11 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
 
     frames = {i * e: [] for i in range(len(names))} if config.mcap else {}
 
-    def on_step(t, sae, true_box, det_box, pose, ped_xy, alive):
+    def on_step(t, sae, true_box, det_box, pose, ped_xy, alive, people):
         for row, video in videos.items():
             if alive[row]:
-                video.add(sae[row], true_box[row], det_box[row], pose[row], ped_xy[row])
+                video.add(sae[row], true_box[row], det_box[row], pose[row], ped_xy[row],
+                          jax.tree.map(lambda x: x[row], people))
         for row, kept in frames.items():
             if alive[row]:
                 kept.append(np.clip(0.5 * sae[row, 0] + 0.5 * sae[row, 1], 0, 255).astype(np.uint8))
@@ -200,7 +202,7 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
 
 def with_noise_model(config: EvalConfig, loop_env, policies: dict, noise) -> dict:
     """The same starts with the distilled noise model `noise` (the training env), per controller."""
-    env = make_env(loop_env.scenario, detector=noise, motion=loop_env.config.motion)
+    env = make_env(loop_env.scenario, detector=noise, motion=loop_env.config.motion, crowd=loop_env.config.crowd)
     max_steps = _max_steps(config, env)
     results = {}
     for name, policy in policies.items():
@@ -224,7 +226,8 @@ def evaluate(config: EvalConfig, log=print) -> dict:
     envs = {}
     for spec in config.scenarios:  # every map, checkpoint and model read before any work
         try:
-            envs[spec] = make_env(spec, detector=ExternalDetector(), motion=config.motion_on(spec))
+            envs[spec] = make_env(spec, detector=ExternalDetector(boxes=config.crowd + 2 if config.crowd else 0),
+                                  motion=config.motion_on(spec), crowd=config.crowd)
         except (ScenarioError, OSError, ValueError) as e:
             raise ScenarioError(f"scenario: {spec}: {e}") from e
     digests = {}

@@ -81,12 +81,33 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
       ped_vel_local: (2,) pedestrian velocity rotated into the robot frame [m/s].
     """
     x, y = local.pedestrian
+    return _observe(params, local, x, y, vel, ped_vel_local, local.cx.shape[0] - 1)
+
+
+def observe_crowd(params, local: lidar.Local, count: int, vel: jnp.ndarray, crowd_vel_local: jnp.ndarray) -> Target:
+    """What an ideal detector sees of each of the `count` others (a `Target` of (N,) fields): as
+    `observe_target` sees the followed person, each hidden by walls, obstacles, the followed
+    person and the other others on its line of sight.
+
+    Args:
+      local: obstacles in the robot frame, the crowd's `count` circles just before the
+        pedestrian's (`lidar.local_obstacles` with `others`).
+      crowd_vel_local: (N, 2) their velocities rotated into the robot frame [m/s].
+    """
+    first = local.cx.shape[0] - count - 1
+    mine = slice(first, first + count)
+    return _observe(params, local, local.cx[mine], local.cy[mine], vel, (crowd_vel_local[:, 0], crowd_vel_local[:, 1]),
+                    jnp.arange(first, first + count))
+
+
+def _observe(params, local: lidar.Local, x, y, vel, body_vel, own) -> Target:
+    """The `Target` of the body (bodies: (N,) x, y) at x, y in the robot frame, moving at `body_vel`
+    (vx, vy), whose own circle in `local` is `own` (it neither hides nor backs itself)."""
     box, in_view = project_body(params, x, y)
-    u0, v0, u1, v1 = box[0], box[1], box[2], box[3]
-    visible = in_view & ~lidar.occluded(local, x, y)
+    u0, v0, u1, v1 = box[..., 0], box[..., 1], box[..., 2], box[..., 3]
+    visible = in_view & ~lidar.occluded(local, x, y, own)
     x_box = 0.5 * (u0 + u1)
     cx = params.davis.cx
-
     depth, in_depth_image = read_depth(params, local, x_box, 0.5 * (v0 + v1))
     return Target(
         visible=visible & in_depth_image,
@@ -96,30 +117,36 @@ def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: 
         depth=depth,
         range=jnp.sqrt(x * x + y * y),
         bearing=jnp.arctan2(y, x),
-        image_speed=image_speed(params, x, y, vel, ped_vel_local),
-        walk_speed=jnp.sqrt(ped_vel_local[0] ** 2 + ped_vel_local[1] ** 2),
+        image_speed=image_speed(params, x, y, vel, body_vel),
+        walk_speed=jnp.sqrt(body_vel[0] ** 2 + body_vel[1] ** 2),
         row=0.5 * (v0 + v1),
-        behind=behind(params, local),
+        behind=behind(params, local, x, y, own),
     )
 
 
-def behind(params, local: lidar.Local) -> jnp.ndarray:
+def behind(params, local: lidar.Local, x=None, y=None, own=None) -> jnp.ndarray:
     """() m from the pedestrian's centre to the first wall or obstacle behind them, on the
     camera's ray through that centre: a near background fires events beside the body, where the
     detector loses and misplaces it. Nothing within the world's culling radius (or the depth
-    camera's range) reads as far as `rs_range_max` from the camera."""
-    x, y = local.pedestrian
+    camera's range) reads as far as `rs_range_max` from the camera. Of another body: x, y (N,)
+    and `own` (N,), the index of each one's circle in `local`."""
+    if x is None:
+        x, y = local.pedestrian
+    own = local.cx.shape[0] - 1 if own is None else own
     dist = jnp.sqrt(x * x + y * y)
-    ux, uy = x / jnp.maximum(dist, 1e-6), y / jnp.maximum(dist, 1e-6)
-    hits = jnp.concatenate([lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by),
-                            lidar.ray_circles(ux, uy, local.cx[:-1], local.cy[:-1], local.cr[:-1])])
-    first = jnp.min(jnp.where(hits > dist, hits, jnp.inf))
+    ux, uy = (x / jnp.maximum(dist, 1e-6))[..., None], (y / jnp.maximum(dist, 1e-6))[..., None]
+    circles = lidar.ray_circles(ux, uy, local.cx, local.cy, local.cr)
+    circles = jnp.where(jnp.arange(local.cx.shape[0]) != jnp.asarray(own)[..., None], circles, jnp.inf)
+    hits = jnp.concatenate([jnp.broadcast_to(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by),
+                                             (*circles.shape[:-1], local.ax.shape[0])), circles], -1)
+    first = jnp.min(jnp.where(hits > dist[..., None], hits, jnp.inf), -1)
     return jnp.minimum(first, params.rs_range_max) - dist
 
 
 def project_body(params, x, y):
     """The box (4,) u0, v0, u1, v1 [px] of the body's cylinder centred at (x, y) in the robot frame,
-    clipped to the image, and whether it is in front with `min_visible` of its width in view."""
+    clipped to the image, and whether it is in front with `min_visible` of its width in view
+    (x, y (N,): boxes (N, 4))."""
     front = x > params.cam_near
     xs = jnp.maximum(x, params.cam_near)
     fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
@@ -130,7 +157,7 @@ def project_body(params, x, y):
     u0, u1 = jnp.clip(u_left, 0, params.davis.width), jnp.clip(u_right, 0, params.davis.width)
     v0, v1 = jnp.clip(v_top, 0, params.davis.height), jnp.clip(v_bottom, 0, params.davis.height)
     enough = (u1 - u0) >= params.min_visible * (u_right - u_left)
-    return jnp.stack([u0, v0, u1, v1]), front & enough
+    return jnp.stack([u0, v0, u1, v1], -1), front & enough
 
 
 def image_speed(params, x, y, vel, ped_vel_local):
@@ -158,7 +185,9 @@ def read_depth(params, local: lidar.Local, u, v):
     k = -(xr - params.realsense.cx) / params.realsense.fx  # ray (1, k) in the robot frame
     norm = jnp.sqrt(1.0 + k * k)
     ux, uy = 1.0 / norm, k / norm
-    r = jnp.min(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by), initial=jnp.inf)
-    r = jnp.minimum(r, jnp.min(lidar.ray_circles(ux, uy, local.cx, local.cy, local.cr)))
+    ux, uy = ux[..., None], uy[..., None]  # rays (one, or (N,)) against every segment and circle
+    r = jnp.min(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by), -1, initial=jnp.inf)
+    r = jnp.minimum(r, jnp.min(lidar.ray_circles(ux, uy, local.cx, local.cy, local.cr), -1))
+    ux = ux[..., 0]
     depth = jnp.where(jnp.isfinite(r), r * ux, params.rs_range_max)
     return jnp.minimum(depth, params.rs_range_max), inside

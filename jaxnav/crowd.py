@@ -86,12 +86,16 @@ def _other_radii(params, m: int) -> jnp.ndarray:
     return jnp.concatenate([jnp.full(m - 1, params.ped_radius), jnp.array([params.robot_radius])])
 
 
-def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray) -> Crowd:
+def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear_s: tuple = (0.0, 0.0)) -> Crowd:
     """`count` others at random places along the route, in random lanes and directions, at random
     desired speeds, none overlapping each other, `avoid_xy` (M, 2) (the followed person, then the
-    robot) or an obstacle."""
+    robot) or an obstacle, and none on the stretch `clear_s` (lo, hi) [m] of the route (where
+    the robot and the followed person start)."""
     key_s, key_lane, key_dir, key_speed, key_phase = jax.random.split(key, 5)
-    s = jax.random.uniform(key_s, (count,)) * world.path_length
+    lo = jnp.clip(clear_s[0], 0.0, world.path_length)
+    width = jnp.clip(clear_s[1], 0.0, world.path_length) - lo
+    s = jax.random.uniform(key_s, (count,)) * (world.path_length - width)
+    s = jnp.where(s >= lo, s + width, s)
     lane = (2.0 * jax.random.uniform(key_lane, (count,)) - 1.0) * params.crowd_lane
     direction = jnp.where(jax.random.bernoulli(key_dir, 0.5, (count,)), 1.0, -1.0)
     lo, hi = params.crowd_speed_range
@@ -102,9 +106,11 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray) -> Cr
     cramped = d < 0.05
     lane = jnp.where(cramped, 0.0, lane)
     x, y, _, _ = _lane_point(world, s, lane)
+    # Kept off the robot by more than the collision rule's reach, so that no episode begins as one.
+    roomy = params.replace(robot_radius=params.d_col_min + 0.3)
     for _ in range(4):
         d, wx, wy = _nearest_obstacle(world, x, y, params.crowd_radius)
-        x, y = _separate(x, y, params, avoid_xy, (d, wx, wy, x, y), iterations=2)
+        x, y = _separate(x, y, roomy, avoid_xy, (d, wx, wy, x, y), iterations=2)
     return Crowd(jnp.stack([x, y], -1), jnp.zeros((count, 2)), s, direction, lane, speed,
                  2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
 

@@ -64,6 +64,12 @@ def _normal(u):
     return math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u - 1.0)
 
 
+def _found_and_normal(u, p):
+    """From one U(0, 1) each: found with probability p, and, where found, a standard normal
+    independent of that (u / p is U(0, 1) given u < p): half the random bits of two draws."""
+    return u < p, _normal(jnp.clip(u / jnp.maximum(p, 1e-6), 1e-7, 1.0 - 1e-7))
+
+
 @struct.dataclass
 class GaussianDetector:
     """Ideal detector plus noise: a visible pedestrian is found with probability `p_detect`, its
@@ -81,12 +87,27 @@ class GaussianDetector:
         found = target.visible & (u[0] < self.p_detect)
         return Detection(found, target.x_box + self.sigma_px * _normal(u[1]), found), state
 
+    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: tuple) -> Candidates:
+        """The others' boxes, as the followed person's. Args: u (N,) iid U(0, 1); targets: (N,) fields."""
+        found, z = _found_and_normal(u, self.p_detect)
+        return Candidates(targets.visible & found, targets.x_box + self.sigma_px * z,
+                          jnp.arange(1, targets.x_box.shape[0] + 1))
+
+
+class Candidates(NamedTuple):
+    """Boxes beside the detection model's own, for the env's association (`jaxnav.env.associate`)."""
+
+    detected: jnp.ndarray  # (C,) bool, reported
+    x_box: jnp.ndarray  # (C,) px, centre columns
+    on: jnp.ndarray  # (C,) int32, whom each is on: k other k, 0 the followed person, -1 no one
+
 
 class Given(NamedTuple):
     """An `ExternalDetector`'s state: the detection the caller hands to the next step."""
 
-    detected: jnp.ndarray  # () bool
-    x_box: jnp.ndarray  # () px
+    detected: jnp.ndarray  # () bool; with `boxes` M: (M,), each box
+    x_box: jnp.ndarray  # () px; (M,)
+    on: jnp.ndarray | None = None  # (M,) int32 whom each box is on (the caller matches them to the people); None: M = 0
 
 
 @struct.dataclass
@@ -94,15 +115,27 @@ class ExternalDetector:
     """Detections made outside the env: before each step the caller puts the step's detection in
     the episode's detection state (`state.pipeline_state.replace(tracker=Given(detected, x_box))`)
     and the step uses it as it would a sampled one (depth read at its column, hold-last-value,
-    reward, termination). At an episode's start nothing is given: the env holds the truth."""
+    reward, termination). At an episode's start nothing is given: the env holds the truth.
 
+    With a crowd the caller gives up to `boxes` boxes per step (`Given` of (M,) arrays, with whom
+    each is on), and every one is a candidate of the env's association (`sample_crowd`)."""
+
+    boxes: int = struct.field(pytree_node=False, default=0)  # boxes per step with a crowd; 0: one, as scalars
     num_uniforms: ClassVar[int] = 0
 
     def initial(self) -> Given:
-        return Given(jnp.zeros((), bool), jnp.zeros((), jnp.float32))
+        if not self.boxes:
+            return Given(jnp.zeros((), bool), jnp.zeros((), jnp.float32))
+        m = self.boxes
+        return Given(jnp.zeros(m, bool), jnp.zeros(m, jnp.float32), jnp.full(m, -1, jnp.int32))
 
     def sample(self, u: jnp.ndarray, target: Target, state: Given) -> tuple[Detection, Given]:
+        if self.boxes:  # the given boxes are all candidates (sample_crowd)
+            return Detection(jnp.zeros((), bool), jnp.zeros(()), jnp.zeros((), bool)), state
         return Detection(state.detected, state.x_box, state.detected), state
+
+    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: Given) -> Candidates:
+        return Candidates(state.detected, state.x_box, state.on)
 
 
 class TrackState(NamedTuple):
@@ -166,6 +199,21 @@ class TableDetector:
         detected = found | fp
         x_box = jnp.where(on_target, on_body, elsewhere)
         return Detection(detected, x_box, on_target), TrackState(detected, z)
+
+    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: TrackState) -> Candidates:
+        """The others' boxes from the followed person's tables at each one's own conditions, but
+        without memory (not yet fitted on crowd frames: docs/world.md, Crowd): each visible one
+        is found with its bin's long-run detection rate p_recover / (1 - p_stay + p_recover), its
+        box off by bias + scale x N(0, 1), delayed by the latency.
+
+        Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the followed person's (unused).
+        """
+        b = jax.vmap(self.bin_of)(targets)
+        rate = self.p_recover[b] / jnp.maximum(1.0 - self.p_stay[b] + self.p_recover[b], 1e-6)
+        found, z = _found_and_normal(u, rate)
+        seen = targets.x_box - targets.image_speed * self.latency_s
+        return Candidates(targets.visible & found, seen + self.bias_px[b] + self.scale_px[b] * z,
+                          jnp.arange(1, targets.x_box.shape[0] + 1))
 
 
 def _fail(path, message):

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav import camera, crowd, lidar, pedestrian, reward, robot
-from jaxnav.detection import DEFAULT_NOISE_MODEL, GaussianDetector, TableDetector, load_noise_model
+from jaxnav.detection import DEFAULT_NOISE_MODEL, ExternalDetector, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
 from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_crowd, check_route
 from jaxnav.world import World, build_world, pick, pooled, stack_worlds
@@ -104,6 +104,9 @@ class Params:
     sf_r: float = 0.2  # m, its range (R)
     sf_view: float = math.radians(200.0)  # rad, the view cone 2 phi: pushes from outside count sf_behind
     sf_behind: float = 0.5  # weight c of a push from outside the view cone
+    # Association, with a crowd: the box nearest the last one, within a gate that opens while none is taken (ours)
+    assoc_gate_px: float = 50.0  # px, the gate right after a step with a box
+    assoc_gate_growth_px: float = 25.0  # px added per step without one
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,8 +141,8 @@ class Sim:
     ped_s: jnp.ndarray  # () m walked along the path
     ped_xy: jnp.ndarray  # (2,) m, pedestrian position
     held: jnp.ndarray  # (2,) last detected x_box [px], d_ped [m]
-    detected: jnp.ndarray  # () bool, detected this step
-    lost_steps: jnp.ndarray  # () int32, steps since the last detection
+    detected: jnp.ndarray  # () bool, the robot took a box this step (with a crowd: by `associate`)
+    lost_steps: jnp.ndarray  # () int32, steps since the last detection (with a crowd: since the box was on the followed person)
     tracker: Any  # the detection model's state (jaxnav.detection), e.g. last step's detected / missed
     steps: jnp.ndarray  # () int32, steps since the episode began
     cause: jnp.ndarray  # () int32, a jaxnav.reward.Cause
@@ -147,6 +150,8 @@ class Sim:
     world_id: jnp.ndarray  # () int32, the episode's map in a pool of worlds (0 for one map)
     walk: pedestrian.Walk  # the episode's walking-speed profile ("varied" motion)
     ped_v: jnp.ndarray  # () m/s, the pedestrian's speed over the last step
+    box_on: jnp.ndarray  # () int32, whom the robot's box is on this step: 0 the followed person, k other k (1..N), -1 no one
+    unassociated: jnp.ndarray  # () int32, steps since the robot last took a box (what widens the association's gate)
     crowd: Any = None  # jaxnav.crowd.Crowd of EnvConfig.crowd others (None: none)
 
 
@@ -175,10 +180,12 @@ class Sensed(struct.PyTreeNode):
     x_box: jnp.ndarray  # () px, the detected (or held) box centre: obs[2]
     d_ped: jnp.ndarray  # () m, the depth read there (or held): obs[3]
     d_obs: jnp.ndarray  # () m, the LIDAR's closest return: obs[4]
-    detected: jnp.ndarray  # () bool
+    detected: jnp.ndarray  # () bool: the robot took a box this step (x_box and d_ped are fresh)
+    box_on: jnp.ndarray  # () int32, whom that box is on: 0 the followed person, k other k, -1 no one
     tracker: Any  # the detection model's next state
     true_distance: jnp.ndarray  # () m, to the body's front surface along the line of sight
     clearance: jnp.ndarray  # () m
+    person_clearance: jnp.ndarray  # () m from the sensor to the nearest other's body (inf without a crowd)
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
 
@@ -198,24 +205,65 @@ def target_of(params: Params, sim: Sim) -> camera.Target:
     return _sense_target(params, sim.pose, sim.vel, ped, sim.crowd)[1]
 
 
+def associate(params: Params, last_x, unassociated, detected, x_box, box_on) -> tuple[jnp.ndarray, ...]:
+    """The robot's box among the step's candidates: the one nearest the last box taken (`last_x`
+    px), if within the gate assoc_gate_px + assoc_gate_growth_px x `unassociated` (steps since a
+    box was last taken). After a miss the gate widens, so a lost track takes whichever box is
+    nearest: on a crossing the box may stay on someone else until they leave the gate.
+
+    Args:
+      detected, x_box, box_on: (C,) the candidates: reported, centre column [px], whom on.
+    Returns:
+      taken () bool, x_box () px, box_on () int32 (-1 when none is taken).
+    """
+    dist = jnp.where(detected, jnp.abs(x_box - last_x), jnp.inf)
+    nearest = jnp.min(dist)
+    # The first candidate at the minimum; a min over indices vectorises, argmin does not.
+    i = jnp.min(jnp.where(dist == nearest, jnp.arange(dist.shape[0]), dist.shape[0] - 1))
+    taken = nearest <= params.assoc_gate_px + params.assoc_gate_growth_px * unassociated
+    return taken, x_box[i], jnp.where(taken, box_on[i], -1)
+
+
+def person_gap(params: Params, sim: Sim) -> jnp.ndarray:
+    """() m between the robot's body and the nearest other's (surface to surface; inf without a
+    crowd): what the social metrics of the shared evaluation read (train.evaluate)."""
+    if sim.crowd is None:
+        return jnp.asarray(jnp.inf, jnp.float32)
+    d = jnp.sqrt(jnp.sum((sim.crowd.xy - sim.pose[:2]) ** 2, -1))
+    return jnp.min(d) - params.crowd_radius - params.robot_radius
+
+
 def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key,
-            others=None) -> Sensed:
+            others=None, unassociated=0) -> Sensed:
     """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
-    None means use the truth. The depth is read at the detected box's centre column. `others`:
-    the crowd (a `jaxnav.crowd.Crowd`), seen by the LIDAR and the depth camera, hiding the
-    pedestrian where it crosses the line of sight."""
+    None means use the truth. The depth is read at the taken box's centre column. `others`: the
+    crowd (a `jaxnav.crowd.Crowd`), seen by the LIDAR and the depth camera, hiding the pedestrian
+    where it crosses the line of sight, and detected too: the robot takes a box by `associate`
+    (`unassociated`: steps since it last took one). Without others it takes the detector's box,
+    as in the paper."""
     local, target = _sense_target(params, pose, vel, ped, others)
-    # One draw per step for every noise source: depth, LIDAR, scan offset, then the detector's.
-    u = jax.random.uniform(key, (3 + params.detector.num_uniforms,), minval=1e-7, maxval=1.0 - 1e-7)
-    det, tracker = params.detector.sample(u[3:], target, tracker)
+    n = 0 if others is None else others.xy.shape[0]
+    # One draw per step for every noise source: depth, LIDAR, scan offset, the detector's, then one per other.
+    k = 3 + params.detector.num_uniforms
+    u = jax.random.uniform(key, (k + n,), minval=1e-7, maxval=1.0 - 1e-7)
+    det, tracker = params.detector.sample(u[3:k], target, tracker)
     noise = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[:2] - 1.0)  # standard normals: depth, LIDAR
-    column = jnp.clip(det.x_box, 0.0, params.davis.width)
-    read, _ = camera.read_depth(params, local, column, target.row)
-    depth = read + params.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
     if held is None:
         held = jnp.stack([target.x_box, target.depth])
-    x_box = jnp.where(det.detected, column, held[0])
-    d_ped = jnp.where(det.detected, depth, held[1])
+    detected, x_det, box_on = det.detected, det.x_box, jnp.where(det.detected & det.on_target, 0, -1)
+    if n:
+        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+        vx, vy = others.velocity[:, 0], others.velocity[:, 1]
+        views = camera.observe_crowd(params, local, n, vel, jnp.stack([c * vx + s * vy, c * vy - s * vx], -1))
+        more = params.detector.sample_crowd(u[k:], views, tracker)
+        detected, x_det, box_on = associate(
+            params, held[0], unassociated, jnp.concatenate([det.detected[None], more.detected]),
+            jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]))
+    column = jnp.clip(x_det, 0.0, params.davis.width)
+    read, _ = camera.read_depth(params, local, column, target.row)
+    depth = read + params.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
+    x_box = jnp.where(detected, column, held[0])
+    d_ped = jnp.where(detected, depth, held[1])
 
     r_min, r_max = params.lidar_range_min, params.lidar_range_max
     scan = None
@@ -238,8 +286,14 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
-    return Sensed(obs, x_box, d_ped, d_obs, det.detected, tracker, target.range - params.ped_radius,
-                  lidar.clearance(local), scan)
+    if n:
+        first = local.cx.shape[0] - n - 1
+        mine = slice(first, first + n)
+        person_clearance = jnp.min(jnp.sqrt(local.cx[mine] ** 2 + local.cy[mine] ** 2) - local.cr[mine])
+    else:
+        person_clearance = jnp.asarray(jnp.inf, jnp.float32)
+    return Sensed(obs, x_box, d_ped, d_obs, detected, box_on, tracker, target.range - params.ped_radius,
+                  lidar.clearance(local), person_clearance, scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -284,13 +338,13 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     vel = jnp.zeros(2)
     others = None
     if config.crowd:
+        clear = (s0 - params.start_distance[1] - 1.0, s0 + 1.0)  # the robot's and the person's stretch
         others = crowd.init(params.world, jax.random.fold_in(key_start, 3), config.crowd, params,
-                            jnp.stack([ped.xy, pose[:2]]))
+                            jnp.stack([ped.xy, pose[:2]]), clear)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
     zero = jnp.zeros((), jnp.int32)
     sim = Sim(pose, vel, s0, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, zero, sensed.tracker,
-              zero, zero, key,
-              world_id.astype(jnp.int32), walk, v0, others)
+              zero, zero, key, world_id.astype(jnp.int32), walk, v0, sensed.box_on, zero, others)
     return _state(sim, sensed, 0.0)
 
 
@@ -307,16 +361,23 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     others = None
     if config.crowd:
         others = crowd.step(params.world, sim.crowd, params, jnp.stack([ped.xy, pose[:2]]))
-    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs, others)
-    lost_steps = jnp.where(sensed.detected, 0, sim.lost_steps + 1)
+    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs, others, sim.unassociated)
+    # Lost: without others, steps without a box (the paper); with them, steps whose box is not on
+    # the followed person, so following someone else ends as losing the person does.
+    following = (sensed.box_on == 0) if config.crowd else sensed.detected
+    lost_steps = jnp.where(following, 0, sim.lost_steps + 1)
     steps = sim.steps + 1
     r, cause = reward.evaluate(
         params, x_box=sensed.x_box, d_ped=sensed.d_ped, detected=sensed.detected, d_obs=sensed.d_obs,
         clearance=sensed.clearance, lost_steps=lost_steps, steps=steps, at_end=ped.at_end,
         d_band=sensed.true_distance if config.band == "true" else None,
     )
+    if config.crowd:  # the same rule and penalty, told apart for the social metrics
+        by_person = (cause == reward.Cause.COLLISION) & (sensed.person_clearance <= sensed.clearance)
+        cause = jnp.where(by_person, int(reward.Cause.PERSON_COLLISION), cause).astype(jnp.int32)
     sim = Sim(pose, vel, ped_s, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, lost_steps,
-              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v, others)
+              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v, sensed.box_on,
+              jnp.where(sensed.detected, 0, sim.unassociated + 1).astype(jnp.int32), others)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 
@@ -370,7 +431,7 @@ _POSITIVE = ("dt", "dv_max", "dw_max", "v_max", "w_max", "robot_radius", "ped_ra
              "d_ped_max", "success_px", "success_m", "lost_time", "time_limit", "crowd_radius", "sf_tau", "sf_sigma",
              "sf_r", "sf_view")
 _NON_NEGATIVE = ("v_min", "depth_noise_2m", "lidar_range_min", "lidar_noise", "d_col_min", "k_dist", "k_x", "alpha",
-                 "crowd_lane", "sf_v0", "sf_u0")
+                 "crowd_lane", "sf_v0", "sf_u0", "assoc_gate_px", "assoc_gate_growth_px")
 _FRACTIONS = ("min_visible", "ped_swing", "ped_pause_prob", "sf_behind")
 
 
@@ -438,6 +499,12 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
     if "detector" not in values:
         values["detector"] = default_detector()
+    if config.crowd and not hasattr(values["detector"], "sample_crowd"):
+        raise ValueError(f"detector: with a crowd, expected a detection model that also boxes the others "
+                         f"(sample_crowd(u, targets, state)), got {type(values['detector']).__name__}")
+    if config.crowd and isinstance(values["detector"], ExternalDetector) and not values["detector"].boxes:
+        raise ValueError("detector: with a crowd, expected ExternalDetector(boxes=M): up to M boxes per step, "
+                         "each a candidate of the association")
     start = first.start
     values.setdefault("ped_speed", first.speed)
     values.setdefault("start_distance", start.distance)

@@ -197,13 +197,15 @@ def clearance(local: Local) -> jnp.ndarray:
     return jnp.minimum(jnp.min(jnp.sqrt(qx * qx + qy * qy)), jnp.min(d_circ))
 
 
-def occluded(local: Local, x, y) -> jnp.ndarray:
-    """Whether the sight line from the sensor to the point (x, y) crosses a segment or a static
-    circle (the pedestrian, last, does not hide itself)."""
-    by_seg = (local.ax * y - local.ay * x >= 0) & (x * local.by - y * local.bx >= 0)
-    by_seg &= local.mx * x + local.my * y > 1.0
-    cx, cy, cr = local.cx[:-1], local.cy[:-1], local.cr[:-1]
-    t = jnp.clip((cx * x + cy * y) / jnp.maximum(x * x + y * y, _TINY), 0.0, 1.0)
-    gx, gy = cx - t * x, cy - t * y
-    by_circ = gx * gx + gy * gy < cr * cr
-    return jnp.any(by_seg) | jnp.any(by_circ)
+def occluded(local: Local, x, y, own=None) -> jnp.ndarray:
+    """Whether the sight line from the sensor to the point (x, y) crosses a segment or a circle
+    other than `own` (the body's own: by default the last, the pedestrian). x, y (N,) with `own`
+    (N,): each point's."""
+    px, py = x[..., None], y[..., None]  # points against every segment and circle
+    by_seg = (local.ax * py - local.ay * px >= 0) & (px * local.by - py * local.bx >= 0)
+    by_seg &= local.mx * px + local.my * py > 1.0
+    own = local.cx.shape[0] - 1 if own is None else own
+    t = jnp.clip((local.cx * px + local.cy * py) / jnp.maximum(px * px + py * py, _TINY), 0.0, 1.0)
+    gx, gy = local.cx - t * px, local.cy - t * py
+    by_circ = (gx * gx + gy * gy < local.cr * local.cr) & (jnp.arange(local.cx.shape[0]) != jnp.asarray(own)[..., None])
+    return jnp.any(by_seg, -1) | jnp.any(by_circ, -1)

@@ -15,6 +15,7 @@ class Cause(enum.IntEnum):
     TOO_CLOSE = 4  # d_ped < d_ped_min
     COLLISION = 5  # d_obs <= d_col_min, or an obstacle inside the robot's collision radius
     TIME_LIMIT = 6  # truncation at `time_limit`: not a terminal state, learners bootstrap
+    PERSON_COLLISION = 7  # a COLLISION where the nearest body is one of the others (a crowd; jaxnav.env.step)
 
 
 def tracking_reward(params, x_box, d_ped, detected) -> jnp.ndarray:

@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxnav.env import person_gap
 from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset, OneEpisode
 
@@ -46,6 +47,8 @@ class Episodes(NamedTuple):
     alive: jnp.ndarray  # (T, N) bool, the step belongs to the episode
     pose: jnp.ndarray  # (T, N, 3) robot x [m], y [m], theta [rad] after the step
     ped_s: jnp.ndarray  # (T, N) m, the pedestrian's arc length along its path after the step
+    box_on: jnp.ndarray  # (T, N) int32, whom the robot's box is on: 0 the followed person, k other k, -1 no one
+    person_gap: jnp.ndarray  # (T, N) m, robot's body to the nearest other's (inf without a crowd: jaxnav.env.person_gap)
     start_obs: jnp.ndarray  # (N, 6) observation at the start
     start_pose: jnp.ndarray  # (N, 3) robot pose at the start
     start_ped_s: jnp.ndarray  # (N,) m
@@ -125,6 +128,7 @@ def _rollout(env, policy, num_envs: int, num_steps: int):
 def _episodes(env, policy, num_envs: int, num_steps: int):
     batched = OneEpisode(env, num_envs)
     vpolicy = jax.vmap(policy, in_axes=(None, 0, 0))
+    gap = jax.vmap(functools.partial(person_gap, env.params))
 
     def one(carry, key):
         state, params = carry
@@ -132,7 +136,8 @@ def _episodes(env, policy, num_envs: int, num_steps: int):
         alive = state.pipeline_state.cause == Cause.RUNNING
         state = batched.step(state, action)
         sim = state.pipeline_state
-        return (state, params), (state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s)
+        return (state, params), (state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s,
+                                 sim.box_on, gap(sim))
 
     @jax.jit
     def run(params, key):

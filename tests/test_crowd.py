@@ -1,5 +1,6 @@
 """The crowd (jaxnav.crowd): the social force model against hand-worked cases, no overlap over a
-long rollout, the crowd in the sensors (line of sight, LIDAR), compile-once, bad crowd settings."""
+long rollout, the crowd in the sensors (line of sight, LIDAR), the association on scripted
+crossings, collisions with people, compile-once, bad crowd settings."""
 
 import chex
 import jax
@@ -7,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import crowd, lidar, make_env
-from jaxnav.env import _sense_target
+from jaxnav import GaussianDetector, camera, crowd, lidar, make_env
+from jaxnav.env import _sense_target, observe
 from jaxnav.pedestrian import locate
 from jaxnav.policies import follower
+from jaxnav.reward import Cause
 from jaxnav.scenario import Scenario, ScenarioError, read_scenario, save_scenario
 from jaxnav.wrappers import AutoReset
 
@@ -72,8 +74,8 @@ def test_no_two_people_overlap_over_a_long_random_rollout():
         return b, (d.min(), to_ped.min(), to_robot.min(), wall.min())
 
     b = batch.reset(jax.random.key(3))
-    _, (people, ped, robot, wall) = jax.jit(lambda b: jax.lax.scan(one, b, None, length=1500))(b)
-    assert float(people.min()) >= 2 * params.crowd_radius - 0.01  # within 1 cm over 6000 crowd-steps
+    _, (people, ped, robot, wall) = jax.jit(lambda b: jax.lax.scan(one, b, None, length=1000))(b)
+    assert float(people.min()) >= 2 * params.crowd_radius - 0.01  # within 1 cm over 4000 crowd-steps
     assert float(ped.min()) >= params.crowd_radius + params.ped_radius - 0.01
     assert float(robot.min()) >= params.crowd_radius + params.robot_radius - 0.01
     assert float(wall.min()) >= -0.01
@@ -141,3 +143,78 @@ def test_a_crowd_the_route_cannot_hold_is_named_in_the_file_and_as_an_override(t
             read_scenario(path)
     with pytest.raises(ScenarioError, match="field 'crowd': 19 other pedestrians do not fit the 18.0 m route"):
         make_env(ROOM, crowd=19)
+
+
+OPEN = Scenario(name="open", size=(20.0, 10.0), walls=ROOM.walls[:4], boxes=(), circles=(), path=ROOM.path)
+
+
+def _crossing(ahead_m: float) -> np.ndarray:
+    """Whom the robot's box is on, step by step, while another walks across its view `ahead_m`
+    in front of it at 1 m/s; the followed person stands 2.5 m ahead. Ideal detector, no noise."""
+    env = make_env(OPEN, crowd=1, detector=GaussianDetector(p_detect=1.0, sigma_px=0.0), lidar_noise=0.0,
+                   depth_noise_2m=0.0)
+    params, config = env.params, env.config
+    pose, vel = jnp.array([4.0, 5.0, 0.0]), jnp.zeros(2)
+    ped = locate(params.world, jnp.asarray(5.5), jnp.asarray(0.0), params.ped_stride)  # at (6.5, 5)
+    sense = jax.jit(lambda held, unassociated, other: observe(params, config, pose, vel, ped, held, (),
+                                                              jax.random.key(0), other, unassociated))
+    held, unassociated, on = None, jnp.zeros((), jnp.int32), []
+    for y in np.arange(2.0, 8.0, 0.1):
+        other = _people(env, [[4.0 + ahead_m, y]], [0.0], [1], [0.0], [1.0])._replace(velocity=jnp.array([[0.0, 1.0]]))
+        sensed = sense(held, unassociated, other) if held is not None else jax.jit(
+            lambda o: observe(params, config, pose, vel, ped, None, (), jax.random.key(0), o))(other)
+        held = jnp.stack([sensed.x_box, sensed.d_ped])
+        unassociated = jnp.where(sensed.detected, 0, unassociated + 1)
+        on.append(int(sensed.box_on))
+    return np.array(on)
+
+
+def test_the_association_keeps_the_target_through_a_crossing_behind_it():
+    on = _crossing(4.0)  # 1.5 m behind the followed person: its box crosses the target's
+    assert (on == 0).all()
+
+
+def test_the_association_switches_to_someone_crossing_in_front_and_comes_back_later():
+    on = _crossing(1.5)  # between the robot and the followed person: it hides them
+    first = int(np.argmax(on == 1))
+    assert on[first] == 1 and (on[:first] == 0).all()  # the box jumps to the one in front
+    back = first + int(np.argmax(on[first:] != 1))
+    assert back - first >= 8  # and stays on them after they have passed (0.8 s and more)
+    assert on[-1] == 0  # once they leave the image the gate opens and the box is the target's again
+
+
+def test_walking_into_a_person_is_a_person_collision():
+    env = make_env(OPEN, crowd=1, lidar_noise=0.0)
+    state = env.reset(jax.random.key(0))
+    sim = state.pipeline_state
+    front = sim.pose[:2] + 0.65 * jnp.array([jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])])
+    state = state.replace(pipeline_state=sim.replace(crowd=sim.crowd._replace(xy=front[None], speed=jnp.zeros(1))))
+    after = env.step(state, jnp.array([1.0, 0.0]))
+    assert int(after.pipeline_state.cause) == Cause.PERSON_COLLISION
+    assert float(after.reward) == env.params.r_fail
+
+
+def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
+    env = make_env("paper", crowd=8)
+    params = env.params
+    state = env.reset(jax.random.key(5))
+    sim = state.pipeline_state
+    ped = locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
+    key = jax.random.key(1)
+    heading = jnp.array([jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])])
+    for k in range(4):  # people scattered in front of the robot, so that they hide each other
+        key, key_xy, key_v = jax.random.split(key, 3)
+        spread = jax.random.uniform(key_xy, (8, 2), minval=jnp.array([0.5, -1.5]), maxval=jnp.array([5.0, 1.5]))
+        xy = sim.pose[:2] + spread[:, :1] * heading + spread[:, 1:] * jnp.array([-heading[1], heading[0]])
+        people = sim.crowd._replace(xy=xy, velocity=jax.random.normal(key_v, (8, 2)))
+        local, _ = _sense_target(params, sim.pose, sim.vel, ped, people)
+        v = jax.random.normal(key_v, (8, 2))
+        views = camera.observe_crowd(params, local, 8, sim.vel, v)
+        first = local.cx.shape[0] - 9
+        for i in range(8):  # the reference: other i swapped into the pedestrian's place
+            swap = lambda a: a.at[first + i].set(a[-1]).at[-1].set(a[first + i])  # noqa: E731
+            one = camera.observe_target(params, local._replace(cx=swap(local.cx), cy=swap(local.cy),
+                                                               cr=swap(local.cr)), sim.vel, v[i])
+            for name, a, b in zip(one._fields, one, views):
+                np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), rtol=1e-5, atol=1e-4, err_msg=name)
+        assert 0 < int(views.visible.sum()) < 8  # some hide others

@@ -66,7 +66,8 @@ def _episodes(obs, alive, detected, reward=None, cause=(1,)):
     t, n = alive.shape
     reward = np.zeros((t, n)) if reward is None else reward
     return Episodes(obs, np.zeros((t, n, 2)), reward, detected, alive, np.zeros((t, n, 3)), np.zeros((t, n)),
-                    obs[0], np.zeros((n, 3)), np.zeros(n), np.asarray(cause), alive.sum(0))
+                    np.where(detected, 0, -1), np.full((t, n), np.inf), obs[0], np.zeros((n, 3)), np.zeros(n),
+                    np.asarray(cause), alive.sum(0))
 
 
 def test_table2_statistics_on_a_hand_made_episode():

@@ -8,7 +8,7 @@ import pytest
 from jaxnav.reward import Cause
 from jaxnav.policies import make_pd_policy
 from jaxnav import seeds
-from train.evaluate import PAPER_TABLE2, evaluate, format_report, run_episodes, summarize
+from train.evaluate import PAPER_TABLE2, evaluate, format_report, run_episodes, social, summarize
 
 
 def test_summary_on_hand_made_episodes(env):
@@ -20,7 +20,9 @@ def test_summary_on_hand_made_episodes(env):
     detected = np.array([[True, False], [True, True], [False, False]])
     reward = np.array([[1.0, -2.0], [500.0, -500.0], [7.0, 7.0]])  # the last row is past the episodes' ends
     episodes = types.SimpleNamespace(obs=obs, alive=alive, detected=detected, reward=reward,
-                                     cause=np.array([Cause.PATH_END, Cause.TOO_FAR]), length=np.array([2, 2]))
+                                     cause=np.array([Cause.PATH_END, Cause.TOO_FAR]), length=np.array([2, 2]),
+                                     pose=np.zeros((3, 2, 3)), box_on=np.where(detected, 0, -1),
+                                     person_gap=np.full((3, 2), np.inf))
     m = summarize(episodes, env.params)
     assert m["success_rate"] == 0.5 and m["causes"]["path_end"] == 1 and m["causes"]["too_far"] == 1
     assert m["mean_abs_e_x_px"] == pytest.approx(7.5)
@@ -32,6 +34,33 @@ def test_summary_on_hand_made_episodes(env):
     assert m["min_obstacle_m"] == pytest.approx(0.7) and m["mean_min_obstacle_m"] == pytest.approx(0.8)
     assert m["table2"]["d_ped"]["max"] == 3.5 and m["table2"]["x_box"]["median"] == 173.0
     assert m["table2"]["x_box"]["std"] == pytest.approx(np.std([183.0, 153.0, 173.0, 173.0]))
+
+
+def test_social_metrics_on_hand_made_episodes(env):
+    t = 5
+    alive = np.array([[True, True]] * 4 + [[False, False]])
+    obs = np.zeros((t, 2, 6))
+    obs[..., 0] = [[0.0, 0.5], [0.1, 0.5], [0.4, 0.5], [0.9, 0.5], [0.0, 0.0]]  # v_r: episode 0 jerks, 1 does not
+    obs[..., 3] = [[2.0, 2.0], [2.0, 3.5], [2.0, 2.0], [2.0, 2.0], [2.0, 2.0]]  # d_ped: one step out of the band
+    box_on = np.array([[0, 0], [2, 0], [-1, 0], [0, 1], [0, 0]])
+    gap = np.array([[1.0, 2.0], [0.4, 2.0], [0.2, 0.6], [0.1, 2.0], [0.0, 0.0]])  # the last row is past the ends
+    pose = np.zeros((t, 2, 3))
+    pose[:, 0, 0] = [0.0, 1.0, 2.0, 3.0, 3.0]  # episode 0: 3 m straight on
+    pose[:, 1, 0] = [0.0, 1.0, 1.0, 1.0, 1.0]  # episode 1: 1 m, then turns on the spot by 0.5 rad twice
+    pose[:, 1, 2] = [0.0, 0.0, 0.5, 0.0, 0.0]
+    episodes = types.SimpleNamespace(obs=obs, alive=alive, pose=pose, box_on=box_on, person_gap=gap,
+                                     cause=np.array([Cause.PERSON_COLLISION, Cause.PATH_END]))
+    m = social(episodes, env.params)
+    assert m["following_rate"] == pytest.approx(4 / 8)  # on the followed person and in [1, 3] m
+    assert m["wrong_person_share"] == pytest.approx(2 / 8)
+    assert m["intrusion_share"] == pytest.approx(3 / 8)  # under 0.5 m: 0.4, 0.2, 0.1
+    assert m["min_person_m"] == pytest.approx(0.1) and m["mean_min_person_m"] == pytest.approx((0.1 + 0.6) / 2)
+    assert m["person_collisions"] == 1
+    assert m["path_irregularity_rad_per_m"] == pytest.approx(1.0 / 4.0)
+    jerk = np.array([0.2, 0.2]) / env.params.dt**2  # episode 0's second differences; episode 1's are 0
+    assert m["rms_jerk_mps3"] == pytest.approx(np.sqrt(np.sum(jerk**2) / 4))
+    no_crowd = social(types.SimpleNamespace(**{**vars(episodes), "person_gap": np.full((t, 2), np.inf)}), env.params)
+    assert "min_person_m" not in no_crowd and "intrusion_share" not in no_crowd
 
 
 def test_the_pd_on_the_paper_map_follows_the_path_to_its_end(env):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from jaxnav.env import MAX_CROWD
 from jaxnav.flags import finite, integer, output_dir, require
 
 PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
@@ -54,6 +55,10 @@ class DDPGConfig:
     final_scenario: str = "heldout"
     """Where the final comparison runs ('' for the training scenario): by default the 100 held-out
     maps, never trained on."""
+    crowd: int = 0
+    """Other pedestrians walking in every training episode and in the final comparison
+    (jaxnav.crowd: they block the LIDAR, hide the person, are detected, and the robot's box is
+    the one it associates); 0: the paper's one person. The BC actor is cloned without them."""
     pd_gains: str = ""
     """The PD expert's gains (BC's teacher and the reference): a JSON file of python -m train.pd,
     '' for the built-in gains."""
@@ -165,7 +170,7 @@ class DDPGConfig:
                     "checkpoint_every")
         for name in positive:
             integer(name, getattr(self, name), 1)
-        for name in ("learning_starts", "final_episodes", "critic_warmup"):
+        for name in ("learning_starts", "final_episodes", "critic_warmup", "crowd"):
             integer(name, getattr(self, name), 0)
         for name in ("actor_lr", "critic_lr", "reward_scale"):
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) > 0,
@@ -188,6 +193,7 @@ class DDPGConfig:
                  f"at least num_envs ({self.num_envs})")
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
+        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         check_placement(self)
         require("shards", self.shards, self.shards % self.num_processes == 0,
                 f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")

@@ -162,8 +162,8 @@ def train(config: DDPGConfig, log=print) -> dict:
         problem = str(e)
     distributed.agree(config, problem)  # every process the same flags, none with a problem
     mesh = distributed.mesh(config.shards)
-    env = make_env(config.scenario)
-    final_env = make_env(config.final_scenario) if config.final_scenario else env
+    env = make_env(config.scenario, crowd=config.crowd)
+    final_env = make_env(config.final_scenario, crowd=config.crowd) if config.final_scenario else env
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)

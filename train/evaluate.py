@@ -48,9 +48,43 @@ def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: i
     return Episodes(*(np.asarray(x) for x in episodes(env, policy, key, num_episodes, max_steps, params)))
 
 
+PERSONAL_SPACE_M = 0.5  # m between the bodies: closer is an intrusion (social metrics)
+
+
+def social(episodes: Episodes, params) -> dict:
+    """How the robot moved and whom it followed: the share of steps following (the box on the
+    followed person and the measured distance within [d_ped_min, d_ped_max]), on the wrong person
+    (the box on another) and, with a crowd, within PERSONAL_SPACE_M of another's body; the
+    closest approach to another; collisions with people (Cause.PERSON_COLLISION); path
+    irregularity (the heading's total absolute change per metre driven, rad/m); RMS jerk (the
+    second difference of v_r over dt^2, inside each episode)."""
+    alive = episodes.alive
+    box_on = episodes.box_on[alive]
+    d = episodes.obs[..., 3][alive]
+    turn = np.abs((np.diff(episodes.pose[..., 2], axis=0) + np.pi) % (2 * np.pi) - np.pi)
+    moved = np.hypot(*np.moveaxis(np.diff(episodes.pose[..., :2], axis=0), -1, 0))
+    both = alive[1:]  # a step's change from the one before, inside the episode
+    v = episodes.obs[..., 0]
+    ok = alive[2:] & alive[1:-1] & alive[:-2]
+    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.dt**2
+    out = {
+        "following_rate": float(np.mean((box_on == 0) & (d >= params.d_ped_min) & (d <= params.d_ped_max))),
+        "wrong_person_share": float(np.mean(box_on >= 1)),
+        "path_irregularity_rad_per_m": float(turn[both].sum() / max(moved[both].sum(), 1e-9)),
+        "rms_jerk_mps3": float(np.sqrt(np.mean(jerk[ok] ** 2))) if ok.any() else 0.0,
+        "person_collisions": int(np.sum(episodes.cause == Cause.PERSON_COLLISION)),
+    }
+    gap = episodes.person_gap
+    if np.isfinite(gap).any():
+        closest = np.where(alive, gap, np.inf).min(0)
+        out.update(min_person_m=float(closest.min()), mean_min_person_m=float(closest.mean()),
+                   intrusion_share=float(np.mean(gap[alive] < PERSONAL_SPACE_M)))
+    return out
+
+
 def summarize(episodes: Episodes, params) -> dict:
-    """Success, causes, return (paper Eq. 5-6), errors, bands, lost time, obstacle distance and
-    Table 2 statistics of `episodes` (its obs, alive, detected, reward, cause and length)."""
+    """Success, causes, return (paper Eq. 5-6), errors, bands, lost time, obstacle distance,
+    Table 2 statistics and the `social` metrics of `episodes`."""
     obs, alive = episodes.obs, episodes.alive
     steps = obs[alive]  # (S, 6) every step of every episode
     e_x = np.abs(steps[:, 2] - params.x_target)
@@ -79,6 +113,7 @@ def summarize(episodes: Episodes, params) -> dict:
         "min_obstacle_m": float(min_obs.min()),
         "mean_min_obstacle_m": float(min_obs.mean()),
         "table2": table,
+        **social(episodes, params),
     }
 
 
@@ -98,8 +133,11 @@ def format_report(metrics: dict, name: str, paper: str | None = None) -> str:
              f"mean length {metrics['episode_length_s']:.1f} s",
              "  ends: " + ", ".join(f"{k} {v}" for k, v in metrics["causes"].items() if v)]
     for key in ("mean_return", "mean_abs_e_x_px", "rms_e_x_px", "mean_abs_e_d_m", "rms_e_d_m", "in_band_1_3m",
-                "in_band_1.5_2.5m", "lost_s_per_episode", "min_obstacle_m", "mean_min_obstacle_m"):
-        lines.append(f"  {key:<20} {metrics[key]:10.4f}")
+                "in_band_1.5_2.5m", "lost_s_per_episode", "min_obstacle_m", "mean_min_obstacle_m", "following_rate",
+                "wrong_person_share", "path_irregularity_rad_per_m", "rms_jerk_mps3", "person_collisions",
+                "min_person_m", "mean_min_person_m", "intrusion_share"):
+        if key in metrics:
+            lines.append(f"  {key:<27} {metrics[key]:10.4f}")
     lines.append(f"  {'':6} {'stat':<7}" + "".join(f"{c:>10}" for c in ("v_r", "w_r", "x_box", "d_ped")))
     for i, stat in enumerate(STATS):
         ours = "".join(f"{metrics['table2'][c][stat]:>10.4f}" for c in ("v_r", "w_r", "x_box", "d_ped"))

@@ -2,8 +2,10 @@
 
 Each policy runs `--episodes` episodes (the evaluation stream of `--seed`) on each scenario; a pool
 of maps (`heldout`: 100 procedural maps never trained on, randomised walking speeds) spreads the
-episodes over its maps. Printed: success, mean return, mean |e_x|, mean |e_d| and the causes of
-failure per pair; `--json FILE` keeps the metrics.
+episodes over its maps; `--crowd 0 4 8` runs each scenario with that many others walking too.
+Printed: success, mean return, mean |e_x|, mean |e_d|, following rate, the share of time on the
+wrong person, collisions with people and the causes of failure per pair; `--json FILE` keeps the
+metrics.
 """
 
 from __future__ import annotations
@@ -14,14 +16,14 @@ import pathlib
 import sys
 
 from jaxnav import flags
-from jaxnav.env import make_env
+from jaxnav.env import MAX_CROWD, make_env
 from jaxnav.flags import integer, require
 from jaxnav.policies import make_pd_policy
 from jaxnav.scenario import ScenarioError
 from train.checkpoint import CheckpointError, load_actor
 from train.evaluate import evaluate
 
-FAILURES = ("too_far", "too_close", "collision", "lost", "time_limit")
+FAILURES = ("too_far", "too_close", "collision", "person_collision", "lost", "time_limit")
 
 
 def split_policy(item: str) -> tuple[str, str]:
@@ -53,13 +55,14 @@ def run(policies: dict, envs: dict, episodes: int, seed: int, log=print) -> dict
     results = {}
     for scenario, env in envs.items():
         log(f"{scenario}: {episodes} episodes per policy")
-        log("  policy        success    return  mean |e_x| px  mean |e_d| m  failures")
+        log("  policy        success    return  mean |e_x| px  mean |e_d| m  following  wrong person  failures")
         for name, make in policies.items():
             m = evaluate(env, make(env.params), episodes, seed)
             results.setdefault(name, {})[scenario] = m
             failures = ", ".join(f"{c} {m['causes'][c]}" for c in FAILURES if m["causes"].get(c))
             log(f"  {name:12s} {m['success_rate']:7.1%}  {m['mean_return']:8.0f}  {m['mean_abs_e_x_px']:13.2f}  "
-                f"{m['mean_abs_e_d_m']:12.4f}  {failures or '-'}")
+                f"{m['mean_abs_e_d_m']:12.4f}  {m['following_rate']:9.1%}  {m['wrong_person_share']:12.1%}  "
+                f"{failures or '-'}")
     return results
 
 
@@ -71,6 +74,9 @@ class MatrixConfig:
     """Controllers as NAME=pd or NAME=CHECKPOINT_DIR, one or more."""
     scenario: tuple[str, ...] = ("paper", "heldout")
     """Scenarios or pools of maps (procedural, heldout, procedural:LOW-HIGH), one or more."""
+    crowd: tuple[int, ...] = (0,)
+    """Others walking in each scenario's episodes (jaxnav.crowd), one or more counts: each scenario
+    runs once per count (named SCENARIO+N for N > 0)."""
     episodes: int = 1000
     """Episodes per policy and scenario (evaluation stream)."""
     seed: int = 0
@@ -84,6 +90,9 @@ class MatrixConfig:
         require("policy", " ".join(self.policy), not repeated, f"distinct names (repeated: {', '.join(repeated)})")
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
+        for n in self.crowd:
+            require("crowd", " ".join(map(str, self.crowd)), isinstance(n, int) and 0 <= n <= MAX_CROWD,
+                    f"counts of others in [0, {MAX_CROWD}]")
         if self.json:
             flags.output_file("json", self.json, (".json",))
 
@@ -92,7 +101,8 @@ def main(argv=None) -> None:
     args = flags.parse(MatrixConfig, argv, "python -m train.matrix", __doc__.splitlines()[0])
     try:
         policies = parse_policies(args.policy)
-        envs = {scenario: make_env(scenario) for scenario in args.scenario}  # all load before any work
+        envs = {scenario + (f"+{n}" if n else ""): make_env(scenario, crowd=n)  # all load before any work
+                for scenario in args.scenario for n in args.crowd}
     except (CheckpointError, ScenarioError, ValueError) as e:
         sys.exit(f"error: {e}")
     results = run(policies, envs, args.episodes, args.seed)

@@ -48,7 +48,8 @@ class Scene(NamedTuple):
 
 
 class Person(NamedTuple):
-    """The person at one instant."""
+    """The person at one instant; with a crowd, everyone: a leading axis (1 + N,), the followed
+    person first, then the others (drawn with `render.crowd_looks`)."""
 
     xy: jnp.ndarray  # (2,) m, world frame
     heading: jnp.ndarray  # () rad, walking direction
@@ -73,12 +74,13 @@ class Shot(NamedTuple):
     sae: jnp.ndarray  # (R, 2, H, W) SAE of each read window (a count window: its latest `count` events)
     box: jnp.ndarray  # (R, 4) the renderer's tight box of the person at each window's end; -1 if unseen
     active: jnp.ndarray  # (R,) pixels with an event in the window (the adaptive trigger's measure)
+    others_box: jnp.ndarray  # (R, N, 4) the others' boxes, as `box` (N = 0 without a crowd)
 
 
 class Camera(NamedTuple):
     """The stages, each for one motion (`batched` vmaps them)."""
 
-    frames: Callable  # (motion) -> (intensity (N, H, W), boxes (N, 4)) at `times`
+    frames: Callable  # (motion) -> (intensity (N, H, W), boxes: (N, 4) and the others' (N, P, 4)) at `times`
     events: Callable  # (Pixels or None, intensity, key) -> (Pixels, Dense of each read window, stacked (R, ...))
     shot: Callable  # (Dense (R, ...), boxes) -> Shot
     power_on: Callable  # (motion, key) -> Pixels, a fresh sensor just before `times` ("full")
@@ -150,12 +152,17 @@ def make_camera(params, scene: Scene, scene_at: SceneAt, end: float, *, reads: i
 
     def draw(motion, t):
         pose, person = scene_at(motion, t)
-        figure = render.figure(person.xy, person.heading, person.gait_phase, scene.look)
-        return render.render(params, scene.view, scene.segments, scene.circles, pose, figure)
+        if person.xy.ndim == 1:
+            return render.render(params, scene.view, scene.segments, scene.circles, pose,
+                                 render.figure(person.xy, person.heading, person.gait_phase, scene.look))
+        others = jax.vmap(render.figure)(person.xy[1:], person.heading[1:], person.gait_phase[1:],
+                                         render.crowd_looks(person.xy.shape[0] - 1))
+        figure = render.figure(person.xy[0], person.heading[0], person.gait_phase[0], scene.look)
+        return render.render(params, scene.view, scene.segments, scene.circles, pose, figure, others)
 
     def frames(motion):
         rendered = jax.vmap(lambda t: draw(motion, t))(jnp.asarray(times, jnp.float32))
-        return rendered.intensity, rendered.box
+        return rendered.intensity, (rendered.box, rendered.others_box)
 
     def events(pixels, intensity, key):
         if shortcut:
@@ -188,7 +195,8 @@ def make_camera(params, scene: Scene, scene_at: SceneAt, end: float, *, reads: i
             return image, jnp.sum(recent(d.last_on) | recent(d.last_off))
 
         image, active = jax.vmap(one)(dense)
-        return Shot(image, boxes[jnp.asarray(last_frames)], active)
+        box, others_box = (b[jnp.asarray(last_frames)] for b in boxes)
+        return Shot(image, box, active, others_box)
 
     def power_on(motion, key):
         return dvs.power_on(preset, key, draw(motion, times[0] - sub).intensity, 0.0)

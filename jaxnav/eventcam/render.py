@@ -7,15 +7,18 @@ tall, with a procedural texture so that motion makes events); below the horizon 
 texture) shows where it is nearer; above the walls a plain ceiling. The pedestrian is an
 articulated figure of capsules (legs, torso, arms, head) whose limbs swing with the gait phase,
 dressed dark against the lighter walls, projected into the image and depth-tested per pixel.
+Others in a crowd are figures too, each with its own build and clothes (`crowd_looks`) and its own
+gait phase, hiding and hidden by the followed one as they stand.
 
-`render` gives intensity in (0, 1], the depth image [m] (x along the optical axis), the
-pedestrian's mask and its tight box.
+`render` gives intensity in (0, 1], the depth image [m] (x along the optical axis), the followed
+pedestrian's mask and tight box, and the others' tight boxes.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
@@ -52,8 +55,9 @@ class Figure(NamedTuple):
 class Frame(NamedTuple):
     intensity: jnp.ndarray  # (H, W) in (0, 1]
     depth: jnp.ndarray  # (H, W) m along the optical axis (1e3 where only ceiling)
-    mask: jnp.ndarray  # (H, W) bool, pedestrian pixels
+    mask: jnp.ndarray  # (H, W) bool, the followed pedestrian's pixels
     box: jnp.ndarray  # (4,) u0, v0, u1, v1 [px] tight box of the mask; all -1 if none is seen
+    others_box: jnp.ndarray  # (N, 4) each other's tight box of its visible pixels, as `box` ((0, 4) without a crowd)
 
 
 # Limbs: (forward, lateral, height) of both ends at rest [m], radius [m], shade; the swing of each
@@ -77,6 +81,19 @@ class Look(NamedTuple):
     arms: float = 0.12  # sleeves
     torso: float = 0.10  # shirt
     head: float = 0.85  # skin
+
+
+def crowd_looks(count: int) -> Look:
+    """`count` people's looks, each its own (a Look of (count,) arrays): heights 1.55-1.95 m, builds
+    0.85-1.2, clothes from dark to light (some lighter than the walls), skin 0.55-0.95. Spread by
+    the golden ratio's multiples, so no two neighbours look alike (fixed: no key)."""
+    i = jnp.arange(1, count + 1, dtype=jnp.float32)
+
+    def spread(offset, lo, hi):
+        return lo + (hi - lo) * ((i * 0.6180339887 + offset) % 1.0)
+
+    return Look(height=spread(0.0, 1.55, 1.95), build=spread(0.37, 0.85, 1.2), legs=spread(0.71, 0.1, 0.8),
+                arms=spread(0.13, 0.1, 0.9), torso=spread(0.53, 0.08, 0.9), head=spread(0.29, 0.55, 0.95))
 
 
 def figure(xy: jnp.ndarray, heading: jnp.ndarray, gait_phase: jnp.ndarray, look: Look = Look()) -> Figure:
@@ -116,7 +133,48 @@ def image_size(params) -> tuple[int, int]:
     return int(params.davis.width), int(params.davis.height)
 
 
-def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure) -> Frame:
+def _capsules(params, fig: Figure, owner: jnp.ndarray, pose, uu, vv, nearest, shade, who):
+    """Draws `fig`'s capsules (`owner` (L,): whose each is) over the per-pixel nearest depth,
+    shade and owner so far; the limbs are unrolled in Python so that XLA fuses them into one pass
+    over the pixels."""
+    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
+    mount, near = params.cam_mount, params.cam_near
+    px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
+    px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
+    front = (px0 > near) & (px1 > near)
+    d0, d1 = jnp.maximum(px0, near), jnp.maximum(px1, near)
+    u0 = cx - fx * py0 / d0
+    u1 = cx - fx * py1 / d1
+    v0 = cy - fy * (fig.z0 - mount) / d0
+    v1 = cy - fy * (fig.z1 - mount) / d1
+    du, dv = u1 - u0, v1 - v0
+    inv_length2 = 1.0 / jnp.maximum(du * du + dv * dv, 1e-6)
+    radius_px = fx * fig.radius / (0.5 * (d0 + d1))  # per limb, at its middle's depth
+    radius2 = jnp.where(front, radius_px * radius_px, -1.0)
+    for i in range(fig.radius.shape[0]):
+        q = jnp.clip(((uu - u0[i]) * du[i] + (vv - v0[i]) * dv[i]) * inv_length2[i], 0.0, 1.0)
+        gu = uu - u0[i] - q * du[i]
+        gv = vv - v0[i] - q * dv[i]
+        limb_depth = d0[i] + q * (d1[i] - d0[i])
+        closer = (gu * gu + gv * gv <= radius2[i]) & (limb_depth < nearest)
+        nearest = jnp.where(closer, limb_depth, nearest)
+        shade = jnp.where(closer, fig.shade[i], shade)
+        who = jnp.where(closer, owner[i], who)
+    return nearest, shade, who
+
+
+def _tight_box(mask: jnp.ndarray) -> jnp.ndarray:
+    """(4,) u0, v0, u1, v1 [px] of the mask's pixels; all -1 if it has none."""
+    h, w = mask.shape
+    cols, rows = jnp.any(mask, 0), jnp.any(mask, 1)
+    iu, iv = jnp.arange(w), jnp.arange(h)
+    box = jnp.stack([jnp.min(jnp.where(cols, iu, w)), jnp.min(jnp.where(rows, iv, h)),
+                     jnp.max(jnp.where(cols, iu + 1, 0)), jnp.max(jnp.where(rows, iv + 1, 0))]).astype(jnp.float32)
+    return jnp.where(jnp.any(cols), box, -1.0)
+
+
+def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose: jnp.ndarray, fig: Figure,
+           others: Figure | None = None) -> Frame:
     """One frame from the camera at `pose` (3,) = x, y, theta.
 
     Args:
@@ -125,10 +183,11 @@ def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose
       view: the scene's appearance.
       segments: (S, 4) walls x0, y0, x1, y1 [m]; circles: (C, 3) obstacles x, y, r [m].
       fig: the pedestrian (`figure`).
+      others: the crowd's figures, a `Figure` of (N, L) arrays (`figure` vmapped), or None.
     """
     w, h = image_size(params)
     fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
-    mount, near = params.cam_mount, params.cam_near
+    mount = params.cam_mount
     u = jnp.arange(w, dtype=jnp.float32) + 0.5
     v = jnp.arange(h, dtype=jnp.float32) + 0.5
     k = -(u - cx) / fx  # column ray (1, k) in the camera frame: depth = distance along x
@@ -162,38 +221,22 @@ def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose
     scene = jnp.where(on_floor, floor, jnp.where(on_wall, wall, view.ceiling))
     scene_depth = jnp.where(on_floor, floor_depth, jnp.where(on_wall, depth_col[None, :], _FAR))
 
-    # The pedestrian: capsules projected to the image, nearest limb per pixel. The limbs are
-    # unrolled in Python so that XLA fuses them into one pass over the pixels.
-    px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
-    px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
-    front = (px0 > near) & (px1 > near)
-    d0, d1 = jnp.maximum(px0, near), jnp.maximum(px1, near)
-    u0 = cx - fx * py0 / d0
-    u1 = cx - fx * py1 / d1
-    v0 = cy - fy * (fig.z0 - mount) / d0
-    v1 = cy - fy * (fig.z1 - mount) / d1
-    du, dv = u1 - u0, v1 - v0
-    inv_length2 = 1.0 / jnp.maximum(du * du + dv * dv, 1e-6)
-    radius_px = fx * fig.radius / (0.5 * (d0 + d1))  # per limb, at its middle's depth
-    radius2 = jnp.where(front, radius_px * radius_px, -1.0)
+    # The people: capsules projected to the image, nearest limb per pixel, and whose it is
+    # (0 the followed pedestrian, k other k).
     uu, vv = u[None, :], v[:, None]
-    nearest = jnp.full((h, w), 2 * _FAR)
-    shade = jnp.zeros((h, w))
-    for i in range(fig.radius.shape[0]):
-        q = jnp.clip(((uu - u0[i]) * du[i] + (vv - v0[i]) * dv[i]) * inv_length2[i], 0.0, 1.0)
-        gu = uu - u0[i] - q * du[i]
-        gv = vv - v0[i] - q * dv[i]
-        limb_depth = d0[i] + q * (d1[i] - d0[i])
-        closer = (gu * gu + gv * gv <= radius2[i]) & (limb_depth < nearest)
-        nearest = jnp.where(closer, limb_depth, nearest)
-        shade = jnp.where(closer, fig.shade[i], shade)
-    mask = nearest < scene_depth
+    nearest, shade, who = jnp.full((h, w), 2 * _FAR), jnp.zeros((h, w)), jnp.zeros((h, w), jnp.int32)
+    nearest, shade, who = _capsules(params, fig, jnp.zeros(fig.radius.shape, jnp.int32), pose, uu, vv,
+                                    nearest, shade, who)
+    count = 0 if others is None else others.radius.shape[0]
+    if count:
+        owner = jnp.broadcast_to(jnp.arange(1, count + 1)[:, None], others.radius.shape).reshape(-1)
+        nearest, shade, who = _capsules(params, jax.tree.map(lambda a: a.reshape(-1), others), owner, pose, uu, vv,
+                                        nearest, shade, who)
+    person = nearest < scene_depth
+    mask = person & (who == 0)
 
-    intensity = jnp.clip(jnp.where(mask, shade, scene), 0.02, 1.0)
-    depth = jnp.where(mask, nearest, scene_depth)
-    cols, rows = jnp.any(mask, 0), jnp.any(mask, 1)
-    seen = jnp.any(cols)
-    iu, iv = jnp.arange(w), jnp.arange(h)
-    box = jnp.stack([jnp.min(jnp.where(cols, iu, w)), jnp.min(jnp.where(rows, iv, h)),
-                     jnp.max(jnp.where(cols, iu + 1, 0)), jnp.max(jnp.where(rows, iv + 1, 0))]).astype(jnp.float32)
-    return Frame(intensity, depth, mask, jnp.where(seen, box, -1.0))
+    intensity = jnp.clip(jnp.where(person, shade, scene), 0.02, 1.0)
+    depth = jnp.where(person, nearest, scene_depth)
+    others_box = jnp.stack([_tight_box(person & (who == k)) for k in range(1, count + 1)]) if count else \
+        jnp.zeros((0, 4), jnp.float32)
+    return Frame(intensity, depth, mask, _tight_box(mask), others_box)
