@@ -328,6 +328,14 @@ def summary_lines(summary: dict) -> list[str]:
             lines.append(f"  {report.NAMES.get(name, name):10s} {m['success_rate']:7.1%}  {m['mean_return']:8.0f}  "
                          f"{m['mean_abs_e_x_px']:13.2f}  {m['mean_abs_e_d_m']:12.4f}  {m['detection_rate']:8.1%}  "
                          f"{m['lost_s_per_episode']:14.2f}")
+        if any("min_person_m" in m for m in results.values()):  # a crowd: the social metrics too
+            lines.append("  controller  following  wrong person  person collisions  closest m  intrusions  "
+                         "irregularity rad/m  rms jerk m/s^3")
+            for name, m in results.items():
+                lines.append(f"  {report.NAMES.get(name, name):10s} {m['following_rate']:9.1%}  "
+                             f"{m['wrong_person_share']:12.1%}  {m['person_collisions']:17d}  {m['min_person_m']:9.2f}  "
+                             f"{m['intrusion_share']:10.1%}  {m['path_irregularity_rad_per_m']:18.3f}  "
+                             f"{m['rms_jerk_mps3']:14.2f}")
         if key in summary.get("intervals", {}):
             lines += report.interval_lines(summary["intervals"][key])
     if "fidelity" in summary:

@@ -49,14 +49,22 @@ class Crowd(NamedTuple):
 
 def _lane_point(world, s, lane):
     """Points x, y (N,) at arc lengths s (N,) along the route, offset `lane` (N,) to its left, and
-    the route's unit tangent tx, ty (N,) there. Here and below x and y are apart: XLA's CPU code
-    vectorises poorly over a trailing axis of 2 (as in jaxnav.lidar)."""
+    the route's unit tangent tx, ty (N,) there, along the chord to the next point of the path table
+    (no cos or sin: on this CPU they were 40 % of the crowd's step). Here and below x and y are
+    apart: XLA's CPU code vectorises poorly over a trailing axis of 2 (as in jaxnav.lidar)."""
     s = jnp.clip(s, 0.0, world.path_length)
     last = world.path_xy.shape[-2] - 1
     i = jnp.clip(jnp.round(s / world.path_ds).astype(jnp.int32), 0, last)
-    xy, heading = path_rows(world, i)
-    tx, ty = jnp.cos(heading), jnp.sin(heading)
-    return xy[:, 0] - lane * ty, xy[:, 1] + lane * tx, tx, ty
+    # The chord starts at most one point before the route's end (a pool's table pads on beyond it).
+    end = jnp.clip(jnp.round(world.path_length / world.path_ds).astype(jnp.int32), 1, last)
+    j = jnp.minimum(i, end - 1)
+    a, _ = path_rows(world, j)
+    b, _ = path_rows(world, j + 1)
+    cx, cy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
+    norm = jnp.maximum(jnp.sqrt(cx * cx + cy * cy), _TINY)
+    tx, ty = cx / norm, cy / norm
+    px, py = jnp.where(i > j, b[:, 0], a[:, 0]), jnp.where(i > j, b[:, 1], a[:, 1])
+    return px - lane * ty, py + lane * tx, tx, ty
 
 
 def _nearest_obstacle(world, x, y, radius):
@@ -160,19 +168,26 @@ def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
     fx, fy = (crowd.speed * ex - vx) / params.sf_tau, (crowd.speed * ey - vy) / params.sf_tau
 
     # People: the crowd, then the followed person and the robot; b between the bodies' surfaces.
+    # Two blocks (the crowd among itself, the bodies that are not pushed), each summed on its own.
     n = x.shape[0]
+    cos_view = jnp.cos(params.sf_view / 2)
+
+    def push(dx, dy, reach):
+        """Each one's summed push (N,) x, y from bodies at offsets dx, dy (N, K) (them to me)."""
+        centre = jnp.maximum(jnp.sqrt(dx * dx + dy * dy), _TINY)
+        b = jnp.maximum(centre - reach, 0.0)
+        strength = params.sf_v0 / params.sf_sigma * jnp.exp(-b / params.sf_sigma) / centre
+        # In view when the other is within phi of the walking direction: cos(angle to them) >= cos(phi).
+        seen = -(dx * ex[:, None] + dy * ey[:, None]) >= cos_view * centre
+        return jnp.where(seen, strength, params.sf_behind * strength)
+
+    dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]
+    among = jnp.where(jnp.eye(n, dtype=bool), 0.0, push(dx, dy, 2 * r))  # not oneself
+    fx, fy = fx + jnp.sum(among * dx, 1), fy + jnp.sum(among * dy, 1)
     ox, oy = others_xy[:, 0], others_xy[:, 1]
-    dx = jnp.concatenate([x[:, None] - x[None, :], x[:, None] - ox[None, :]], 1)  # (N, N + M) from them to me
-    dy = jnp.concatenate([y[:, None] - y[None, :], y[:, None] - oy[None, :]], 1)
-    reach = jnp.concatenate([jnp.full(n, 2 * r), r + _other_radii(params, others_xy.shape[0])])
-    centre = jnp.maximum(jnp.sqrt(dx * dx + dy * dy), _TINY)
-    b = jnp.maximum(centre - reach[None, :], 0.0)
-    strength = params.sf_v0 / params.sf_sigma * jnp.exp(-b / params.sf_sigma) / centre
-    # In view when the other is within phi of the walking direction: cos(angle to them) >= cos(phi).
-    seen = -(dx * ex[:, None] + dy * ey[:, None]) >= jnp.cos(params.sf_view / 2) * centre
-    strength = jnp.where(seen, strength, params.sf_behind * strength)
-    strength = strength.at[:, :n].multiply(1.0 - jnp.eye(n))  # not oneself
-    fx, fy = fx + jnp.sum(strength * dx, 1), fy + jnp.sum(strength * dy, 1)
+    dx, dy = x[:, None] - ox[None, :], y[:, None] - oy[None, :]
+    fixed = push(dx, dy, r + _other_radii(params, others_xy.shape[0])[None, :])
+    fx, fy = fx + jnp.sum(fixed * dx, 1), fy + jnp.sum(fixed * dy, 1)
     d, wx, wy = _nearest_obstacle(world, x, y, r)
     wall = params.sf_u0 / params.sf_r * jnp.exp(-jnp.maximum(d, 0.0) / params.sf_r)
     fx, fy = fx + wall * wx, fy + wall * wy
