@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxnav import GaussianDetector, camera, crowd, lidar, make_env
+from jaxnav import ExternalDetector, GaussianDetector, camera, crowd, lidar, make_env
 from jaxnav.env import _sense_target, observe
 from jaxnav.pedestrian import locate
 from jaxnav.policies import follower
@@ -120,6 +120,8 @@ def test_step_with_a_crowd_compiles_once():
     (dict(crowd_speed_range=(0.0, 1.0)), r"crowd_speed_range: expected speeds in \(0, 3\]"),
     (dict(sf_tau=0.0), "sf_tau: expected a positive number"),
     (dict(sf_behind=2.0), r"sf_behind: expected a number in \[0, 1\]"),
+    (dict(crowd=2, detector=ExternalDetector()), r"detector: with a crowd, expected ExternalDetector\(boxes=M\)"),
+    (dict(crowd=2, assoc_gate_px=-1.0), "assoc_gate_px: expected a number >= 0"),
 ])
 def test_bad_crowd_settings_name_the_field(overrides, match):
     with pytest.raises(ValueError, match=match):

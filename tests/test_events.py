@@ -128,6 +128,27 @@ def test_render_box_matches_the_cylinder_that_jaxnav_detects(env):
     assert np.asarray(frame.mask)[int(v0):int(v1), int(u0):int(u1)].mean() > 0.3
 
 
+def test_render_draws_the_others_in_their_own_looks_hiding_and_hidden(env):
+    """Two others: one 1.5 m ahead hides the followed person (2.5 m ahead) but for a sliver, one
+    3.5 m ahead to the side is seen whole; each gets its own box, and the followed person's mask
+    keeps only what they leave of it."""
+    params = env.params
+    pose = jnp.array([2.0, 6.0, 0.0])
+    followed = render.figure(jnp.array([4.5, 6.0]), 0.0, 0.0)
+    xy = jnp.array([[3.5, 6.1], [5.5, 5.0]])
+    others = jax.vmap(render.figure)(xy, jnp.zeros(2), jnp.array([0.0, 1.5]), render.crowd_looks(2))
+    alone = render.render(params, render.View(), jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose, followed)
+    frame = render.render(params, render.View(), jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose, followed, others)
+    assert alone.others_box.shape == (0, 4) and frame.others_box.shape == (2, 4)
+    near, side = np.asarray(frame.others_box)
+    assert near[0] >= 0 and side[0] >= 0
+    assert side[0] > near[2] - 5  # the one to the side (y 1 m to the right) is right of the near one
+    assert np.asarray(frame.mask).sum() < 0.2 * np.asarray(alone.mask).sum()  # hidden but for a sliver
+    assert not (np.asarray(frame.mask) & ~np.asarray(alone.mask)).any()  # seen only where it stands
+    looks = render.crowd_looks(8)
+    assert len({round(float(h), 3) for h in looks.height}) == 8  # each its own height
+
+
 def test_aedat4_round_trip(tmp_path):
     rng = np.random.default_rng(1)
     n = 2000
