@@ -98,7 +98,9 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear
     """`count` others at random places along the route, in random lanes and directions, at random
     desired speeds, none overlapping each other, `avoid_xy` (M, 2) (the followed person, then the
     robot) or an obstacle, and none on the stretch `clear_s` (lo, hi) [m] of the route (where
-    the robot and the followed person start)."""
+    the robot and the followed person start). The first ones start where the map's scenario says
+    (`World.crowd_starts`: place and direction; their lane is their offset from the route there),
+    moved only if someone stands there."""
     key_s, key_lane, key_dir, key_speed, key_phase = jax.random.split(key, 5)
     lo = jnp.clip(clear_s[0], 0.0, world.path_length)
     width = jnp.clip(clear_s[1], 0.0, world.path_length) - lo
@@ -114,6 +116,11 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear
     cramped = d < 0.05
     lane = jnp.where(cramped, 0.0, lane)
     x, y, _, _ = _lane_point(world, s, lane)
+    given = worlds.crowd_starts(world)  # (S, 5): x, y, direction (0: none), s, lane
+    given = jnp.concatenate([given, jnp.zeros((max(count - given.shape[0], 0), 5))])[:count]
+    placed = given[:, 2] != 0
+    x, y = jnp.where(placed, given[:, 0], x), jnp.where(placed, given[:, 1], y)
+    direction, s, lane = (jnp.where(placed, given[:, k], v) for k, v in ((2, direction), (3, s), (4, lane)))
     # Kept off the robot by more than the collision rule's reach, so that no episode begins as one.
     roomy = params.replace(robot_radius=params.d_col_min + 0.3)
     for _ in range(4):

@@ -54,6 +54,8 @@ class Scenario:
     speed: float = 0.7  # m/s, pedestrian walking speed
     start: StartRegion = StartRegion()
     crowd: int = 0  # other pedestrians walking the route's lanes (jaxnav.crowd)
+    crowd_starts: tuple[tuple[float, float, float], ...] = ()  # (x, y) m and direction (+1 with the person, -1
+    # against) of the first others; the rest start at random along the route
 
     def to_json(self) -> dict[str, Any]:
         return json.loads(json.dumps(dataclasses.asdict(self)))
@@ -71,6 +73,7 @@ def paper_scenario() -> Scenario:
 BUILTIN = {"paper": paper_scenario}
 MAX_WALK_SPEED = 3.0  # m/s: a brisk run; a faster "walk" is a typo
 CROWD_SPACING_M = 1.0  # m of route per other pedestrian at most: a longer crowd does not fit
+CROWD_RADIUS = 0.25  # m, another's body (jaxnav.env.Params.crowd_radius's default): a start nearer a wall is in it
 MAX_AREA_M2 = 62_500  # m^2: 250 x 250 m, 250,000 cells of the 0.5 m obstacle grid (jaxnav.world)
 
 
@@ -192,6 +195,7 @@ def scenario_from_dict(data: Any) -> Scenario:
     scenario = Scenario(
         name=data["name"], size=size, walls=walls, boxes=boxes, circles=circles, path=path,
         corner_radius=corner_radius, speed=speed, start=start, crowd=count,
+        crowd_starts=_rows(data, "crowd_starts", 3),
     )
     check_route(scenario)
     check_crowd(scenario, count)
@@ -200,7 +204,8 @@ def scenario_from_dict(data: Any) -> Scenario:
 
 def check_crowd(scenario: Scenario, count: int) -> None:
     """`count` others must fit the route: at most one per CROWD_SPACING_M of it (they start along
-    its lanes, jaxnav.crowd).
+    its lanes, jaxnav.crowd), and the scenario's `crowd_starts` (at most `count` of them) must lie
+    in the map, clear of walls and obstacles by a body's radius, each with a direction of 1 or -1.
 
     Raises:
       ScenarioError: naming the field 'crowd', the count and the room there is.
@@ -211,6 +216,21 @@ def check_crowd(scenario: Scenario, count: int) -> None:
     if count > room:
         raise ScenarioError(f"field 'crowd': {count} other pedestrians do not fit the {length:.1f} m route of "
                             f"'{scenario.name}' (at most {room}: one per {CROWD_SPACING_M:g} m)")
+    starts = scenario.crowd_starts
+    if len(starts) > count:
+        raise ScenarioError(f"field 'crowd_starts': {len(starts)} starts for a crowd of {count} (field 'crowd')")
+    w, h = scenario.size
+    for i, (x, y, direction) in enumerate(starts):
+        where = f"field 'crowd_starts[{i}]': ({x:g}, {y:g})"
+        if direction not in (1, -1):
+            raise ScenarioError(f"{where}: expected a direction of 1 (with the followed person) or -1 (against), "
+                                f"got {direction:g}")
+        if not (0 <= x <= w and 0 <= y <= h):
+            raise ScenarioError(f"{where} is outside the {w:g} x {h:g} m map")
+        gap = float(clearance(scenario, np.array([x, y]))[0])
+        if gap < CROWD_RADIUS:
+            raise ScenarioError(f"{where} is inside an obstacle" if gap < 0 else
+                                f"{where} is {gap:.2f} m from a wall or obstacle; a person needs {CROWD_RADIUS} m")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -34,6 +34,8 @@ class World:
     # x0, y0, x1, y1, radius (a circle as a zero-length segment); what a walking person is pushed by
     size: jnp.ndarray  # (2,) map width, height [m]
     noise_table: jnp.ndarray  # (T,) standard normals; a scan reads a random window (jaxnav.env)
+    crowd_starts: jnp.ndarray  # (S, 5) the scenario's given crowd starts: x, y [m], direction (0: none),
+    # arc length [m] and lateral offset [m] of the route point nearest (jaxnav.crowd.init)
     # In a map picked from a pool (`pick`): its index; the tables above keep the pool's leading
     # axis and are read with it (`cells`, `path_rows`), one gather per read instead of a copy.
     index: Any = None
@@ -135,7 +137,18 @@ def build_world(
         cell_nearest=jnp.asarray(_nearest_obstacles(seg_grid.shape[:2], segs_np, circles_np, cell), jnp.float32),
         size=jnp.asarray(scenario.size, jnp.float32),
         noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
+        crowd_starts=jnp.asarray(_crowd_starts(scenario.crowd_starts, xy, heading, ds), jnp.float32),
     )
+
+
+def _crowd_starts(starts, xy: np.ndarray, heading: np.ndarray, ds: float) -> np.ndarray:
+    """(max(1, S), 5) rows of `World.crowd_starts` for the scenario's (x, y, direction) starts."""
+    rows = np.zeros((max(1, len(starts)), 5))
+    for k, (x, y, direction) in enumerate(starts):
+        i = int(np.argmin(np.hypot(xy[:, 0] - x, xy[:, 1] - y)))
+        lane = (x - xy[i, 0]) * -np.sin(heading[i]) + (y - xy[i, 1]) * np.cos(heading[i])
+        rows[k] = (x, y, direction, i * ds, lane)
+    return rows
 
 
 def _nearest_obstacles(grid: tuple[int, int], segs: np.ndarray, circles: np.ndarray, cell: float,
@@ -198,6 +211,8 @@ def stack_worlds(worlds: list[World]) -> World:
         "cell_nearest": [np.pad(a.cell_nearest, ((0, gx - a.cell_nearest.shape[0]), (0, gy - a.cell_nearest.shape[1]),
                                                  (0, 0), (0, 0)), mode="edge") for a in arrays],
         "size": [a.size for a in arrays],
+        "crowd_starts": [np.pad(a.crowd_starts, ((0, max(len(b.crowd_starts) for b in arrays) - len(a.crowd_starts)),
+                                                 (0, 0))) for a in arrays],  # zero rows: no start
     }
     return World(**{name: jnp.asarray(np.stack(v)) for name, v in stacked.items()}, cell_size=arrays[0].cell_size,
                  noise_table=jnp.asarray(arrays[0].noise_table))
@@ -227,6 +242,11 @@ def nearest_obstacles(world: World, ix, iy) -> jnp.ndarray:
     if world.index is None:
         return world.cell_nearest[ix, iy]
     return world.cell_nearest[world.index, ix, iy]
+
+
+def crowd_starts(world: World) -> jnp.ndarray:
+    """The map's given crowd starts (S, 5) (`World.crowd_starts`)."""
+    return world.crowd_starts if world.index is None else world.crowd_starts[world.index]
 
 
 def path_rows(world: World, i) -> tuple[jnp.ndarray, jnp.ndarray]:

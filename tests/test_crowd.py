@@ -220,3 +220,41 @@ def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
             for name, a, b in zip(one._fields, one, views):
                 np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), rtol=1e-5, atol=1e-4, err_msg=name)
         assert 0 < int(views.visible.sum()) < 8  # some hide others
+
+
+def test_a_scenario_says_where_the_first_others_start_and_which_way_they_walk():
+    import dataclasses
+
+    scenario = dataclasses.replace(OPEN, crowd=2, crowd_starts=((16.5, 5.3, -1.0), (18.0, 4.6, 1.0)))
+    env = make_env(scenario)
+    third = make_env(scenario, crowd=3).reset(jax.random.key(0)).pipeline_state.crowd  # one more, at random
+    assert third.xy.shape == (3, 2) and float(jnp.min(jnp.linalg.norm(third.xy[2] - third.xy[:2], axis=-1))) >= 0.5
+    for seed in range(3):
+        people = env.reset(jax.random.key(seed)).pipeline_state.crowd
+        np.testing.assert_allclose(np.asarray(people.xy[:2]), [[16.5, 5.3], [18.0, 4.6]], atol=1e-5)
+        np.testing.assert_allclose(np.asarray(people.direction[:2]), [-1.0, 1.0])
+        np.testing.assert_allclose(np.asarray(people.lane[:2]), [0.3, -0.4], atol=1e-4)  # beside the route y = 5
+        np.testing.assert_allclose(np.asarray(people.s[:2]), [15.5, 17.0], atol=0.05)
+    from jaxnav.world import build_world, stack_worlds
+
+    pool = stack_worlds([build_world(scenario, 6.0), build_world(OPEN, 6.0)])  # the second map: at random
+    assert pool.crowd_starts.shape == (2, 2, 5) and not np.asarray(pool.crowd_starts[1]).any()
+
+
+@pytest.mark.parametrize("starts, crowd, match", [
+    ([[9.0, 8.0, 1]], 2, r"field 'crowd_starts\[0\]': \(9, 8\) is inside an obstacle"),
+    ([[4.0, 4.0, 1], [10.0, 5.9, 1]], 2, r"field 'crowd_starts\[1\]': \(10, 5.9\) is 0.10 m from a wall or obstacle"),
+    ([[4.0, 4.0, 0.5]], 2, r"field 'crowd_starts\[0\]': \(4, 4\): expected a direction of 1 .* or -1"),
+    ([[25.0, 4.0, 1]], 2, r"field 'crowd_starts\[0\]': \(25, 4\) is outside the 20 x 10 m map"),
+    ([[4.0, 4.0, 1], [5.0, 4.0, 1]], 1, r"field 'crowd_starts': 2 starts for a crowd of 1"),
+])
+def test_a_bad_crowd_start_names_the_field(tmp_path, starts, crowd, match):
+    import dataclasses
+    import json
+
+    path = tmp_path / "room.json"
+    save_scenario(dataclasses.replace(ROOM, boxes=((8.0, 7.0, 10.0, 9.0),)), path)
+    data = json.loads(path.read_text())
+    path.write_text(json.dumps({**data, "crowd": crowd, "crowd_starts": starts}))
+    with pytest.raises(ScenarioError, match=match):
+        read_scenario(str(path))
