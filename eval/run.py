@@ -84,7 +84,8 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
             arrays = dict(stored)
     except (OSError, ValueError) as e:
         raise LoopRunError(f"loop_from: {source}: not a python -m eval run with the detector in the loop ({e})") from None
-    theirs = saved["config"]
+    # A field the saved run does not name did not exist yet: that run had its default.
+    theirs = {**{f.name: f.default for f in dataclasses.fields(EvalConfig)}, **saved["config"]}
     for field in SAME:
         if theirs.get(field) != getattr(config, field):
             raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with "

@@ -2,7 +2,9 @@
 
 A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with
 `num_uniforms` (how many U(0, 1) variates it needs per step), `initial()` (its state at an
-episode's start) and `sample(u, target, state) -> (Detection, state)`. The state rides in the
+episode's start) and `sample(u, target, state) -> (Detection, state)`; with a crowd also
+`sample_crowd(u, targets, state) -> Candidates`, the others' boxes (one more uniform per other),
+among which the env associates the robot's box (`jaxnav.env.associate`). The state rides in the
 episode state, so a model can carry misses and errors in time; the env draws the uniforms with
 its own per-step draw, so a model adds no random key splits to the step. `jaxnav.camera.Target`
 carries the conditions a model looks up: range, true x_box, image speed, walking speed, and how

@@ -216,6 +216,12 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
         ddpg.train(cut, log=lambda line: None)
     with pytest.raises(ddpg.RunError, match="updates_per_step is 3 here but 2"):
         ddpg.train(dataclasses.replace(cut, resume=True, updates_per_step=3), log=lambda line: None)
+    saved = tmp_path / "cut" / "config.json"
+    older = json.loads(saved.read_text())
+    del older["crowd"]  # as a run from before --crowd existed wrote it: it ran without others
+    saved.write_text(json.dumps(older))
+    with pytest.raises(ddpg.RunError, match="crowd is 2 here but 0"):
+        ddpg.train(dataclasses.replace(cut, resume=True, crowd=2), log=lambda line: None)
     lines = []
     ddpg.train(dataclasses.replace(cut, resume=True), log=lines.append)
     assert lines[0].startswith("resumed") and "call 2 of 3" in lines[0]
