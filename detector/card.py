@@ -45,18 +45,22 @@ def card(detector: Detector, root: pathlib.Path, split: str = "test", min_events
     for i in range(0, len(images), 32):
         chunk = images[i:i + 32].astype(np.float32) / 255.0
         found += detector.detect(np.repeat(chunk[:, None], 3, 1))
-    truths = [np.asarray([f["box"]]) if f["box"] else np.zeros((0, 4)) for f in frames]
+    # Every labelled person is a truth (a crowd data set's `others` too).
+    truths = [np.asarray(([f["box"]] if f["box"] else []) + f.get("others", []), np.float64).reshape(-1, 4)
+              for f in frames]
     predictions = [(d.xyxy, d.score) for d in found]
-    person = [i for i, f in enumerate(frames) if f["box"]]
+    person = [i for i, f in enumerate(frames) if f["box"]]  # the clip's person labelled (its conditions known)
+    labelled = [i for i, t in enumerate(truths) if len(t)]
     seen = [i for i in person if frames[i]["events_in_box"] >= min_events]
-    empty = [i for i, f in enumerate(frames) if not f["box"]]
+    empty = [i for i, t in enumerate(truths) if not len(t)]
 
     def subset(rows):
         return metrics.evaluate([predictions[i] for i in rows], [truths[i] for i in rows])
 
     def hit(i):
         kept = found[i].score >= score
-        return bool(len(found[i].xyxy[kept]) and metrics.box_iou(found[i].xyxy[kept], truths[i]).max() >= 0.5)
+        main = np.asarray([frames[i]["box"]], np.float64)  # the clip's person, whose conditions the bins read
+        return bool(len(found[i].xyxy[kept]) and metrics.box_iou(found[i].xyxy[kept], main).max() >= 0.5)
 
     def recall_by(key, edges, rows, value=lambda f, k: f[k]):
         table = []
@@ -68,7 +72,7 @@ def card(detector: Detector, root: pathlib.Path, split: str = "test", min_events
 
     return {
         "split": split, "frames": len(frames), "with_person": len(person), "empty": len(empty),
-        "all_labelled": subset(person), f"events_ge_{min_events}": subset(seen),
+        "all_labelled": subset(labelled), f"events_ge_{min_events}": subset(seen),
         "recall_by_distance_m": recall_by("distance_m", DISTANCE_BINS, person),
         "recall_by_bearing": recall_by("bearing_rad", (0.0, CENTRE_BEARING, 10.0), person,
                                        lambda f, k: abs(f[k])),

@@ -10,7 +10,10 @@ turned into events and SAE frames (`jaxnav.eventcam`, paper Eq. 1, 10 ms windows
 `WARMUP` windows each of the next `frames_per_clip` windows is a frame.
 
 A frame's label is the renderer's tight box of the person wherever at least half the body's
-width is in the image and unoccluded; otherwise the frame has no label (nothing to find).
+width is in the image and unoccluded; otherwise the frame has no label (nothing to find). With
+`--crowd K` each clip also has 1 to K others in view (each its own look, place, direction and
+walking speed), and every one of them that is at least half in view and unoccluded is labelled too
+(the manifest's `others`).
 
 Layout (ultralytics'): `images/{train,val,test}/NAME.png` (the 8-bit SAE composite, 0.5 ON +
 0.5 OFF), `labels/{split}/NAME.txt` (`0 cx cy w h`, normalised; empty: no person),
@@ -62,6 +65,7 @@ class Clip(NamedTuple):
     person_speed: float  # m/s
     preset: str
     conditions: dict  # what the manifest records
+    others: tuple | None = None  # a crowd clip's others: xy (K, 2) m, heading (K,) rad, speed (K,) m/s, Look of (K,)
 
 
 def split_of(seed: int) -> str:
@@ -98,8 +102,9 @@ def _clear(point, segments, circles, margin: float) -> bool:
     return all(math.hypot(p[0] - x, p[1] - y) >= r + margin for x, y, r in circles)
 
 
-def draw_clip(seed: int, frames_per_clip: int) -> Clip:
-    """The conditions of clip `seed` (numpy's generator seeded by it: reproducible)."""
+def draw_clip(seed: int, frames_per_clip: int, crowd: int = 0) -> Clip:
+    """The conditions of clip `seed` (numpy's generator seeded by it: reproducible); with `crowd`,
+    up to that many others too (drawn after everything else: the clip is otherwise the same)."""
     rng = np.random.default_rng(seed)
     if rng.uniform() < 0.3:
         world = build_world(paper_scenario(), sensor_radius=100.0)
@@ -139,8 +144,35 @@ def draw_clip(seed: int, frames_per_clip: int) -> Clip:
     conditions = {"scene": scene, "distance_m": round(float(distance), 3), "bearing_rad": round(float(bearing), 4),
                   "person_speed_mps": round(speed, 3), "robot_v_mps": round(v, 3), "robot_w_radps": round(w, 3),
                   "preset": preset, "height_m": round(look.height, 3), "nobody_in_view": bool(nobody)}
+    others = _others(rng, crowd, pose, segments, circles, xs, ys) if crowd else None
+    if others is not None:
+        conditions["others"] = int(np.sum(others[0][:, 0] < _FAR / 2))
     return Clip(segs, circ, view, look, pose.astype(np.float32), np.array([v, w], np.float32),
-                person.astype(np.float32), heading, speed, preset, conditions)
+                person.astype(np.float32), heading, speed, preset, conditions, others)
+
+
+def _others(rng, crowd: int, pose, segments, circles, xs, ys) -> tuple:
+    """1 to `crowd` others in view, 0.8-6 m away, clear of obstacles (a slot whose 50 tries all
+    fail, and the slots beyond the count, stand far away), each its own look and walk."""
+    count = int(rng.integers(1, crowd + 1))
+    xy = np.full((crowd, 2), _FAR, np.float32)
+    for k in range(count):
+        for _ in range(50):
+            distance, bearing = rng.uniform(0.8, 6.0), rng.uniform(-0.75, 0.75)
+            p = pose[:2] + distance * np.array([np.cos(pose[2] + bearing), np.sin(pose[2] + bearing)])
+            inside = min(xs) + 0.35 < p[0] < max(xs) - 0.35 and min(ys) + 0.35 < p[1] < max(ys) - 0.35
+            if inside and _clear(p, segments, circles, 0.35):
+                xy[k] = p
+                break
+    heading = rng.uniform(-np.pi, np.pi, crowd).astype(np.float32)
+    speed = np.where(rng.uniform(size=crowd) < 0.8, rng.uniform(0.2, 1.5, crowd), 0.0).astype(np.float32)
+    look = render.Look(height=rng.uniform(1.5, 1.95, crowd).astype(np.float32),
+                       build=rng.uniform(0.85, 1.2, crowd).astype(np.float32),
+                       legs=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
+                       arms=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
+                       torso=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
+                       head=rng.uniform(0.4, 0.9, crowd).astype(np.float32))
+    return xy, heading, speed, look
 
 
 class Line(NamedTuple):
@@ -153,15 +185,22 @@ class Line(NamedTuple):
     heading: jnp.ndarray  # () rad, walking direction
     speed: jnp.ndarray  # () m/s
     t0: jnp.ndarray  # () s
+    others: tuple | None = None  # a crowd's xy (K, 2), heading (K,), speed (K,), each walking straight too
 
 
 def line_scene(params) -> eventcam.SceneAt:
-    """Where a `Line`'s robot and person are `t` s after its origin."""
+    """Where a `Line`'s robot and person (and others) are `t` s after its origin."""
+    def walk(xy, heading, speed, t):
+        direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
+        return eventcam.Person(xy + (speed * t)[..., None] * direction, heading,
+                               2 * jnp.pi * speed * t / params.ped_stride)
+
     def at(line: Line, t):
         t = line.t0 + t
-        direction = jnp.stack([jnp.cos(line.heading), jnp.sin(line.heading)])
-        person = eventcam.Person(line.xy + line.speed * t * direction, line.heading,
-                                 2 * jnp.pi * line.speed * t / params.ped_stride)
+        person = walk(line.xy, line.heading, line.speed, t)
+        if line.others is not None:
+            others = walk(*line.others, t)
+            person = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), person, others)
         return robot.integrate(line.pose, line.vel, t), person
 
     return at
@@ -171,23 +210,32 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
                        jit: bool = True):
     """A jitted function of a clip's arrays -> SAE frames (F, 2, H, W), tight boxes (F, 4), the
     body's unclipped width [px] (F,) and the events inside each box (F,); one per preset. Its
-    last argument `t0` [s] (default 0) starts the clip that far into the same straight motion
-    (the pixels power on at t0). `jit=False` returns the plain functions (to vmap)."""
+    argument `t0` [s] (default 0) starts the clip that far into the same straight motion
+    (the pixels power on at t0); `others` (a crowd clip's `Clip.others`) draws them too and adds
+    their boxes (F, K, 4) and unclipped widths (F, K). `jit=False` returns the plain functions
+    (to vmap)."""
     scene_at = line_scene(params)
     end = (WARMUP + frames_per_clip) * WINDOW_US * 1e-6  # s after power-on
 
     def build(preset: dvs.DVSParams):
-        def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key, t0=0.0):
-            motion = Line(pose0, vel, xy0, heading, speed, t0)
-            camera = eventcam.make_camera(params, eventcam.Scene(segments, circles, view, look), scene_at, end,
-                                          reads=frames_per_clip, preset=preset, every_event=True)
+        def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key, t0=0.0, others=None):
+            motion = Line(pose0, vel, xy0, heading, speed, t0, None if others is None else others[:3])
+            scene = eventcam.Scene(segments, circles, view, look, None if others is None else others[3])
+            camera = eventcam.make_camera(params, scene, scene_at, end, reads=frames_per_clip, preset=preset,
+                                          every_event=True)
             intensity, boxes = camera.frames(motion)
             _, dense = camera.events(None, intensity, key)
             shot = camera.shot(dense, boxes)
             pose, person = jax.vmap(lambda t: scene_at(motion, t))(jnp.asarray(camera.ends, jnp.float32))
-            x_local = jnp.cos(pose[:, 2]) * (person.xy[:, 0] - pose[:, 0]) + \
-                jnp.sin(pose[:, 2]) * (person.xy[:, 1] - pose[:, 1])
-            width = params.davis.fx * 2 * params.ped_half_width * look.build / jnp.maximum(x_local, params.cam_near)
+
+            def widths(xy, build):  # the bodies' unclipped widths [px] (0 behind the camera)
+                ahead = jnp.cos(pose[:, 2, None]) * (xy[..., 0] - pose[:, 0, None]) + \
+                    jnp.sin(pose[:, 2, None]) * (xy[..., 1] - pose[:, 1, None])
+                w = params.davis.fx * 2 * params.ped_half_width * build / jnp.maximum(ahead, params.cam_near)
+                return jnp.where(ahead > 0, w, 0.0)
+
+            xy = person.xy if others is None else person.xy[:, :1]
+            width = widths(xy.reshape(-1, 1, 2), look.build)[:, 0]
             counts = jnp.sum(dense.dt >= 0, axis=(1, 2))  # (F, H, W) events per pixel
             u = jnp.arange(counts.shape[-1])[None, None, :]
             v = jnp.arange(counts.shape[-2])[None, :, None]
@@ -195,7 +243,9 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
             inside = (u >= b[:, 0, None, None]) & (u < b[:, 2, None, None]) & \
                      (v >= b[:, 1, None, None]) & (v < b[:, 3, None, None])
             in_box = jnp.sum(jnp.where(inside, counts, 0), axis=(1, 2))
-            return shot.sae, b, jnp.where(x_local > 0, width, 0.0), in_box
+            if others is None:
+                return shot.sae, b, width, in_box
+            return shot.sae, b, width, in_box, shot.others_box, widths(person.xy[:, 1:], others[3].build)
 
         return jax.jit(run) if jit else run
 
@@ -214,8 +264,10 @@ def _stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
 
-def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: int = 0, log=_stderr) -> dict:
-    """Renders clips until `num_images` frames are written into `out` (see the module docstring)."""
+def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: int = 0, log=_stderr,
+          crowd: int = 0) -> dict:
+    """Renders clips until `num_images` frames are written into `out` (see the module docstring);
+    `crowd`: up to that many others per clip."""
     params = make_env("paper", detector=GaussianDetector()).params  # the camera's geometry; no noise model
     renderers = make_clip_renderer(params, frames_per_clip)
     for split in SPLITS:
@@ -228,10 +280,11 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
     clip_seed = seed * 1_000_003
     width, height = render.image_size(params)
     while len(frames) < num_images:
-        clip = draw_clip(clip_seed, frames_per_clip)
-        images, boxes, body, in_box = (np.asarray(x) for x in renderers[clip.preset](
+        clip = draw_clip(clip_seed, frames_per_clip, crowd)
+        rendered = [np.asarray(x) for x in renderers[clip.preset](
             clip.segments, clip.circles, clip.view, clip.look, clip.pose, clip.robot_vel, clip.person_xy,
-            clip.person_heading, clip.person_speed, jax.random.key(clip_seed)))
+            clip.person_heading, clip.person_speed, jax.random.key(clip_seed), 0.0, clip.others)]
+        images, boxes, body, in_box = rendered[:4]
         split = split_of(clip_seed)
         for k in range(len(images)):
             if len(frames) >= num_images:
@@ -240,15 +293,20 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
             gray = np.asarray(sae.composite(images[k])).round().clip(0, 255).astype(np.uint8)
             cv2.imwrite(str(out / "images" / split / f"{name}.png"), gray)
             label = label_of(boxes[k], float(body[k]))
+            others = [] if clip.others is None else [
+                b for b in (label_of(ob, float(ow)) for ob, ow in zip(rendered[4][k], rendered[5][k])) if b is not None]
             text = ""
-            if label is not None:
-                x0, y0, x1, y1 = (float(c) for c in label)
-                text = f"0 {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} " \
-                       f"{(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}\n"
+            for x0, y0, x1, y1 in ([] if label is None else [label]) + others:
+                x0, y0, x1, y1 = (float(c) for c in (x0, y0, x1, y1))
+                text += f"0 {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} " \
+                        f"{(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}\n"
             (out / "labels" / split / f"{name}.txt").write_text(text)
-            frames.append({"name": name, "split": split, "clip_seed": clip_seed, "window": WARMUP + k,
-                           "box": None if label is None else [round(float(c), 2) for c in label],
-                           "events_in_box": int(in_box[k]) if label is not None else 0, **clip.conditions})
+            frame = {"name": name, "split": split, "clip_seed": clip_seed, "window": WARMUP + k,
+                     "box": None if label is None else [round(float(c), 2) for c in label],
+                     "events_in_box": int(in_box[k]) if label is not None else 0, **clip.conditions}
+            if crowd:
+                frame["others"] = [[round(float(c), 2) for c in b] for b in others]
+            frames.append(frame)
             counts[split] += 1
         clip_seed += 1
         if len(frames) % 200 < frames_per_clip or len(frames) == num_images:
@@ -256,7 +314,8 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
             log(f"{len(frames):6d}/{num_images} frames  {rate:5.1f} frames/s")
     (out / "data.yaml").write_text(f"path: {out.resolve()}\ntrain: images/train\nval: images/val\ntest: images/test\n"
                                    f"names:\n  0: person\n")
-    manifest = {"command": f"python -m detector.dataset --out {out} --images {num_images} --seed {seed}",
+    manifest = {"command": f"python -m detector.dataset --out {out} --images {num_images} --seed {seed}"
+                           + (f" --crowd {crowd}" if crowd else ""),
                 "frames_per_clip": frames_per_clip, "window_us": WINDOW_US, "subframes": SUBFRAMES,
                 "splits": counts, "seconds": round(time.perf_counter() - t0, 1), "frames": frames}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n")
@@ -275,9 +334,13 @@ class DatasetConfig:
     """Frames kept per clip (consecutive 10 ms windows after the warm-up)."""
     seed: int = 0
     """Seeds the clips (clip seeds start at seed x 1,000,003)."""
+    crowd: int = 0
+    """Others per clip: 1 to this many in view besides the person, each labelled where at least
+    half in view and unoccluded (0: one person, the shipped weights' data)."""
 
     def __post_init__(self):
         integer("images", self.images, 1)
+        integer("crowd", self.crowd, 0)
         integer("frames_per_clip", self.frames_per_clip, 1)
         integer("seed", self.seed, 0)
         out = pathlib.Path(self.out)
@@ -290,7 +353,7 @@ def main(argv=None) -> None:
     args = flags.parse(DatasetConfig, argv, "python -m detector.dataset", __doc__.splitlines()[0])
     out = pathlib.Path(args.out)
     try:
-        manifest = write(out, args.images, args.frames_per_clip, args.seed)
+        manifest = write(out, args.images, args.frames_per_clip, args.seed, crowd=args.crowd)
     except KeyboardInterrupt:
         sys.exit(f"interrupted: the frames written so far stay in {out} without a manifest.json (not a data set "
                  f"for detector.train); delete it or choose another --out")

@@ -72,6 +72,21 @@ def test_a_clip_with_the_person_ahead_is_labelled_with_the_renderers_box():
     assert dataset.label_of(np.array([0.0, 10, 0.3 * body[0], 100]), body[0]) is None  # less than half seen
 
 
+def test_a_crowd_data_set_labels_every_person_and_leaves_the_clips_otherwise_alone(tmp_path):
+    for seed in range(5):  # the crowd is drawn after everything else: the clip is the same otherwise
+        alone, crowded = dataset.draw_clip(seed, 2), dataset.draw_clip(seed, 2, crowd=3)
+        assert alone.others is None and crowded.others[0].shape == (3, 2)
+        assert {k: v for k, v in crowded.conditions.items() if k != "others"} == alone.conditions
+        np.testing.assert_array_equal(alone.person_xy, crowded.person_xy)
+        assert 1 <= crowded.conditions["others"] <= 3
+    manifest = dataset.write(tmp_path / "crowd", 8, 2, 0, log=lambda line: None, crowd=3)
+    assert manifest["command"].endswith("--crowd 3")
+    for f in manifest["frames"]:
+        lines = (tmp_path / "crowd" / "labels" / f["split"] / f"{f['name']}.txt").read_text().splitlines()
+        assert len(lines) == (f["box"] is not None) + len(f["others"])
+    assert sum(len(f["others"]) for f in manifest["frames"]) >= 2  # others seen and labelled
+
+
 def _tiny(data, out, **changes):
     settings = dict(data=str(data), out=str(out), variant="yolov5n", image_size=64, epochs=2, batch_size=4,
                     warmup_epochs=0.5)

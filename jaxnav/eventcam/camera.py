@@ -45,6 +45,7 @@ class Scene(NamedTuple):
     circles: jnp.ndarray  # (C, 3) pillars: x, y, radius [m]; at least one (pad far away)
     view: render.View
     look: render.Look
+    others_look: render.Look | None = None  # a crowd's looks, (N,) arrays; None: render.crowd_looks
 
 
 class Person(NamedTuple):
@@ -155,8 +156,8 @@ def make_camera(params, scene: Scene, scene_at: SceneAt, end: float, *, reads: i
         if person.xy.ndim == 1:
             return render.render(params, scene.view, scene.segments, scene.circles, pose,
                                  render.figure(person.xy, person.heading, person.gait_phase, scene.look))
-        others = jax.vmap(render.figure)(person.xy[1:], person.heading[1:], person.gait_phase[1:],
-                                         render.crowd_looks(person.xy.shape[0] - 1))
+        looks = render.crowd_looks(person.xy.shape[0] - 1) if scene.others_look is None else scene.others_look
+        others = jax.vmap(render.figure)(person.xy[1:], person.heading[1:], person.gait_phase[1:], looks)
         figure = render.figure(person.xy[0], person.heading[0], person.gait_phase[0], scene.look)
         return render.render(params, scene.view, scene.segments, scene.circles, pose, figure, others)
 
