@@ -154,7 +154,7 @@ def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
     for b in (1, batch):
         motions = jax.tree.map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), run)
         render_b = jax.jit(jax.vmap(lambda m: camera.frames(m)[0]))
-        boxes = jnp.full((b, eventcam.SUBFRAMES, 4), -1.0)
+        boxes = (jnp.full((b, eventcam.SUBFRAMES, 4), -1.0), jnp.zeros((b, eventcam.SUBFRAMES, 0, 4)))  # nobody else
         pixels = jax.vmap(lambda k: dvs.power_on(dvs.PRESETS["clean"], k, jnp.full((h, w), 0.5), 0.0))(
             jax.random.split(jax.random.key(1), b))
         events_b = jax.jit(jax.vmap(lambda px, img, k, bx: camera.shot(camera.events(px, img, k)[1], bx).sae))
