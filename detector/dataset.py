@@ -131,9 +131,7 @@ def draw_clip(seed: int, frames_per_clip: int, crowd: int = 0) -> Clip:
     view = render.View(wall_mean=float(rng.uniform(0.4, 0.8)), wall_contrast=float(rng.uniform(0.05, 0.3)),
                        floor_mean=float(rng.uniform(0.3, 0.6)), floor_contrast=float(rng.uniform(0.0, 0.2)),
                        ceiling=float(rng.uniform(0.2, 0.5)))
-    look = render.Look(height=float(rng.uniform(1.5, 1.95)), build=float(rng.uniform(0.85, 1.2)),
-                       legs=float(rng.uniform(0.05, 0.9)), arms=float(rng.uniform(0.05, 0.9)),
-                       torso=float(rng.uniform(0.05, 0.9)), head=float(rng.uniform(0.4, 0.9)))
+    look = _look(rng)
     preset = "noisy" if rng.uniform() < 0.5 else "clean"
     heading = float(rng.uniform(-np.pi, np.pi))
     segs = np.full((MAX_SEGMENTS, 4), _FAR, np.float32)
@@ -166,13 +164,18 @@ def _others(rng, crowd: int, pose, segments, circles, xs, ys) -> tuple:
                 break
     heading = rng.uniform(-np.pi, np.pi, crowd).astype(np.float32)
     speed = np.where(rng.uniform(size=crowd) < 0.8, rng.uniform(0.2, 1.5, crowd), 0.0).astype(np.float32)
-    look = render.Look(height=rng.uniform(1.5, 1.95, crowd).astype(np.float32),
-                       build=rng.uniform(0.85, 1.2, crowd).astype(np.float32),
-                       legs=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
-                       arms=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
-                       torso=rng.uniform(0.05, 0.9, crowd).astype(np.float32),
-                       head=rng.uniform(0.4, 0.9, crowd).astype(np.float32))
-    return xy, heading, speed, look
+    return xy, heading, speed, _look(rng, crowd)
+
+
+LOOKS = {"height": (1.5, 1.95), "build": (0.85, 1.2), "legs": (0.05, 0.9), "arms": (0.05, 0.9),
+         "torso": (0.05, 0.9), "head": (0.4, 0.9)}  # the ranges a person's look is drawn from (render.Look's fields)
+
+
+def _look(rng, count: int | None = None) -> render.Look:
+    """A look drawn from LOOKS, field by field in that order: floats, or (count,) arrays."""
+    if count is None:
+        return render.Look(**{name: float(rng.uniform(lo, hi)) for name, (lo, hi) in LOOKS.items()})
+    return render.Look(**{name: rng.uniform(lo, hi, count).astype(np.float32) for name, (lo, hi) in LOOKS.items()})
 
 
 class Line(NamedTuple):
@@ -234,8 +237,8 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
                 w = params.davis.fx * 2 * params.ped_half_width * build / jnp.maximum(ahead, params.cam_near)
                 return jnp.where(ahead > 0, w, 0.0)
 
-            xy = person.xy if others is None else person.xy[:, :1]
-            width = widths(xy.reshape(-1, 1, 2), look.build)[:, 0]
+            main = person.xy if others is None else person.xy[:, 0]  # (F, 2) the clip's person
+            width = widths(main[:, None], look.build)[:, 0]
             counts = jnp.sum(dense.dt >= 0, axis=(1, 2))  # (F, H, W) events per pixel
             u = jnp.arange(counts.shape[-1])[None, None, :]
             v = jnp.arange(counts.shape[-2])[None, :, None]
@@ -296,8 +299,8 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
             others = [] if clip.others is None else [
                 b for b in (label_of(ob, float(ow)) for ob, ow in zip(rendered[4][k], rendered[5][k])) if b is not None]
             text = ""
-            for x0, y0, x1, y1 in ([] if label is None else [label]) + others:
-                x0, y0, x1, y1 = (float(c) for c in (x0, y0, x1, y1))
+            for box in ([] if label is None else [label]) + others:
+                x0, y0, x1, y1 = (float(c) for c in box)
                 text += f"0 {(x0 + x1) / 2 / width:.6f} {(y0 + y1) / 2 / height:.6f} " \
                         f"{(x1 - x0) / width:.6f} {(y1 - y0) / height:.6f}\n"
             (out / "labels" / split / f"{name}.txt").write_text(text)

@@ -257,9 +257,8 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     sim = state.pipeline_state
     episodes = Episodes(obs, action, reward, detected, alive, pose, ped_s, box_on, gaps, start_obs, start_pose,
                         start_ped_s, np.asarray(sim.cause), np.asarray(sim.steps))
-    return Run(episodes, Record(true_box, det_box, det_score, called, active, target, others_box), seconds, compile_s,
-               calls,
-               batches)
+    record = Record(true_box, det_box, det_score, called, active, target, others_box)
+    return Run(episodes, record, seconds, compile_s, calls, batches)
 
 
 def take(episodes: Episodes, record: Record, rows: slice) -> tuple[Episodes, Record]:

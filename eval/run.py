@@ -31,7 +31,7 @@ from jaxnav.env import default_detector, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
-from jaxnav import seeds
+from jaxnav import flags, seeds
 from jaxnav.rollout import Episodes
 from train.checkpoint import CheckpointError, load_actor
 from train.evaluate import run_episodes
@@ -84,8 +84,7 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
             arrays = dict(stored)
     except (OSError, ValueError) as e:
         raise LoopRunError(f"loop_from: {source}: not a python -m eval run with the detector in the loop ({e})") from None
-    # A field the saved run does not name did not exist yet: that run had its default.
-    theirs = {**{f.name: f.default for f in dataclasses.fields(EvalConfig)}, **saved["config"]}
+    theirs = flags.with_defaults(EvalConfig, saved["config"])
     for field in SAME:
         if theirs.get(field) != getattr(config, field):
             raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with "

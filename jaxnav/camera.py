@@ -185,9 +185,8 @@ def read_depth(params, local: lidar.Local, u, v):
     k = -(xr - params.realsense.cx) / params.realsense.fx  # ray (1, k) in the robot frame
     norm = jnp.sqrt(1.0 + k * k)
     ux, uy = 1.0 / norm, k / norm
-    ux, uy = ux[..., None], uy[..., None]  # rays (one, or (N,)) against every segment and circle
-    r = jnp.min(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by), -1, initial=jnp.inf)
-    r = jnp.minimum(r, jnp.min(lidar.ray_circles(ux, uy, local.cx, local.cy, local.cr), -1))
-    ux = ux[..., 0]
+    rx, ry = ux[..., None], uy[..., None]  # rays (one, or (N,)) against every segment and circle
+    r = jnp.min(lidar.ray_segments(rx, ry, local.ax, local.ay, local.bx, local.by), -1, initial=jnp.inf)
+    r = jnp.minimum(r, jnp.min(lidar.ray_circles(rx, ry, local.cx, local.cy, local.cr), -1))
     depth = jnp.where(jnp.isfinite(r), r * ux, params.rs_range_max)
     return jnp.minimum(depth, params.rs_range_max), inside

@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import inspect
 import io
+import json
 import math
 import os
 import pathlib
@@ -146,6 +147,13 @@ def _can_create(name: str, path: pathlib.Path) -> None:
     base = _first_existing(path.parent if path.parent != path else path)
     require(name, str(path), base.is_dir(), f"a path under a directory, not under the file {base}")
     require(name, str(path), os.access(base, os.W_OK | os.X_OK), f"a path where files can be written ({base} is not writable)")
+
+
+def with_defaults(cls, saved: dict) -> dict:
+    """`saved` (a config of `cls` as JSON, from an earlier run) with every field it does not name
+    at its default: a run saved before a field existed ran with that default."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    return {**json.loads(json.dumps(defaults)), **saved}
 
 
 def output_dir(name: str, path: str, run_files: tuple[str, ...] = (), overwrite: bool = True) -> None:

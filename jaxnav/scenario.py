@@ -208,7 +208,7 @@ def check_crowd(scenario: Scenario, count: int) -> None:
     in the map, clear of walls and obstacles by a body's radius, each with a direction of 1 or -1.
 
     Raises:
-      ScenarioError: naming the field 'crowd', the count and the room there is.
+      ScenarioError: naming the field, 'crowd' (the count and the room there is) or 'crowd_starts[i]'.
     """
     xy, _, ds = smooth_path(np.asarray(scenario.path, np.float64), scenario.corner_radius, 0.05)
     length = ds * (len(xy) - 1)

@@ -195,6 +195,7 @@ def stack_worlds(worlds: list[World]) -> World:
     m = max(a.segments.shape[0] for a in arrays)
     c = max(1, max(a.circles.shape[0] for a in arrays))
     p = max(a.path_xy.shape[0] for a in arrays)
+    starts = max(a.crowd_starts.shape[0] for a in arrays)
     if len({a.cell_size for a in arrays}) != 1:
         raise ValueError("stack_worlds: every world needs the same cell size")
     if any(not np.array_equal(a.noise_table, arrays[0].noise_table) for a in arrays):
@@ -211,8 +212,8 @@ def stack_worlds(worlds: list[World]) -> World:
         "cell_nearest": [np.pad(a.cell_nearest, ((0, gx - a.cell_nearest.shape[0]), (0, gy - a.cell_nearest.shape[1]),
                                                  (0, 0), (0, 0)), mode="edge") for a in arrays],
         "size": [a.size for a in arrays],
-        "crowd_starts": [np.pad(a.crowd_starts, ((0, max(len(b.crowd_starts) for b in arrays) - len(a.crowd_starts)),
-                                                 (0, 0))) for a in arrays],  # zero rows: no start
+        "crowd_starts": [np.pad(a.crowd_starts, ((0, starts - len(a.crowd_starts)), (0, 0)))  # zero rows: no start
+                         for a in arrays],
     }
     return World(**{name: jnp.asarray(np.stack(v)) for name, v in stacked.items()}, cell_size=arrays[0].cell_size,
                  noise_table=jnp.asarray(arrays[0].noise_table))

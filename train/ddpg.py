@@ -86,9 +86,7 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
         except (OSError, ValueError) as e:
             raise RunError(f"resume: cannot read {saved} ({e})") from e
         now = _config_json(config)
-        # A field the saved run does not name did not exist yet: that run had its default.
-        defaults = _config_json(DDPGConfig())
-        before = {**{k: v for k, v in defaults.items() if k not in before}, **before}
+        before = flags.with_defaults(DDPGConfig, before)
         name = differing_field(before, now, ("resume",) + PLACEMENT)
         if name is not None:
             raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")

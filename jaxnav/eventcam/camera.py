@@ -50,7 +50,7 @@ class Scene(NamedTuple):
 
 class Person(NamedTuple):
     """The person at one instant; with a crowd, everyone: a leading axis (1 + N,), the followed
-    person first, then the others (drawn with `render.crowd_looks`)."""
+    person first, then the others (drawn with `Scene.others_look`, by default `render.crowd_looks`)."""
 
     xy: jnp.ndarray  # (2,) m, world frame
     heading: jnp.ndarray  # () rad, walking direction
@@ -153,12 +153,12 @@ def make_camera(params, scene: Scene, scene_at: SceneAt, end: float, *, reads: i
 
     def draw(motion, t):
         pose, person = scene_at(motion, t)
-        if person.xy.ndim == 1:
-            return render.render(params, scene.view, scene.segments, scene.circles, pose,
-                                 render.figure(person.xy, person.heading, person.gait_phase, scene.look))
-        looks = render.crowd_looks(person.xy.shape[0] - 1) if scene.others_look is None else scene.others_look
-        others = jax.vmap(render.figure)(person.xy[1:], person.heading[1:], person.gait_phase[1:], looks)
-        figure = render.figure(person.xy[0], person.heading[0], person.gait_phase[0], scene.look)
+        others = None
+        if person.xy.ndim == 2:  # everyone: the followed person first
+            looks = render.crowd_looks(person.xy.shape[0] - 1) if scene.others_look is None else scene.others_look
+            others = jax.vmap(render.figure)(person.xy[1:], person.heading[1:], person.gait_phase[1:], looks)
+            person = jax.tree.map(lambda a: a[0], person)
+        figure = render.figure(person.xy, person.heading, person.gait_phase, scene.look)
         return render.render(params, scene.view, scene.segments, scene.circles, pose, figure, others)
 
     def frames(motion):

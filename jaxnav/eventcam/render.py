@@ -133,10 +133,10 @@ def image_size(params) -> tuple[int, int]:
     return int(params.davis.width), int(params.davis.height)
 
 
-def _capsules(params, fig: Figure, owner: jnp.ndarray, pose, uu, vv, nearest, shade, who):
+def _capsules(params, fig: Figure, owner, pose, uu, vv, nearest, shade, who):
     """Draws `fig`'s capsules (`owner` (L,): whose each is) over the per-pixel nearest depth,
-    shade and owner so far; the limbs are unrolled in Python so that XLA fuses them into one pass
-    over the pixels."""
+    shade and owner so far (`owner` and `who` None: nobody else to tell apart); the limbs are
+    unrolled in Python so that XLA fuses them into one pass over the pixels."""
     fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
     mount, near = params.cam_mount, params.cam_near
     px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
@@ -159,7 +159,8 @@ def _capsules(params, fig: Figure, owner: jnp.ndarray, pose, uu, vv, nearest, sh
         closer = (gu * gu + gv * gv <= radius2[i]) & (limb_depth < nearest)
         nearest = jnp.where(closer, limb_depth, nearest)
         shade = jnp.where(closer, fig.shade[i], shade)
-        who = jnp.where(closer, owner[i], who)
+        if who is not None:
+            who = jnp.where(closer, owner[i], who)
     return nearest, shade, who
 
 
@@ -224,16 +225,16 @@ def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose
     # The people: capsules projected to the image, nearest limb per pixel, and whose it is
     # (0 the followed pedestrian, k other k).
     uu, vv = u[None, :], v[:, None]
-    nearest, shade, who = jnp.full((h, w), 2 * _FAR), jnp.zeros((h, w)), jnp.zeros((h, w), jnp.int32)
-    nearest, shade, who = _capsules(params, fig, jnp.zeros(fig.radius.shape, jnp.int32), pose, uu, vv,
-                                    nearest, shade, who)
     count = 0 if others is None else others.radius.shape[0]
+    who = jnp.zeros((h, w), jnp.int32) if count else None  # whose each pixel is, with others to tell apart
+    nearest, shade, who = _capsules(params, fig, jnp.zeros(fig.radius.shape, jnp.int32), pose, uu, vv,
+                                    jnp.full((h, w), 2 * _FAR), jnp.zeros((h, w)), who)
     if count:
         owner = jnp.broadcast_to(jnp.arange(1, count + 1)[:, None], others.radius.shape).reshape(-1)
         nearest, shade, who = _capsules(params, jax.tree.map(lambda a: a.reshape(-1), others), owner, pose, uu, vv,
                                         nearest, shade, who)
     person = nearest < scene_depth
-    mask = person & (who == 0)
+    mask = person & (who == 0) if count else person
 
     intensity = jnp.clip(jnp.where(person, shade, scene), 0.02, 1.0)
     depth = jnp.where(person, nearest, scene_depth)
