@@ -39,7 +39,7 @@ import numpy as np
 
 from jaxnav import eventcam, flags, robot
 from jaxnav.detection import GaussianDetector
-from jaxnav.env import make_env
+from jaxnav.env import MAX_CROWD, make_env
 from jaxnav.eventcam import dvs, render, sae
 from jaxnav.flags import integer, require
 from jaxnav.scenario import paper_scenario
@@ -344,6 +344,7 @@ class DatasetConfig:
     def __post_init__(self):
         integer("images", self.images, 1)
         integer("crowd", self.crowd, 0)
+        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         integer("frames_per_clip", self.frames_per_clip, 1)
         integer("seed", self.seed, 0)
         out = pathlib.Path(self.out)
