@@ -224,7 +224,8 @@ def sample_model(model: detection.TableDetector, records: Records, key: jax.Arra
                      depth=zeros, range=jnp.asarray(records.range_m, jnp.float32), bearing=zeros,
                      image_speed=jnp.asarray(records.image_speed, jnp.float32),
                      walk_speed=jnp.asarray(records.walk_speed, jnp.float32), row=zeros,
-                     behind=jnp.asarray(records.behind, jnp.float32))
+                     behind=jnp.asarray(records.behind, jnp.float32), covered=zeros, apart=jnp.full(zeros.shape, jnp.inf),
+                     neighbour_x=jnp.asarray(records.x_true, jnp.float32))  # alone
 
     start = np.ones(records.visible.shape[0], bool) if start_detected is None else start_detected
 
@@ -244,20 +245,16 @@ def sample_model(model: detection.TableDetector, records: Records, key: jax.Arra
     return np.asarray(out.detected), np.asarray(out.x_box), np.asarray(out.on_target)
 
 
+def runs_of(mask: np.ndarray) -> np.ndarray:
+    """Lengths of the runs of consecutive True along the last axis of `mask` (..., T), row by row."""
+    rows = np.asarray(mask, bool).reshape(-1, np.shape(mask)[-1])
+    edges = np.diff(np.pad(rows, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    return (np.flatnonzero(edges == -1) - np.flatnonzero(edges == 1)).astype(np.int64)
+
+
 def miss_runs(visible: np.ndarray, detected: np.ndarray) -> np.ndarray:
     """Lengths of the runs of consecutive misses while the person is visible, over (..., T) arrays."""
-    runs = []
-    for vis, det in zip(visible.reshape(-1, visible.shape[-1]), detected.reshape(-1, detected.shape[-1])):
-        n = 0
-        for v, d in zip(vis, det):
-            if v and not d:
-                n += 1
-            elif n:
-                runs.append(n)
-                n = 0
-        if n:
-            runs.append(n)
-    return np.asarray(runs, np.int64)
+    return runs_of(np.asarray(visible, bool) & ~np.asarray(detected, bool))
 
 
 def _resampled(per_seq: list[np.ndarray], rng, draws: int = 400) -> list[np.ndarray]:

@@ -39,7 +39,7 @@ class TrainConfig:
     """Settings of `python -m detector.train` (each is a flag of the same name, `_` written `-`)."""
 
     data: str = ""
-    """Data set directory in the ultralytics layout (python -m detector.dataset)."""
+    """Data set directory in the ultralytics layout (python -m detector.dataset); comma-separated: their union (e.g. one-person and crowd frames)."""
     out: str = "runs/detector"
     """Run directory: last.pt (resumable), best.pt (fp16 EMA weights), metrics.jsonl."""
     variant: str = "yolov5s"
@@ -119,6 +119,9 @@ def _load(paths: list[pathlib.Path]) -> np.ndarray:
         image = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if image is None:
             raise DataError(f"{path}: not a readable PNG image")
+        if frames and image.shape != frames[0].shape:
+            raise DataError(f"{path}: {image.shape[1]} x {image.shape[0]} px, expected {frames[0].shape[1]} x "
+                            f"{frames[0].shape[0]} as {paths[0]}")
         frames.append(image)
     return np.stack(frames)
 
@@ -212,9 +215,13 @@ def _copy(model: yolo.Yolo) -> yolo.Yolo:
 def train(config: TrainConfig, log=print) -> dict:
     """The whole of `python -m detector.train`; returns the best epoch's validation metrics."""
     torch.set_num_threads(config.threads)
-    root, out = pathlib.Path(config.data), pathlib.Path(config.out)
-    train_paths, train_labels = read_split(root, "train")
-    val_paths, val_labels = read_split(root, "val")
+    roots, out = [pathlib.Path(p) for p in config.data.split(",")], pathlib.Path(config.out)
+    train_paths, train_labels, val_paths, val_labels = [], [], [], []
+    for root in roots:  # every directory checked before any training
+        for paths, labels, split in ((train_paths, train_labels, "train"), (val_paths, val_labels, "val")):
+            more_paths, more_labels = read_split(root, split)
+            paths += more_paths
+            labels += more_labels
     last = out / "last.pt"
     if config.resume and not last.is_file():
         raise DataError(f"resume: {last} does not exist")
@@ -224,7 +231,7 @@ def train(config: TrainConfig, log=print) -> dict:
     train_frames, val_frames = _load(train_paths), _load(val_paths)
     h, w = train_frames.shape[1:]
     size = box_ops.input_size(h, w, config.image_size)
-    log(f"detector.train: {len(train_paths)} training and {len(val_paths)} validation frames from {root}, "
+    log(f"detector.train: {len(train_paths)} training and {len(val_paths)} validation frames from {config.data}, "
         f"{config.variant} at {size[1]} x {size[0]}, batch {config.batch_size}, {config.epochs} epochs")
 
     torch.manual_seed(config.seed)

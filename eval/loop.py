@@ -24,7 +24,7 @@ from eval import camera as cam
 from jaxnav import pedestrian, robot
 from jaxnav.camera import Target
 from jaxnav.detection import Given
-from jaxnav.env import person_gap, target_of
+from jaxnav.env import people_of, person_gap
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes
 from jaxnav.wrappers import OneEpisode
@@ -42,6 +42,13 @@ class Record(NamedTuple):
     active: np.ndarray  # (T, B) pixels with an event in the read window
     target: Target  # (T, B) the env's ideal view after the step: the conditions a noise model looks up
     others_box: np.ndarray  # (T, B, N, 4) the renderer's boxes of the others (N = 0 without a crowd)
+    # With a crowd (None without): the others' ideal views after the step ((T, B, N) fields), the
+    # boxes the step was given (T, B, M, 4) (nan: none) and whom each is on (T, B, M), and the
+    # association's count of steps without a box after the step (T, B).
+    others: Target | None = None
+    boxes: np.ndarray | None = None
+    boxes_on: np.ndarray | None = None
+    unassociated: np.ndarray | None = None
 
 
 class People(NamedTuple):
@@ -118,7 +125,7 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     batch = OneEpisode(env, 1)  # stepping only; the batch size comes from `state`
     def stepped(s, a, g):  # the env's step with the given detection, and its ideal view after it
         s = batch.step(s.replace(pipeline_state=s.pipeline_state.replace(tracker=g)), a)
-        return s, jax.vmap(lambda sim: target_of(env.params, sim))(s.pipeline_state)
+        return s, jax.vmap(lambda sim: people_of(env.params, sim))(s.pipeline_state)
 
     step_fn = jax.jit(stepped)
     gap = jax.jit(jax.vmap(functools.partial(person_gap, env.params)))
@@ -178,6 +185,7 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     last_det = np.zeros(shape, bool)
     last_x = np.zeros(shape, np.float32)
     last_on = np.full(shape, -1, np.int32)
+    last_boxes = np.full((*shape, 4), np.nan, np.float32) if boxes else None
     last_box = np.full((size, 4), np.nan, np.float32)
     last_score = np.full(size, np.nan, np.float32)
     last_active = np.full(size, -1.0)
@@ -222,6 +230,7 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
                 m = min(len(centres), boxes)
                 last_det[i], last_x[i], last_on[i] = np.arange(boxes) < m, 0.0, -1
                 last_x[i, :m] = centres[:m]
+                last_boxes[i], last_boxes[i, :m] = np.nan, boxes_i.xyxy[:m]
                 last_on[i, :m] = whom(boxes_i.xyxy[:m], np.concatenate([true_box[i][None], others_box[i]]))
             else:
                 last_det[i], last_x[i] = hit, centres[0] if hit else 0.0
@@ -229,13 +238,14 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         since[~run_now] += 1
         calls += int(run_now.sum())
         batches += int(run_now.any())
-        state, target = step_fn(state, action, given_of(last_det, last_x, last_on))
+        state, (target, views) = step_fn(state, action, given_of(last_det, last_x, last_on))
         if history == "full":  # the running episodes' pixels move on
             pixels = jax.tree.map(lambda p, q: p.at[rendered].set(q), pixels, pixels_next)
         sim = state.pipeline_state
         kept.append((state.obs, action, state.reward, sim.detected, alive, sim.pose, sim.ped_s, sim.box_on,
                      gap(sim), true_box.copy(), last_box.copy(), last_score.copy(), run_now, active.copy(), target,
-                     others_box.copy()))
+                     others_box.copy(), views, None if last_boxes is None else last_boxes.copy(),
+                     last_on.copy() if boxes else None, sim.unassociated if boxes else None))
         t6 = time.perf_counter()
         if on_step is not None:
             crowd = None if sim.crowd is None else np.asarray(sim.crowd.xy)
@@ -253,11 +263,12 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
     cols = [jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *[r[i] for r in kept])
             for i in range(len(kept[0]))]
     obs, action, reward, detected, alive, pose, ped_s, box_on, gaps, true_box, det_box, det_score, called, active, \
-        target, others_box = cols
+        target, others_box, views, given_boxes, given_on, unassociated = cols
     sim = state.pipeline_state
     episodes = Episodes(obs, action, reward, detected, alive, pose, ped_s, box_on, gaps, start_obs, start_pose,
                         start_ped_s, np.asarray(sim.cause), np.asarray(sim.steps))
-    record = Record(true_box, det_box, det_score, called, active, target, others_box)
+    record = Record(true_box, det_box, det_score, called, active, target, others_box, views, given_boxes, given_on,
+                    unassociated)
     return Run(episodes, record, seconds, compile_s, calls, batches)
 
 

@@ -10,6 +10,12 @@ detector's best box and score, the renderer's box of the person in the read wind
 robot's velocity and pose. Episodes are cut into sequences of `--chunk` steps (`detector.noise_fit.Records`,
 (S, T)); one episode in five is held out. The file has the layout of `detector.distill`'s records:
 `python -m detector.distill --refit --records OPEN.npz,LOOP.npz` fits the union.
+
+With `--crowd N` others walk too, and the file also keeps what the crowd's part of the model is
+fitted on (`detector.crowd_fit.CrowdRecords`, the `crowd_` arrays): every person's ideal view
+with their place among the rest (`jaxnav.camera.crowding`), every box the detector gave (up to
+N + 2) and whom each is on, the association's state at each sequence's start and whom the
+robot's box was on.
 """
 
 from __future__ import annotations
@@ -24,10 +30,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import metrics, noise_fit
+from detector import crowd_fit, metrics, noise_fit
 from eval import loop
 from eval import camera as cam
-from eval.config import ACTORS, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency, check_maps
+from eval.config import (ACTORS, MAX_CROWD, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency,
+                         check_maps)
 from eval.run import batched_policy, latency_s, load_controllers, make_detector
 from jaxnav import flags, seeds
 from jaxnav.detection import ExternalDetector
@@ -79,6 +86,8 @@ class RecordConfig(ControllersOnMaps):
     """The detector runtime's CPU threads."""
     latency_ms: float = -1.0
     """The read window ends this long before the control instant; -1: the shipped noise model's."""
+    crowd: int = 0
+    """Others walking in every episode (jaxnav.crowd); with some, the records of every person and box as well (python -m detector.crowd_fit)."""
     overwrite: bool = False
     """Replace OUT if it exists."""
 
@@ -90,6 +99,8 @@ class RecordConfig(ControllersOnMaps):
             integer(name, getattr(self, name), 1)
         integer("max_steps", self.max_steps, self.chunk)
         integer("seed", self.seed, 0)
+        integer("crowd", self.crowd, 0)
+        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         require("motion", self.motion, self.motion in ("varied", "constant"), "varied or constant")
         require("explore_sigma", self.explore_sigma, len(self.explore_sigma) == 2
                 and all(finite(x) and x >= 0 for x in self.explore_sigma), "two non-negative numbers")
@@ -152,12 +163,35 @@ def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[
     return records, b[:, 0], t
 
 
+def crowd_records(run: loop.Run, latency_s: float, rows: np.ndarray, steps: np.ndarray):
+    """The crowd's part of the run's sequences (`to_records`' rows and steps): a
+    `detector.crowd_fit.CrowdRecords`, the followed person first among the people; the columns of
+    where the bodies were when the read window ended (the offsets, which pick a bin, of the env's)."""
+    rec, ep = run.record, run.episodes
+    t, b = steps, rows[:, None]
+    def people(field):  # (S, T, P)
+        return np.concatenate([np.asarray(getattr(rec.target, field))[t, b][..., None],
+                               np.asarray(getattr(rec.others, field))[t, b]], -1)
+
+    before = t[:, 0] - 1  # the association's state when the sequence begins: after the step before it
+    held_x = np.where(before >= 0, ep.obs[np.maximum(before, 0), rows, 2], ep.start_obs[rows, 2])
+    waited = np.where(before >= 0, rec.unassociated[np.maximum(before, 0), rows], 0)
+    x_true = people("x_box") - people("image_speed") * latency_s
+    return crowd_fit.CrowdRecords(
+        visible=people("visible").astype(bool), x_true=x_true.astype(np.float32), offset=people("offset"),
+        range_m=people("range"), image_speed=people("image_speed"), walk_speed=people("walk_speed"),
+        behind=people("behind"), covered=people("covered"), apart=people("apart"), neighbour_x=people("neighbour_x"),
+        boxes=rec.boxes[t, b], boxes_on=rec.boxes_on[t, b], start_x=held_x.astype(np.float32),
+        start_unassociated=waited.astype(np.int32), box_on=ep.box_on[t, b])
+
+
 def record(config: RecordConfig, command: str, log=print) -> dict:
     """The whole of `python -m eval.record`; returns the counts written."""
     envs = {}
     for spec in config.scenarios:  # every map read before any work
         try:
-            envs[spec] = make_env(spec, detector=ExternalDetector(), motion=config.motion)
+            envs[spec] = make_env(spec, detector=ExternalDetector(boxes=config.crowd + 2 if config.crowd else 0),
+                                  motion=config.motion, crowd=config.crowd)
         except (OSError, ValueError) as e:
             raise ValueError(f"scenario: {spec}: {e}") from e
     first = next(iter(envs.values()))
@@ -176,6 +210,9 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
                        max_steps=config.max_steps, key=jax.random.fold_in(key_map, 1))
         records, rows, steps = to_records(run, latency, env.params.davis.cx, config.chunk)
         parts.append(records)
+        if config.crowd:
+            for name, value in crowd_records(run, latency, rows, steps)._asdict().items():
+                extra.setdefault(f"crowd_{name}", []).append(value)
         extra["turn_rate"].append(run.episodes.obs[steps, rows[:, None], 1])
         extra["pose"].append(run.episodes.pose[steps, rows[:, None]])
         extra["controller"].append(rows // e)

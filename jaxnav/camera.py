@@ -32,6 +32,10 @@ class Target(NamedTuple):
     walk_speed: jnp.ndarray  # () m/s, the pedestrian's own speed (gait: events even at rest in the image)
     row: jnp.ndarray  # () px, centre row of the visible box
     behind: jnp.ndarray  # () m, from the pedestrian's centre to the first wall or obstacle behind them (`behind`)
+    # Among others (`crowding`; without a crowd: 0, inf and x_box):
+    covered: jnp.ndarray = 0.0  # () the largest share of the box's width behind a nearer person's box
+    apart: jnp.ndarray = math.inf  # () |x_box - the nearest other visible person's| / the box's width
+    neighbour_x: jnp.ndarray = 0.0  # () px, that person's box centre column
 
 
 @struct.dataclass
@@ -121,7 +125,37 @@ def _observe(params, local: lidar.Local, x, y, vel, body_vel, own) -> Target:
         walk_speed=jnp.sqrt(body_vel[0] ** 2 + body_vel[1] ** 2),
         row=0.5 * (v0 + v1),
         behind=behind(params, local, x, y, own),
+        covered=jnp.zeros_like(x_box),
+        apart=jnp.full_like(x_box, jnp.inf),
+        neighbour_x=x_box,
     )
+
+
+def crowding(target: Target, views: Target) -> tuple[Target, Target]:
+    """The followed person's `target` and the others' `views` ((N,) fields) with each one's place
+    among the rest in the image, what makes a detector miss or merge them: `covered`, the largest
+    share of its box's width that one nearer visible person's box overlaps (partial occlusion);
+    `apart`, the distance from its box centre to the nearest other visible person's, in its own
+    box widths, and that one's column `neighbour_x`."""
+    every = [jnp.concatenate([a[None], b]) for a, b in
+             ((target.box[..., 0], views.box[..., 0]), (target.box[..., 2], views.box[..., 2]),
+              (target.x_box, views.x_box), (target.range, views.range), (target.visible, views.visible))]
+    u0, u1, x, r, seen = every
+    n = x.shape[0]
+    width = jnp.maximum(u1 - u0, 1e-3)
+    others = seen[None, :] & ~jnp.eye(n, dtype=bool)  # [i, j]: j is another visible person
+    overlap = jnp.maximum(jnp.minimum(u1[:, None], u1[None, :]) - jnp.maximum(u0[:, None], u0[None, :]), 0.0)
+    covered = jnp.max(jnp.where(others & (r[None, :] < r[:, None]), overlap, 0.0), 1) / width
+    gap = jnp.where(others, jnp.abs(x[:, None] - x[None, :]), jnp.inf)
+    nearest = jnp.min(gap, 1)
+    # The first at the minimum (a min over indices vectorises, argmin does not); itself when none.
+    j = jnp.min(jnp.where(gap == nearest[:, None], jnp.arange(n), n - 1), 1)
+    neighbour = jnp.where(jnp.isfinite(nearest), x[j], x)
+    apart = nearest / width
+    split = lambda v: (v[0], v[1:])  # noqa: E731
+    (c0, c1), (a0, a1), (n0, n1) = split(covered), split(apart), split(neighbour)
+    return (target._replace(covered=c0, apart=a0, neighbour_x=n0),
+            views._replace(covered=c1, apart=a1, neighbour_x=n1))
 
 
 def behind(params, local: lidar.Local, x=None, y=None, own=None) -> jnp.ndarray:

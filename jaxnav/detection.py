@@ -22,8 +22,13 @@ Three models:
   probability p_wide by a `wide` times wider draw: the heavy tail); the chance that the best box
   is on something else. Where the person is not visible, false positives follow their own
   two-state chain, at columns drawn from the detector's. The detector's processing latency
-  delays what it sees: the box is where the body was `latency_s` ago. The default env loads
-  `DEFAULT_NOISE_MODEL`, the shipped file.
+  delays what it sees: the box is where the body was `latency_s` ago. Among others (a crowd) a
+  second, small table over bins of each person's place among the rest in the image
+  (`CROWD_AXES`: how much of the box a nearer person covers, how far the nearest other person's
+  box is: `jaxnav.camera.crowding`) scales the chance of a box (`crowd_detect`) and gives the
+  chance that the box merges with the neighbour's (`crowd_merge`: its centre moves halfway to
+  theirs); the bin of a person alone keeps the one-person tables as they are. The default env
+  loads `DEFAULT_NOISE_MODEL`, the shipped file.
 """
 
 from __future__ import annotations
@@ -50,6 +55,8 @@ SCALARS = ("rho", "wide", "fp_start", "fp_stay", "latency_s")
 PER_BIN_RANGES = {"p_stay": (0.0, 1.0), "p_recover": (0.0, 1.0), "p_wrong": (0.0, 1.0), "p_wide": (0.0, 1.0),
                   "scale_px": (0.0, np.inf)}  # allowed values; bias_px may be any finite number
 IMAGE_WIDTH_PX = DAVIS346.width  # false positives' columns lie in the image
+CROWD_AXES = ("covered", "apart")  # the crowd table's conditions (jaxnav.camera.crowding), in order
+CROWD_TABLES = ("detect", "merge")  # its tables of one value per bin: crowd_detect, crowd_merge
 
 
 class NoiseModelError(ValueError):
@@ -168,6 +175,11 @@ class TableDetector:
     fp_stay: float  # P(false positive | one last step)
     fp_columns: jnp.ndarray  # (Q,) quantiles of the false positives' centre columns [px]
     latency_s: float  # s from the window's end to the detection
+    # Among others, per bin of CROWD_AXES (each axis's inner edges; none: one neutral bin): a factor
+    # on the chance of a box, and P(the box merges with the neighbour's | found).
+    crowd_edges: tuple = struct.field(default_factory=lambda: (jnp.zeros(0),) * 2)
+    crowd_detect: jnp.ndarray = struct.field(default_factory=lambda: jnp.ones(1))  # (C,)
+    crowd_merge: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(1))  # (C,)
     num_uniforms: ClassVar[int] = 6
 
     def initial(self) -> TrackState:
@@ -181,16 +193,25 @@ class TableDetector:
             index = index * (inner.shape[0] + 1) + jnp.sum(value >= inner).astype(jnp.int32)
         return index
 
+    def crowd_bin_of(self, target: Target) -> jnp.ndarray:
+        """() int32, the flat crowd bin of the target's place among others (`CROWD_AXES`)."""
+        index = jnp.zeros((), jnp.int32)
+        for value, inner in zip((target.covered, target.apart), self.crowd_edges):
+            index = index * (inner.shape[0] + 1) + jnp.sum(value >= inner).astype(jnp.int32)
+        return index
+
     def sample(self, u: jnp.ndarray, target: Target, state: TrackState) -> tuple[Detection, TrackState]:
         """Args: u (6,) iid U(0, 1); target: the true target; state: last step's. Returns: the
         detection and the next state."""
-        b = self.bin_of(target)
-        p = jnp.where(state.detected, self.p_stay[b], self.p_recover[b])
+        b, c = self.bin_of(target), self.crowd_bin_of(target)
+        p = jnp.minimum(self.crowd_detect[c] * jnp.where(state.detected, self.p_stay[b], self.p_recover[b]), 1.0)
         found = target.visible & (u[0] < p)
         z = self.rho * state.z + jnp.sqrt(1.0 - self.rho**2) * _normal(u[1])  # jnp: rho may be traced (vmapped Params)
         spread = jnp.where(u[2] < self.p_wide[b], self.wide * _normal(u[3]), z)
         seen = target.x_box - target.image_speed * self.latency_s  # where the body was when the window ended
         on_body = seen + self.bias_px[b] + self.scale_px[b] * spread
+        # u[4] places a box elsewhere, which a merge never is: here it decides the merge.
+        on_body = jnp.where(u[4] < self.crowd_merge[c], on_body + 0.5 * (target.neighbour_x - target.x_box), on_body)
         q = self.fp_columns
         f = u[4] * (q.shape[0] - 1)
         i = jnp.minimum(jnp.floor(f).astype(jnp.int32), q.shape[0] - 2)
@@ -204,18 +225,26 @@ class TableDetector:
 
     def sample_crowd(self, u: jnp.ndarray, targets: Target, state: TrackState) -> Candidates:
         """The others' boxes from the followed person's tables at each one's own conditions, but
-        without memory (not yet fitted on crowd frames: docs/world.md, Crowd): each visible one
-        is found with its bin's long-run detection rate p_recover / (1 - p_stay + p_recover), its
-        box off by bias + scale x N(0, 1), delayed by the latency.
+        without memory (docs/noise_model.md, Crowds): each visible one is found with its bin's
+        long-run detection rate p_recover / (1 - p_stay + p_recover) times its crowd bin's
+        factor, its box off by bias + scale x N(0, 1), delayed by the latency, merged with its
+        neighbour's as the followed person's.
 
         Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the followed person's (unused).
         """
-        b = jax.vmap(self.bin_of)(targets)
+        b, c = jax.vmap(self.bin_of)(targets), jax.vmap(self.crowd_bin_of)(targets)
         rate = self.p_recover[b] / jnp.maximum(1.0 - self.p_stay[b] + self.p_recover[b], 1e-6)
-        found, z = _found_and_normal(u, rate)
+        rate = jnp.minimum(self.crowd_detect[c] * rate, 1.0)
+        # One uniform each: found (u < rate), then u / rate, U(0, 1) given found, splits into the
+        # merge (below crowd_merge) and, rescaled, the error's normal.
+        found, v = u < rate, u / jnp.maximum(rate, 1e-6)
+        m = self.crowd_merge[c]
+        merged = v < m
+        z = _normal(jnp.clip(jnp.where(merged, v / jnp.maximum(m, 1e-6), (v - m) / (1.0 - m)), 1e-7, 1.0 - 1e-7))
         seen = targets.x_box - targets.image_speed * self.latency_s
-        return Candidates(targets.visible & found, seen + self.bias_px[b] + self.scale_px[b] * z,
-                          jnp.arange(1, targets.x_box.shape[0] + 1))
+        x_box = seen + self.bias_px[b] + self.scale_px[b] * z
+        x_box = jnp.where(merged, x_box + 0.5 * (targets.neighbour_x - targets.x_box), x_box)
+        return Candidates(targets.visible & found, x_box, jnp.arange(1, targets.x_box.shape[0] + 1))
 
 
 def _fail(path, message):
@@ -305,4 +334,31 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
         _fail(path, f"fp_columns: expected columns within the image, [0, {IMAGE_WIDTH_PX:g}] px, got "
                     f"{columns[0]:g} .. {columns[-1]:g}")
     return TableDetector(edges=tuple(jnp.asarray(e) for e in edges), fp_columns=jnp.asarray(columns),
-                         **tables, **scalars)
+                         **tables, **scalars, **_crowd_tables(path, data.get("crowd")))
+
+
+def _crowd_tables(path, crowd) -> dict:
+    """The TableDetector fields of a file's optional `crowd` section (`detector.crowd_fit`):
+    {"axes": {covered: edges, apart: edges}, "detect": table, "merge": table}; none: one neutral bin."""
+    if crowd is None:
+        return {}
+    if not isinstance(crowd, dict) or not isinstance(crowd.get("axes"), dict) or tuple(crowd["axes"]) != CROWD_AXES:
+        _fail(path, f"crowd.axes: expected {', '.join(CROWD_AXES)} in that order, got "
+                    f"{list(crowd['axes']) if isinstance(crowd, dict) and isinstance(crowd.get('axes'), dict) else crowd!r}")
+    edges = []
+    for name, inner in crowd["axes"].items():
+        inner = _numbers(path, f"crowd.axes.{name}", inner, None)
+        if inner.ndim != 1 or not np.all(np.diff(inner) > 0):
+            _fail(path, f"crowd.axes.{name}: expected increasing inner bin edges, got {crowd['axes'][name]!r}")
+        edges.append(inner)
+    shape = tuple(len(e) + 1 for e in edges)
+    tables = {}
+    for name, (low, high) in zip(CROWD_TABLES, ((0.0, np.inf), (0.0, 1.0))):
+        if name not in crowd:
+            _fail(path, f"missing field crowd.{name!r}")
+        table = _numbers(path, f"crowd.{name}", crowd[name], shape)
+        if not np.all((table >= low) & (table <= high)):
+            _fail(path, f"crowd.{name}: expected values in [{low:g}, {high:g}], got "
+                        f"{table[(table < low) | (table > high)].flat[0]:g}")
+        tables[f"crowd_{name}"] = jnp.asarray(table.reshape(-1))
+    return {"crowd_edges": tuple(jnp.asarray(e) for e in edges), **tables}

@@ -189,20 +189,34 @@ class Sensed(struct.PyTreeNode):
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
 
 
-def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian, others=None) -> tuple[lidar.Local, camera.Target]:
+def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian,
+                  others=None) -> tuple[lidar.Local, camera.Target, camera.Target | None]:
+    """The obstacles in the robot frame, the followed person's view and the others' (None without a
+    crowd), each with its place among the rest (`camera.crowding`)."""
     local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius,
                                   None if others is None else crowd.circles(others, params.crowd_radius))
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
-    return local, camera.observe_target(params, local, vel, ped_vel)
+    target = camera.observe_target(params, local, vel, ped_vel)
+    if others is None:
+        return local, target, None
+    vx, vy = others.velocity[:, 0], others.velocity[:, 1]
+    views = camera.observe_crowd(params, local, others.xy.shape[0], vel, jnp.stack([c * vx + s * vy, c * vy - s * vx], -1))
+    return (local, *camera.crowding(target, views))
+
+
+def people_of(params: Params, sim: Sim) -> tuple[camera.Target, camera.Target | None]:
+    """What an ideal detector sees of the pedestrian and of the others ((N,) fields; None without
+    a crowd) in the episode state `sim`: the conditions the detection model looked up at that step
+    (one episode; vmap for a batch)."""
+    params = _on_map(params, sim.world_id)
+    ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
+    return _sense_target(params, sim.pose, sim.vel, ped, sim.crowd)[1:]
 
 
 def target_of(params: Params, sim: Sim) -> camera.Target:
-    """What an ideal detector sees of the pedestrian in the episode state `sim`: the conditions
-    the detection model looked up at that step (one episode; vmap for a batch)."""
-    params = _on_map(params, sim.world_id)
-    ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
-    return _sense_target(params, sim.pose, sim.vel, ped, sim.crowd)[1]
+    """The pedestrian's part of `people_of`."""
+    return people_of(params, sim)[0]
 
 
 def associate(params: Params, last_x, unassociated, detected, x_box, box_on) -> tuple[jnp.ndarray, ...]:
@@ -241,7 +255,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
     where it crosses the line of sight, and detected too: the robot takes a box by `associate`
     (`unassociated`: steps since it last took one). Without others it takes the detector's box,
     as in the paper."""
-    local, target = _sense_target(params, pose, vel, ped, others)
+    local, target, views = _sense_target(params, pose, vel, ped, others)
     n = 0 if others is None else others.xy.shape[0]
     # One draw per step for every noise source: depth, LIDAR, scan offset, the detector's, then one per other.
     k = 3 + params.detector.num_uniforms
@@ -252,9 +266,6 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         held = jnp.stack([target.x_box, target.depth])
     detected, x_det, box_on = det.detected, det.x_box, jnp.where(det.detected & det.on_target, 0, -1)
     if n:
-        c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-        vx, vy = others.velocity[:, 0], others.velocity[:, 1]
-        views = camera.observe_crowd(params, local, n, vel, jnp.stack([c * vx + s * vy, c * vy - s * vx], -1))
         more = params.detector.sample_crowd(u[k:], views, tracker)
         detected, x_det, box_on = associate(
             params, held[0], unassociated, jnp.concatenate([det.detected[None], more.detected]),

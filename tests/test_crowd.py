@@ -88,8 +88,8 @@ def test_a_person_between_the_robot_and_the_target_hides_it_and_the_lidar_sees_t
     ped = locate(env.params.world, sim.ped_s, sim.ped_v, env.params.ped_stride)
     between = 0.5 * (sim.pose[:2] + ped.xy)
     people = sim.crowd._replace(xy=between[None])
-    _, seen = _sense_target(env.params, sim.pose, sim.vel, ped, None)
-    local, hidden = _sense_target(env.params, sim.pose, sim.vel, ped, people)
+    _, seen, _ = _sense_target(env.params, sim.pose, sim.vel, ped, None)
+    local, hidden, _ = _sense_target(env.params, sim.pose, sim.vel, ped, people)
     assert bool(seen.visible) and not bool(hidden.visible)
     near = lidar.nearest(local, env.params.lidar_fov)
     gap = float(jnp.linalg.norm(between - sim.pose[:2])) - env.params.crowd_radius
@@ -209,7 +209,7 @@ def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
         spread = jax.random.uniform(key_xy, (8, 2), minval=jnp.array([0.5, -1.5]), maxval=jnp.array([5.0, 1.5]))
         xy = sim.pose[:2] + spread[:, :1] * heading + spread[:, 1:] * jnp.array([-heading[1], heading[0]])
         people = sim.crowd._replace(xy=xy, velocity=jax.random.normal(key_v, (8, 2)))
-        local, _ = _sense_target(params, sim.pose, sim.vel, ped, people)
+        local, _, _ = _sense_target(params, sim.pose, sim.vel, ped, people)
         v = jax.random.normal(key_v, (8, 2))
         views = camera.observe_crowd(params, local, 8, sim.vel, v)
         first = local.cx.shape[0] - 9

@@ -126,6 +126,18 @@ def test_training_can_start_from_weights(data, tmp_path):
     assert all(torch.allclose(trained[k], start[k], atol=1e-6) for k in convs)
 
 
+def test_training_on_several_data_sets_takes_their_union(data, tmp_path):
+    counts = json.loads((data / "manifest.json").read_text())["splits"]
+    missing = tmp_path / "nowhere"
+    with pytest.raises(detector_train.DataError, match=f"{missing / 'images' / 'train'}: no .png images"):
+        detector_train.train(_tiny(f"{data},{missing}", tmp_path / "none", epochs=1), log=lambda line: None)
+    assert not (tmp_path / "none").exists()  # refused before any work
+    said = []
+    detector_train.train(_tiny(f"{data},{data}", tmp_path / "both", epochs=1, warmup_epochs=0), log=said.append)
+    assert said[0].startswith(f"detector.train: {2 * counts['train']} training and {2 * counts['val']} validation "
+                              f"frames from {data},{data}")
+
+
 def test_a_bad_label_is_reported_by_file_before_training(data, tmp_path):
     import shutil
 

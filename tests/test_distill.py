@@ -252,3 +252,109 @@ def test_a_bad_distill_config_fails_before_any_work(changes, message):
 
     with pytest.raises(ValueError, match=message):
         distill.DistillConfig(**changes)
+
+
+def _crowd(detect, merge, covered=(0.5,), apart=(1.0,)):
+    return {"axes": {"covered": list(covered), "apart": list(apart)}, "detect": detect, "merge": merge}
+
+
+def _person(x, width, rng, visible=True, covered=0.0, apart=np.inf, neighbour=0.0):
+    from jaxnav.camera import Target
+
+    z = jnp.zeros(())
+    return Target(visible=jnp.asarray(visible), x_box=jnp.asarray(x, jnp.float32), offset=z,
+                  box=jnp.array([x - width / 2, 100.0, x + width / 2, 200.0]), depth=z, range=jnp.asarray(rng), bearing=z,
+                  image_speed=z, walk_speed=z, row=z, behind=z, covered=jnp.asarray(covered), apart=jnp.asarray(apart),
+                  neighbour_x=jnp.asarray(neighbour, jnp.float32))
+
+
+def test_crowding_measures_cover_by_nearer_people_and_the_nearest_neighbour():
+    from jaxnav.camera import crowding
+
+    me = _person(100.0, 40.0, 3.0)
+    others = jax.tree.map(lambda *x: jnp.stack(x), _person(120.0, 60.0, 1.5), _person(300.0, 20.0, 5.0),
+                          _person(110.0, 40.0, 1.0, visible=False))
+    me, others = crowding(me, others)
+    # The nearer one at 90-150 covers 30 of my 80-120; the hidden one covers nobody.
+    assert float(me.covered) == pytest.approx(0.75) and float(me.apart) == pytest.approx(20 / 40)
+    assert float(me.neighbour_x) == 120.0
+    np.testing.assert_allclose(others.covered, [0.0, 0.0, 0.0])  # a farther or a hidden one covers no one
+    np.testing.assert_allclose(others.apart, [20 / 60, 180 / 20, 10 / 40])
+    np.testing.assert_allclose(others.neighbour_x, [100.0, 120.0, 100.0])
+    alone, nobody = crowding(me, jax.tree.map(lambda x: x[2:], others))
+    assert float(alone.covered) == 0.0 and float(alone.apart) == np.inf and float(alone.neighbour_x) == 100.0
+
+
+def test_the_crowd_table_scales_the_chance_of_a_box_and_merges_with_the_neighbour(tmp_path):
+    base = _table(p_stay=np.full((1, 1, 1, 1, 1), 0.8).tolist(), p_recover=np.full((1, 1, 1, 1, 1), 0.8).tolist())
+    # Bins (covered below / above 0.5, apart below / above 1): close boxes merge; covered and close,
+    # never a box; covered and apart, half the chance; alone (0, 1), as without the table.
+    model = _model({**base, "crowd": _crowd([[1.0, 1.0], [0.0, 0.5]], [[1.0, 0.0], [0.0, 0.0]])}, tmp_path)
+    plain = _model(base, tmp_path, "plain.json")
+    u = jax.random.uniform(jax.random.key(0), (4000, 6))
+    sample = jax.jit(jax.vmap(lambda m, u, t: m.sample(u, t, m.initial())[0], in_axes=(None, 0, None)))
+    alone = _person(100.0, 40.0, 2.0, neighbour=100.0)
+    for a, b in zip(sample(model, u, alone), sample(plain, u, alone)):
+        np.testing.assert_array_equal(a, b)
+    close = _person(100.0, 40.0, 2.0, apart=0.5, neighbour=140.0)
+    x = np.asarray(sample(model, u, close).x_box)
+    on = np.asarray(sample(model, u, close).on_target)
+    np.testing.assert_allclose(x[on], np.asarray(sample(plain, u, close).x_box)[on] + 20.0, atol=1e-4)  # halfway to 140
+    assert not np.asarray(sample(model, u, close._replace(covered=jnp.asarray(0.7))).detected).any()
+    hidden = sample(model, u, close._replace(covered=jnp.asarray(0.7), apart=jnp.asarray(2.0)))
+    assert np.asarray(hidden.detected).mean() == pytest.approx(0.4, abs=0.03)  # 0.5 x 0.8
+    views = jax.tree.map(lambda *v: jnp.stack(v), close, close._replace(covered=jnp.asarray(0.7)), alone)
+    more = jax.jit(jax.vmap(lambda u: model.sample_crowd(u, views, model.initial())))(u[:, :3])
+    lone = jax.jit(jax.vmap(lambda u: plain.sample_crowd(u, views, plain.initial())))(u[:, :3])
+    assert np.asarray(more.detected[:, 0]).mean() == pytest.approx(0.8, abs=0.03)  # long-run 0.8 / (1 - 0.8 + 0.8)
+    assert not np.asarray(more.detected[:, 1]).any()
+    both = np.asarray(more.detected[:, 0])
+    assert np.all(np.abs(np.asarray(more.x_box[both, 0]) - 120.0) < np.abs(np.asarray(lone.x_box[both, 0]) - 120.0) + 1e-3)
+    np.testing.assert_array_equal(more.x_box[:, 2], lone.x_box[:, 2])  # alone: as without the table
+    np.testing.assert_array_equal(more.detected[:, 2], lone.detected[:, 2])
+
+
+@pytest.mark.parametrize("crowd, message", [
+    ({"axes": {"apart": [1.0], "covered": [0.5]}, "detect": [[1.0]], "merge": [[0.0]]}, "crowd.axes: expected covered, apart"),
+    (_crowd([[1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]), r"crowd.detect: expected numbers of shape \(2, 2\)"),
+    (_crowd([[1.0, -1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]), r"crowd.detect: expected values in \[0, inf\], got -1"),
+    (_crowd([[1.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 1.5]]), r"crowd.merge: expected values in \[0, 1\], got 1.5"),
+    (_crowd([[1.0]], [[0.0]], covered=(), apart=(2.0, 1.0)), "crowd.axes.apart: expected increasing inner bin edges"),
+])
+def test_a_bad_crowd_table_is_named_with_its_field(tmp_path, crowd, message):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({**_table(), "crowd": crowd}))
+    with pytest.raises(detection.NoiseModelError, match=f"{path}: {message}"):
+        detection.load_noise_model(path)
+
+
+def test_the_crowd_fit_recovers_a_stand_ins_factor_and_merges():
+    from detector import crowd_fit
+
+    rng = np.random.default_rng(0)
+    s, t, p, m = 300, 20, 2, 3
+    covered = np.broadcast_to(rng.choice([0.0, 0.7], (s, 1, 1)), (s, t, p))  # per sequence: half covered
+    apart = np.broadcast_to(rng.choice([0.5, np.inf], (s, 1, 1)), (s, t, p))
+    x = np.broadcast_to(np.array([150.0, 170.0]), (s, t, p))
+    chance = np.where(covered > 0, 0.3, 0.9)  # the stand-in detector's own chance (the tables say 0.9)
+    found = rng.uniform(size=(s, t, p)) < chance
+    spans = found & np.isfinite(apart) & (rng.uniform(size=(s, t, p)) < 0.25)
+    half = np.where(spans, 30.0, 10.0)
+    boxes = np.full((s, t, m, 4), np.nan)
+    boxes[:, :, :p] = np.stack([x - half, np.zeros_like(x), x + half, np.zeros_like(x)], -1)
+    boxes[:, :, :p][~found] = np.nan
+    on = np.where(found, np.arange(p), -1)
+    records = crowd_fit.CrowdRecords(
+        visible=np.ones((s, t, p), bool), x_true=x, offset=np.zeros((s, t, p)), range_m=np.full((s, t, p), 2.0),
+        image_speed=np.zeros((s, t, p)), walk_speed=np.full((s, t, p), 1.0), behind=np.full((s, t, p), 9.0),
+        covered=covered, apart=apart, neighbour_x=x[..., ::-1], boxes=boxes,
+        boxes_on=np.concatenate([on, np.full((s, t, 1), -1)], -1), start_x=np.full(s, 150.0),
+        start_unassociated=np.zeros(s, np.int32), box_on=np.zeros((s, t), np.int32))
+    fields = _table(p_stay=[[[[[0.9]]]]], p_recover=[[[[[0.9]]]]])
+    model = detection.noise_model_from(fields)
+    crowd = crowd_fit.fit(records, model, fields)
+    detect, merge = np.asarray(crowd["detect"]), np.asarray(crowd["merge"])
+    # covered 0.7 falls in the last covered bin, apart 0.5 in the first apart bin.
+    assert detect[-1, 0] == pytest.approx(0.3 / 0.9, abs=0.03) and detect[0, 0] == pytest.approx(1.0, abs=0.03)
+    assert detect[0, -1] == 1.0 and merge[0, -1] == 0.0  # alone: the one-person tables
+    assert merge[0, 0] == pytest.approx(0.25, abs=0.03) and merge[-1, 0] == pytest.approx(0.25, abs=0.05)

@@ -52,3 +52,49 @@ def test_a_records_file_that_is_not_one_is_named(tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
     with pytest.raises(distill.detection.NoiseModelError, match="other.npz: not a records file"):
         distill.read_records(tmp_path / "other.npz")
+
+
+@pytest.mark.skipif(not WEIGHTS.is_file(), reason="no shipped weights")
+def test_crowd_records_fit_the_crowd_table_and_replay_the_loops_association(tmp_path, capsys):
+    from detector import crowd_fit
+    from jaxnav import detection
+    from jaxnav.env import make_env
+
+    out = tmp_path / "crowd.npz"
+    record.main(["--controllers", "pd,rl-explore", "--scenario", "paper", "--episodes", "1", "--max-steps", "20",
+                 "--crowd", "2", "--out", str(out), "--threads", "1"])
+    records, held, commands = crowd_fit.load([str(out)])
+    assert records.visible.shape == (2, 20, 3) and records.boxes.shape == (2, 20, 4, 4)
+    assert commands[0].endswith("--crowd 2 --out " + str(out) + " --threads 1")
+    assert records.visible[..., 0].all() and np.isfinite(records.boxes[..., 0]).any()
+    on = records.boxes_on[np.isfinite(records.boxes[..., 0])]
+    assert ((on >= -1) & (on <= 2)).all() and (on == 0).mean() > 0.5  # most boxes on the followed person
+    assert np.isnan(records.boxes[records.boxes_on < -1]).all()
+    # The env's association over the boxes as given reproduces whom the loop's robot box was on.
+    np.testing.assert_array_equal(crowd_fit.replay_detector(make_env("paper").params, records), records.box_on)
+    model_out = tmp_path / "model.json"
+    crowd_fit.main(["--records", str(out), "--out", str(model_out), "--replicates", "2"])
+    said = capsys.readouterr().out
+    assert "association replayed on the detector's boxes gives the loop's: 100.0% of steps" in said
+    model = detection.load_noise_model(model_out)
+    alone = crowd_fit.alone_bin()
+    assert float(model.crowd_detect[alone]) == 1.0 and float(model.crowd_merge[alone]) == 0.0
+    assert (model_out.parent / "model_crowd.md").read_text().startswith("# model.json: the crowd table")
+    shipped = detection.load_noise_model()
+    np.testing.assert_array_equal(model.p_stay, shipped.p_stay)  # the one-person tables as they were
+    env = make_env("paper", crowd=2, detector=model)
+    import jax
+
+    state = env.step(env.reset(jax.random.key(0)), np.zeros(2, np.float32))
+    assert np.isfinite(np.asarray(state.obs)).all()
+    with pytest.raises(SystemExit):
+        crowd_fit.main(["--records", str(out), "--out", str(model_out)])
+    assert "out: expected a new file (it exists; pass --overwrite" in capsys.readouterr().err
+
+
+def test_records_without_a_crowd_are_refused_by_the_crowd_fit(tmp_path):
+    from detector import crowd_fit
+
+    np.savez(tmp_path / "plain.npz", held_out=np.zeros(1, bool), command="x", visible=np.zeros((1, 2), bool))
+    with pytest.raises(crowd_fit.detection.NoiseModelError, match="plain.npz: no crowd records .* --crowd N"):
+        crowd_fit.load([str(tmp_path / "plain.npz")])
