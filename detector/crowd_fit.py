@@ -6,10 +6,18 @@ loop, IoU >= 0.3) fit the model's crowd table (`jaxnav.detection.CROWD_AXES`), p
 person's place among the others in the image (`jaxnav.camera.crowding`: the share of its box
 that a nearer person's covers; how far the nearest other person's box centre is, in box widths):
 
-- `detect`: the factor on the one-person tables' chance of a box, (boxes on the person + k) /
-  (the tables' chances + k), over the people visible in the bin (the followed person's chance from
-  its chain, given a box on them the step before; the others' from their bin's long-run rate, as
-  the model samples them), k = `noise_fit.PSEUDO_COUNT`: a bin with few samples stays near 1;
+- `detect`: the factor on the followed person's chance of a box from the one-person tables (its
+  chain, given a box on them the step before), (boxes on them + k) / (the tables' chances + k)
+  over the steps they are visible in the bin, k = `noise_fit.PSEUDO_COUNT`: a bin with few
+  samples stays near 1;
+- `others_stay`, `others_recover`: the others' two-state chain, P(a box on them | one the step
+  before) and P(a box | none), per bin of their range (`OTHERS_RANGE_M`) and the crowd bins,
+  each (boxes + k x the range's pooled chance) / (visible steps + k) over the steps into the
+  bin with (without) a box on them before: a box on someone else lasts as the detector's did. The
+  others walk anywhere along the route, most of them farther away (a median of 5.8 m in the
+  first records, a tenth beyond 11 m) and smaller in the image than the one-person tables were
+  fitted for (the followed person at 1.5-3 m): the YOLOv5s boxes a fifth of them where the
+  tables would say three quarters;
 - `merge`: the share of the boxes on a person that span their neighbour's centre too (two people
   in one box), shrunk toward the pooled share with the same k.
 
@@ -45,6 +53,7 @@ from jaxnav.camera import Target
 from jaxnav.env import associate, make_env
 
 EDGES = {"covered": (0.25, 0.5), "apart": (0.75, 1.5)}  # inner edges per jaxnav.detection.CROWD_AXES
+OTHERS_RANGE_M = (3.0, 5.0, 7.0, 9.0)  # inner edges of the others' range bins
 
 
 class CrowdRecords(NamedTuple):
@@ -126,29 +135,41 @@ def merged(records: CrowdRecords) -> tuple[np.ndarray, np.ndarray]:
 
 
 def expected(model: detection.TableDetector, fields: dict, records: CrowdRecords, detected: np.ndarray):
-    """(S, T, P) the one-person tables' chance of a box on each person (the followed person's
-    chain given a box on them the step before, nan on a sequence's first step; the others' long-run
-    rate), as the model samples them before its crowd factor."""
-    b = noise_fit.bin_index(fields["axes"], (records.range_m, records.offset, np.abs(records.image_speed),
-                                             records.walk_speed, records.behind))
+    """(S, T) the one-person tables' chance of a box on the followed person, from its chain given
+    a box on them the step before (nan on a sequence's first step), as the model samples it
+    before its crowd factor."""
+    me = jax.tree.map(lambda x: x[..., 0], records)
+    b = noise_fit.bin_index(fields["axes"], (me.range_m, me.offset, np.abs(me.image_speed), me.walk_speed, me.behind))
     stay, recover = np.asarray(model.p_stay), np.asarray(model.p_recover)
-    rate = recover[b] / np.maximum(1.0 - stay[b] + recover[b], 1e-6)
-    chain = np.full(b.shape[:2], np.nan)
-    chain[:, 1:] = np.where(detected[:, :-1, 0], stay[b[:, 1:, 0]], recover[b[:, 1:, 0]])
-    return np.concatenate([chain[..., None], rate[..., 1:]], -1)
+    chain = np.full(b.shape, np.nan)
+    chain[:, 1:] = np.where(detected[:, :-1, 0], stay[b[:, 1:]], recover[b[:, 1:]])
+    return chain
 
 
-def fit(records: CrowdRecords, model: detection.TableDetector, fields: dict, edges: dict = EDGES) -> dict:
+def fit(records: CrowdRecords, model: detection.TableDetector, fields: dict, edges: dict = EDGES,
+        others_range: tuple = OTHERS_RANGE_M) -> dict:
     """The file's `crowd` section from `records`, relative to the one-person tables of `model`."""
     shape = tuple(len(e) + 1 for e in edges.values())
     nb, k = int(np.prod(shape)), noise_fit.PSEUDO_COUNT
     c = crowd_bins(records, edges)
     det = people_detected(records)
     chance = expected(model, fields, records, det)
-    use = records.visible & np.isfinite(chance)
-    hits = np.bincount(c[use], weights=det[use].astype(float), minlength=nb)
-    expect = np.bincount(c[use], weights=chance[use], minlength=nb)
-    factor = (hits + k) / (expect + k)
+    use = records.visible[..., 0] & np.isfinite(chance)
+    mine = c[..., 0][use]
+    hits = np.bincount(mine, weights=det[..., 0][use].astype(float), minlength=nb)
+    factor = (hits + k) / (np.bincount(mine, weights=chance[use], minlength=nb) + k)
+    far = np.sum(records.range_m[:, 1:, 1:][..., None] >= np.asarray(others_range), -1)
+    cell = far * nb + c[:, 1:, 1:]
+    cells = (len(others_range) + 1) * nb
+    now, before = det[:, 1:, 1:], det[:, :-1, 1:]
+    chains = []
+    for mask in (records.visible[:, 1:, 1:] & before, records.visible[:, 1:, 1:] & ~before):
+        boxed = np.bincount(cell[mask], weights=now[mask].astype(float), minlength=cells).reshape(-1, nb)
+        steps = np.bincount(cell[mask], minlength=cells).astype(float).reshape(-1, nb)
+        pooled_all = boxed.sum() / max(steps.sum(), 1.0)
+        row = np.where(steps.sum(1) > 0, boxed.sum(1) / np.maximum(steps.sum(1), 1.0), pooled_all)[:, None]
+        chains.append(((boxed + k * row) / (steps + k), steps))
+    (stay, stay_n), (recover, recover_n) = chains
     on, spans = merged(records)
     boxed = np.bincount(c[on], minlength=nb).astype(float)
     merges = np.bincount(c[on], weights=spans[on].astype(float), minlength=nb)
@@ -161,7 +182,11 @@ def fit(records: CrowdRecords, model: detection.TableDetector, fields: dict, edg
         return np.round(np.asarray(x).reshape(shape), 5).tolist()
 
     return {"axes": {name: list(edges[name]) for name in detection.CROWD_AXES}, "detect": table(factor),
-            "merge": table(merge), "samples_per_bin": table(np.bincount(c[records.visible], minlength=nb))}
+            "merge": table(merge), "others_range_m": list(others_range),
+            "others_stay": np.round(stay.reshape(-1, *shape), 5).tolist(),
+            "others_recover": np.round(recover.reshape(-1, *shape), 5).tolist(),
+            "samples_per_bin": table(np.bincount(c[records.visible], minlength=nb)),
+            "others_samples": (stay_n + recover_n).reshape(-1, *shape).astype(int).tolist()}
 
 
 def _targets(records: CrowdRecords) -> Target:
@@ -200,8 +225,8 @@ def replay_model(model: detection.TableDetector, params, records: CrowdRecords, 
                  key: jax.Array, replicates: int) -> tuple[np.ndarray, np.ndarray]:
     """The model on the records' conditions (latency 0: the records' columns are already where
     the bodies were when the windows ended), `replicates` times: (R, S, T, P) a box on each
-    person, and (R, S, T) whom the associated box is on. Each sequence's chain starts in
-    `start_detected` (S,)."""
+    person, and (R, S, T) whom the associated box is on. Each sequence's chains start in
+    `start_detected` (S, P)."""
     targets = _targets(records)
     width = params.davis.width
 
@@ -212,14 +237,14 @@ def replay_model(model: detection.TableDetector, params, records: CrowdRecords, 
             me = jax.tree.map(lambda x: x[0], person)
             more = jax.tree.map(lambda x: x[1:], person)
             det, tracker = model.sample(u[:model.num_uniforms], me, tracker)
-            crowd = model.sample_crowd(u[model.num_uniforms:], more, tracker)
+            crowd, tracker = model.sample_crowd(u[model.num_uniforms:], more, tracker)
             detected = jnp.concatenate([det.detected[None], crowd.detected])
             x_box = jnp.concatenate([det.x_box[None], crowd.x_box])
             on = jnp.concatenate([jnp.where(det.on_target, 0, -1)[None], crowd.on])
             return tracker, (jnp.concatenate([det.on_target[None], crowd.detected]), detected, x_box, on)
 
         keys = jax.random.split(key, people.visible.shape[0])
-        start = model.initial()._replace(detected=first)
+        start = model.initial()._replace(detected=first[0], others=first[1:])
         boxed, detected, x_box, on = jax.lax.scan(one, start, (people, keys))[1]
         return boxed, _associated(params, width, start_x, start_waited, detected, x_box, on)
 
@@ -251,7 +276,7 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
     """The detector against the model on `records` (module docstring), from each sequence's
     second step on (the model's chain starts where the detector's first step is)."""
     det = people_detected(records)
-    boxed, m_whom = replay_model(model, params, records, det[:, 0, 0], key, replicates)
+    boxed, m_whom = replay_model(model, params, records, det[:, 0], key, replicates)
     whom = replay_detector(params, records)
     loop_agrees = float(np.mean(whom == records.box_on))
     c = crowd_bins(records, edges)
@@ -269,22 +294,25 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
             np.add.at(out[s], c[s][mask[s]], value[s][mask[s]])
         return out
 
-    rows = []
-    d_num, d_den = per_seq(vis, det.astype(float)), per_seq(vis, np.ones(vis.shape))
-    g_num, g_den = per_seq(on, spans.astype(float)), per_seq(on, np.ones(on.shape))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rate_ci = noise_fit._interval((weights @ d_num) / (weights @ d_den))
-        merge_ci = noise_fit._interval((weights @ g_num) / (weights @ g_den))
-    for i in range(nb):
-        n = int(d_den[:, i].sum())
-        if not n:
-            continue
-        in_bin = np.broadcast_to(((c == i) & vis)[None], boxed.shape)
-        rows.append({"bin": i, "index": list(np.unravel_index(i, shape)), "visible": n,
-                     "detector_rate": float(d_num[:, i].sum() / n), "rate_ci": rate_ci[:, i].tolist(),
-                     "model_rate": float(boxed[in_bin].mean()), "with_neighbour_boxed": int(g_den[:, i].sum()),
-                     "detector_merge": float(g_num[:, i].sum() / max(g_den[:, i].sum(), 1)),
-                     "merge_ci": merge_ci[:, i].tolist(), "model_merge": float(fields["merge"][i // shape[1]][i % shape[1]])})
+    rows, people = [], np.arange(vis.shape[-1])
+    for role, keep in (("followed", people == 0), ("others", people >= 1)):
+        v, o = vis & keep, on & keep
+        d_num, d_den = per_seq(v, det.astype(float)), per_seq(v, np.ones(v.shape))
+        g_num, g_den = per_seq(o, spans.astype(float)), per_seq(o, np.ones(o.shape))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate_ci = noise_fit._interval((weights @ d_num) / (weights @ d_den))
+            merge_ci = noise_fit._interval((weights @ g_num) / (weights @ g_den))
+        for i in range(nb):
+            n = int(d_den[:, i].sum())
+            if not n:
+                continue
+            in_bin = np.broadcast_to(((c == i) & v)[None], boxed.shape)
+            rows.append({"role": role, "bin": i, "index": [int(j) for j in np.unravel_index(i, shape)], "visible": n,
+                         "detector_rate": float(d_num[:, i].sum() / n), "rate_ci": rate_ci[:, i].tolist(),
+                         "model_rate": float(boxed[in_bin].mean()), "with_neighbour_boxed": int(g_den[:, i].sum()),
+                         "detector_merge": float(g_num[:, i].sum() / max(g_den[:, i].sum(), 1)),
+                         "merge_ci": merge_ci[:, i].tolist(),
+                         "model_merge": float(np.asarray(fields["merge"]).reshape(-1)[i])})
     whom, m_whom = whom[:, 1:], m_whom[:, :, 1:]
     per = np.stack([(whom == 0).sum(1), (whom >= 1).sum(1), (whom < 0).sum(1)], 1).astype(float)  # (S, 3)
     boot = (weights @ per) / (weights @ per).sum(1, keepdims=True)
@@ -329,33 +357,58 @@ class CrowdFitConfig:
         return [p for p in self.records.split(",") if p]
 
 
-def card(fields: dict, report: dict, config: CrowdFitConfig, commands: list[str], counts: dict, seconds: float) -> str:
+def card(fields: dict, report: dict, config: CrowdFitConfig, commands: list[str], counts: dict, seconds: float,
+         command: str) -> str:
     """The crowd table's card (markdown)."""
     lines = [f"# {pathlib.Path(config.out).name}: the crowd table", "",
              "The part of the noise model that samples people among others (`jaxnav.detection.CROWD_AXES`; "
              "docs/noise_model.md, Crowds). Made by this project's own command on its 2-core CPU:", "", "```bash",
-             *commands, f"python -m detector.crowd_fit --records {config.records} --model {config.model} "
-                        f"--out {config.out}{' --overwrite' if config.overwrite else ''}", "```", "",
-             f"- One-person tables: those of `{config.model}`, unchanged.",
+             *commands, command, "```", "",
+             f"- One-person tables: those of `{_shown(config.model)}`, unchanged.",
              f"- Data: {counts['fitted']} sequences fitted, {counts['held']} held out (by episode), "
              f"{counts['people']} people per step, {counts['visible']} fitted person-steps in view "
              f"({seconds:.0f} s to fit and validate).",
              f"- Bins: covered {fields['axes']['covered']}, apart {fields['axes']['apart']} box widths (inner edges); "
              "the bin of a person alone (the first covered bin, the last apart bin) keeps factor 1 and no merges.", "",
+             "The followed person's factor and everyone's merge share, by crowd bin:", "",
              "| covered | apart | person-steps | detect factor | merge |", "|---|---|---|---|---|"]
     shape = (len(fields["axes"]["covered"]) + 1, len(fields["axes"]["apart"]) + 1)
     for i in range(shape[0]):
         for j in range(shape[1]):
             lines.append(f"| {_range(fields['axes']['covered'], i)} | {_range(fields['axes']['apart'], j)} | "
                          f"{fields['samples_per_bin'][i][j]} | {fields['detect'][i][j]:.3f} | {fields['merge'][i][j]:.3f} |")
+    lines += ["", "The others' chain, P(a box | one before) and P(a box | none before), where at least 30 "
+              "steps fitted it:", "", "| range m | covered | apart | steps | stay | recover |", "|---|---|---|---|---|---|"]
+    edges = fields["others_range_m"]
+    for r, block in enumerate(fields["others_samples"]):
+        for i in range(shape[0]):
+            for j in range(shape[1]):
+                if block[i][j] >= 30:
+                    lines.append(f"| {_range(edges, r)} | {_range(fields['axes']['covered'], i)} | "
+                                 f"{_range(fields['axes']['apart'], j)} | {block[i][j]} | "
+                                 f"{fields['others_stay'][r][i][j]:.3f} | {fields['others_recover'][r][i][j]:.3f} |")
     lines += ["", "## Validation on the held-out sequences", "", "```text", *report_lines(report), "```", ""]
     return "\n".join(lines)
+
+
+def _shown(path: str) -> str:
+    """`path` relative to the working directory where it lies below it."""
+    try:
+        return str(pathlib.Path(path).resolve().relative_to(pathlib.Path.cwd()))
+    except ValueError:
+        return path
 
 
 def _range(edges, i) -> str:
     lo = "0" if i == 0 else f"{edges[i - 1]:g}"
     hi = "inf" if i == len(edges) else f"{edges[i]:g}"
     return f"{lo}-{hi}"
+
+
+def _others_rate(rows: list[dict], key: str = "model_rate") -> float:
+    """The chance of a box on another visible person, over the crowd bins."""
+    mine = [r for r in rows if r["role"] == "others"]
+    return sum(r[key] * r["visible"] for r in mine) / max(sum(r["visible"] for r in mine), 1)
 
 
 def report_lines(report: dict) -> list[str]:
@@ -369,28 +422,43 @@ def report_lines(report: dict) -> list[str]:
     lines.append(f"  runs on someone else: {d['runs_per_1000_steps']:.1f} per 1000 steps, mean {d['mean_run_steps']:.2f} "
                  f"[{report['mean_run_ci'][0]:.2f}, {report['mean_run_ci'][1]:.2f}] steps, longest {d['longest_run_steps']};"
                  f"  model {m['runs_per_1000_steps']:.1f}, mean {m['mean_run_steps']:.2f}, longest {m['longest_run_steps']}")
+    if "without_crowd_table" in report:
+        w, o = report["without_crowd_table"], report["others_rate"]
+        lines.append(f"  without the crowd table (the one-person tables for everyone): right {w['right']:.1%}, "
+                     f"wrong {w['wrong']:.1%}, none {w['none']:.1%}, {w['runs_per_1000_steps']:.1f} runs per 1000 "
+                     f"steps of mean {w['mean_run_steps']:.2f}")
+        lines.append(f"  a box on another visible person: detector {o['detector']:.1%}, model {o['model']:.1%}, "
+                     f"without the crowd table {w['others_rate']:.1%}")
     lines.append("per crowd bin (covered, apart): person-steps, chance of a box detector [95%] model, "
-                 "merge share detector [95%] model")
+                 "merge share detector [95%] model (its table)")
     for row in report["bins"]:
-        lines.append(f"  {tuple(int(v) for v in row['index'])}: {row['visible']:6d}  {row['detector_rate']:.3f} "
+        lines.append(f"  {row['role']:<8} {tuple(row['index'])}: {row['visible']:6d}  {row['detector_rate']:.3f} "
                      f"[{row['rate_ci'][0]:.3f}, {row['rate_ci'][1]:.3f}] {row['model_rate']:.3f}   "
                      f"{row['detector_merge']:.3f} [{row['merge_ci'][0]:.3f}, {row['merge_ci'][1]:.3f}] "
                      f"{row['model_merge']:.3f}")
     return lines
 
 
-def run(config: CrowdFitConfig, log=print) -> dict:
+def run(config: CrowdFitConfig, command: str = "python -m detector.crowd_fit", log=print) -> dict:
     """The whole of `python -m detector.crowd_fit`; returns the validation report."""
     t0 = time.perf_counter()
     records, held, commands = load(config.record_paths)
-    base_fields = json.loads(pathlib.Path(config.model).read_text())
     base = detection.load_noise_model(config.model)
+    base_fields = json.loads(pathlib.Path(config.model).read_text())
+    base_fields.pop("crowd", None)  # a crowd table already there is fitted again
     fitted = select(records, ~held)
     fields = fit(fitted, base, base_fields)
     model = detection.noise_model_from({**base_fields, "crowd": fields, "latency_s": 0.0}, config.model)
     params = make_env("paper").params
-    report = validate(model, fields, params, select(records, held), jax.random.key(config.seed),
+    held_out = select(records, held)
+    report = validate(model, fields, params, held_out, jax.random.key(config.seed),
                       replicates=config.replicates, seed=config.seed)
+    plain = detection.noise_model_from({**base_fields, "latency_s": 0.0}, config.model)
+    before = validate(plain, fields, params, held_out, jax.random.key(config.seed), replicates=config.replicates,
+                      seed=config.seed)  # the one-person tables alone, as the env sampled a crowd before
+    report["without_crowd_table"] = {**before["model"], "others_rate": _others_rate(before["bins"])}
+    report["others_rate"] = {"detector": _others_rate(report["bins"], "detector_rate"),
+                             "model": _others_rate(report["bins"])}
     seconds = time.perf_counter() - t0
     counts = {"fitted": int((~held).sum()), "held": int(held.sum()), "people": records.visible.shape[-1],
               "visible": int(fitted.visible.sum())}
@@ -404,7 +472,7 @@ def run(config: CrowdFitConfig, log=print) -> dict:
     tmp.write_text(json.dumps(whole, indent=1) + "\n")
     tmp.replace(out)
     card_path = out.with_name(f"{out.stem}_crowd.md")
-    card_path.write_text(card(fields, report, config, commands, counts, seconds))
+    card_path.write_text(card(fields, report, config, commands, counts, seconds, command))
     log(f"wrote {out} and {card_path}")
     return report
 
@@ -413,7 +481,7 @@ def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     config = flags.parse(CrowdFitConfig, argv, "python -m detector.crowd_fit", __doc__.splitlines()[0])
     try:
-        run(config)
+        run(config, " ".join(["python -m detector.crowd_fit", *argv]))
     except detection.NoiseModelError as e:
         sys.exit(f"error: {e}")
 

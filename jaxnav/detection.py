@@ -3,8 +3,8 @@
 A detection model is a pytree (so it can live in the env's `Params` and be vmapped) with
 `num_uniforms` (how many U(0, 1) variates it needs per step), `initial()` (its state at an
 episode's start) and `sample(u, target, state) -> (Detection, state)`; with a crowd also
-`sample_crowd(u, targets, state) -> Candidates`, the others' boxes (one more uniform per other),
-among which the env associates the robot's box (`jaxnav.env.associate`). The state rides in the
+`sample_crowd(u, targets, state) -> (Candidates, state)`, the others' boxes (one more uniform per
+other), among which the env associates the robot's box (`jaxnav.env.associate`). The state rides in the
 episode state, so a model can carry misses and errors in time; the env draws the uniforms with
 its own per-step draw, so a model adds no random key splits to the step. `jaxnav.camera.Target`
 carries the conditions a model looks up: range, true x_box, image speed, walking speed, and how
@@ -25,10 +25,12 @@ Three models:
   delays what it sees: the box is where the body was `latency_s` ago. Among others (a crowd) a
   second, small table over bins of each person's place among the rest in the image
   (`CROWD_AXES`: how much of the box a nearer person covers, how far the nearest other person's
-  box is: `jaxnav.camera.crowding`) scales the chance of a box (`crowd_detect`) and gives the
-  chance that the box merges with the neighbour's (`crowd_merge`: its centre moves halfway to
-  theirs); the bin of a person alone keeps the one-person tables as they are. The default env
-  loads `DEFAULT_NOISE_MODEL`, the shipped file.
+  box is: `jaxnav.camera.crowding`) scales the followed person's chance of a box (`crowd_detect`;
+  the bin of a person alone keeps the one-person tables as they are), gives the others' chance of
+  a box by their range and the same bins (`crowd_others`: they are farther away, and smaller in
+  the image, than the one-person tables were fitted for), and the chance that a box merges with
+  the neighbour's (`crowd_merge`: its centre moves halfway to theirs). The default env loads
+  `DEFAULT_NOISE_MODEL`, the shipped file.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ PER_BIN_RANGES = {"p_stay": (0.0, 1.0), "p_recover": (0.0, 1.0), "p_wrong": (0.0
 IMAGE_WIDTH_PX = DAVIS346.width  # false positives' columns lie in the image
 CROWD_AXES = ("covered", "apart")  # the crowd table's conditions (jaxnav.camera.crowding), in order
 CROWD_TABLES = ("detect", "merge")  # its tables of one value per bin: crowd_detect, crowd_merge
+# and the others' chance of a box per bin of their range (inner edges "others_range_m") and the crowd bins
 
 
 class NoiseModelError(ValueError):
@@ -100,7 +103,7 @@ class GaussianDetector:
         """The others' boxes, as the followed person's. Args: u (N,) iid U(0, 1); targets: (N,) fields."""
         found, z = _found_and_normal(u, self.p_detect)
         return Candidates(targets.visible & found, targets.x_box + self.sigma_px * z,
-                          jnp.arange(1, targets.x_box.shape[0] + 1))
+                          jnp.arange(1, targets.x_box.shape[0] + 1)), state
 
 
 class Candidates(NamedTuple):
@@ -143,8 +146,8 @@ class ExternalDetector:
             return Detection(jnp.zeros((), bool), jnp.zeros(()), jnp.zeros((), bool)), state
         return Detection(state.detected, state.x_box, state.detected), state
 
-    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: Given) -> Candidates:
-        return Candidates(state.detected, state.x_box, state.on)
+    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: Given) -> tuple[Candidates, Given]:
+        return Candidates(state.detected, state.x_box, state.on), state
 
 
 class TrackState(NamedTuple):
@@ -152,6 +155,7 @@ class TrackState(NamedTuple):
 
     detected: jnp.ndarray  # () bool, a box was reported last step
     z: jnp.ndarray  # () the AR(1) standard normal of the box-centre error
+    others: jnp.ndarray | None = None  # (N,) bool, each other was boxed last step (with a crowd table's chains)
 
 
 @struct.dataclass
@@ -180,6 +184,12 @@ class TableDetector:
     crowd_edges: tuple = struct.field(default_factory=lambda: (jnp.zeros(0),) * 2)
     crowd_detect: jnp.ndarray = struct.field(default_factory=lambda: jnp.ones(1))  # (C,)
     crowd_merge: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(1))  # (C,)
+    # The others' chain, P(a box | one last step) and P(a box | none last step), (R x C,) over
+    # (range bins, crowd bins); None: the followed person's long-run rate at their conditions
+    # times crowd_detect, without memory.
+    crowd_others_edges: jnp.ndarray | None = None  # (R - 1,) m
+    crowd_others_stay: jnp.ndarray | None = None
+    crowd_others_recover: jnp.ndarray | None = None
     num_uniforms: ClassVar[int] = 6
 
     def initial(self) -> TrackState:
@@ -221,20 +231,29 @@ class TableDetector:
         on_target = found & ~wrong
         detected = found | fp
         x_box = jnp.where(on_target, on_body, elsewhere)
-        return Detection(detected, x_box, on_target), TrackState(detected, z)
+        return Detection(detected, x_box, on_target), state._replace(detected=detected, z=z)
 
-    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: TrackState) -> Candidates:
-        """The others' boxes from the followed person's tables at each one's own conditions, but
-        without memory (docs/noise_model.md, Crowds): each visible one is found with its bin's
-        long-run detection rate p_recover / (1 - p_stay + p_recover) times its crowd bin's
-        factor, its box off by bias + scale x N(0, 1), delayed by the latency, merged with its
-        neighbour's as the followed person's.
+    def sample_crowd(self, u: jnp.ndarray, targets: Target, state: TrackState) -> tuple[Candidates, TrackState]:
+        """The others' boxes (docs/noise_model.md, Crowds): each visible one is found by its own
+        two-state chain of its range and crowd bin (`crowd_others_stay`, `crowd_others_recover`;
+        without them: with its bin's long-run detection rate of the followed person's tables,
+        p_recover / (1 - p_stay + p_recover), times its crowd bin's factor, without memory), its
+        box off by bias + scale x N(0, 1) of the followed person's tables, delayed by the latency,
+        merged with its neighbour's as the followed person's.
 
-        Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the followed person's (unused).
+        Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the model's; its `others` of
+        another length than N (the initial state's: none) starts each chain as boxed.
         """
         b, c = jax.vmap(self.bin_of)(targets), jax.vmap(self.crowd_bin_of)(targets)
-        rate = self.p_recover[b] / jnp.maximum(1.0 - self.p_stay[b] + self.p_recover[b], 1e-6)
-        rate = jnp.minimum(self.crowd_detect[c] * rate, 1.0)
+        n = targets.x_box.shape[0]
+        boxed = state.others if state.others is not None and state.others.shape == (n,) else jnp.ones(n, bool)
+        if self.crowd_others_stay is None:
+            rate = self.p_recover[b] / jnp.maximum(1.0 - self.p_stay[b] + self.p_recover[b], 1e-6)
+            rate = jnp.minimum(self.crowd_detect[c] * rate, 1.0)
+        else:
+            far = jnp.sum(targets.range[:, None] >= self.crowd_others_edges, -1).astype(jnp.int32)
+            cell = far * self.crowd_detect.shape[0] + c
+            rate = jnp.where(boxed, self.crowd_others_stay[cell], self.crowd_others_recover[cell])
         # One uniform each: found (u < rate), then u / rate, U(0, 1) given found, splits into the
         # merge (below crowd_merge) and, rescaled, the error's normal.
         found, v = u < rate, u / jnp.maximum(rate, 1e-6)
@@ -244,7 +263,8 @@ class TableDetector:
         seen = targets.x_box - targets.image_speed * self.latency_s
         x_box = seen + self.bias_px[b] + self.scale_px[b] * z
         x_box = jnp.where(merged, x_box + 0.5 * (targets.neighbour_x - targets.x_box), x_box)
-        return Candidates(targets.visible & found, x_box, jnp.arange(1, targets.x_box.shape[0] + 1))
+        found = targets.visible & found
+        return Candidates(found, x_box, jnp.arange(1, n + 1)), state._replace(others=found)
 
 
 def _fail(path, message):
@@ -339,7 +359,8 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
 
 def _crowd_tables(path, crowd) -> dict:
     """The TableDetector fields of a file's optional `crowd` section (`detector.crowd_fit`):
-    {"axes": {covered: edges, apart: edges}, "detect": table, "merge": table}; none: one neutral bin."""
+    {"axes": {covered: edges, apart: edges}, "detect": table, "merge": table, "others_range_m": edges,
+    "others_stay": table, "others_recover": table (each: range bins, covered, apart)}; none: one neutral bin."""
     if crowd is None:
         return {}
     if not isinstance(crowd, dict) or not isinstance(crowd.get("axes"), dict) or tuple(crowd["axes"]) != CROWD_AXES:
@@ -361,4 +382,14 @@ def _crowd_tables(path, crowd) -> dict:
             _fail(path, f"crowd.{name}: expected values in [{low:g}, {high:g}], got "
                         f"{table[(table < low) | (table > high)].flat[0]:g}")
         tables[f"crowd_{name}"] = jnp.asarray(table.reshape(-1))
+    if any(name in crowd for name in ("others_range_m", "others_stay", "others_recover")):
+        far = _numbers(path, "crowd.others_range_m", crowd.get("others_range_m"), None)
+        if far.ndim != 1 or not np.all(np.diff(far) > 0):
+            _fail(path, f"crowd.others_range_m: expected increasing inner bin edges [m], got {crowd.get('others_range_m')!r}")
+        tables["crowd_others_edges"] = jnp.asarray(far)
+        for name in ("others_stay", "others_recover"):
+            table = _numbers(path, f"crowd.{name}", crowd.get(name), (len(far) + 1, *shape))
+            if not np.all((table >= 0) & (table <= 1)):
+                _fail(path, f"crowd.{name}: expected probabilities in [0, 1], got {table[(table < 0) | (table > 1)].flat[0]:g}")
+            tables[f"crowd_{name}"] = jnp.asarray(table.reshape(-1))
     return {"crowd_edges": tuple(jnp.asarray(e) for e in edges), **tables}

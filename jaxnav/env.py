@@ -266,7 +266,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         held = jnp.stack([target.x_box, target.depth])
     detected, x_det, box_on = det.detected, det.x_box, jnp.where(det.detected & det.on_target, 0, -1)
     if n:
-        more = params.detector.sample_crowd(u[k:], views, tracker)
+        more, tracker = params.detector.sample_crowd(u[k:], views, tracker)
         detected, x_det, box_on = associate(
             params, held[0], unassociated, jnp.concatenate([det.detected[None], more.detected]),
             jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]))
@@ -512,7 +512,7 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         values["detector"] = default_detector()
     if config.crowd and not hasattr(values["detector"], "sample_crowd"):
         raise ValueError(f"detector: with a crowd, expected a detection model that also boxes the others "
-                         f"(sample_crowd(u, targets, state)), got {type(values['detector']).__name__}")
+                         f"(sample_crowd(u, targets, state) -> (Candidates, state)), got {type(values['detector']).__name__}")
     if config.crowd and isinstance(values["detector"], ExternalDetector) and not values["detector"].boxes:
         raise ValueError("detector: with a crowd, expected ExternalDetector(boxes=M): up to M boxes per step, "
                          "each a candidate of the association")

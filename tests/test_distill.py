@@ -304,8 +304,8 @@ def test_the_crowd_table_scales_the_chance_of_a_box_and_merges_with_the_neighbou
     hidden = sample(model, u, close._replace(covered=jnp.asarray(0.7), apart=jnp.asarray(2.0)))
     assert np.asarray(hidden.detected).mean() == pytest.approx(0.4, abs=0.03)  # 0.5 x 0.8
     views = jax.tree.map(lambda *v: jnp.stack(v), close, close._replace(covered=jnp.asarray(0.7)), alone)
-    more = jax.jit(jax.vmap(lambda u: model.sample_crowd(u, views, model.initial())))(u[:, :3])
-    lone = jax.jit(jax.vmap(lambda u: plain.sample_crowd(u, views, plain.initial())))(u[:, :3])
+    more = jax.jit(jax.vmap(lambda u: model.sample_crowd(u, views, model.initial())[0]))(u[:, :3])
+    lone = jax.jit(jax.vmap(lambda u: plain.sample_crowd(u, views, plain.initial())[0]))(u[:, :3])
     assert np.asarray(more.detected[:, 0]).mean() == pytest.approx(0.8, abs=0.03)  # long-run 0.8 / (1 - 0.8 + 0.8)
     assert not np.asarray(more.detected[:, 1]).any()
     both = np.asarray(more.detected[:, 0])
@@ -358,3 +358,25 @@ def test_the_crowd_fit_recovers_a_stand_ins_factor_and_merges():
     assert detect[-1, 0] == pytest.approx(0.3 / 0.9, abs=0.03) and detect[0, 0] == pytest.approx(1.0, abs=0.03)
     assert detect[0, -1] == 1.0 and merge[0, -1] == 0.0  # alone: the one-person tables
     assert merge[0, 0] == pytest.approx(0.25, abs=0.03) and merge[-1, 0] == pytest.approx(0.25, abs=0.05)
+    stay, recover = np.asarray(crowd["others_stay"]), np.asarray(crowd["others_recover"])
+    assert stay.shape == (len(crowd_fit.OTHERS_RANGE_M) + 1, 3, 3)  # all at 2 m: the first range bin
+    # The stand-in has no memory: both chains at its chance where they have many samples (a box
+    # before is common when uncovered, rare when covered), shrunk toward the range's pooled one elsewhere.
+    assert stay[0, 0, -1] == pytest.approx(0.9, abs=0.03) and recover[0, -1, 0] == pytest.approx(0.3, abs=0.03)
+    assert max(stay[0, -1, 0], recover[0, -1, 0]) < 0.45 < min(stay[0, 0, -1], recover[0, 0, -1])
+
+
+def test_the_others_chain_carries_their_boxes_from_step_to_step(tmp_path):
+    base = _table()
+    never_back = {**_crowd([[1.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]), "others_range_m": [],
+                  "others_stay": np.ones((1, 2, 2)).tolist(), "others_recover": np.zeros((1, 2, 2)).tolist()}
+    model = _model({**base, "crowd": never_back}, tmp_path)
+    views = jax.tree.map(lambda *v: jnp.stack(v), *[_person(100.0 + 50 * i, 40.0, 3.0) for i in range(3)])
+    state = model.initial()
+    candidates, state = model.sample_crowd(jnp.full(3, 0.5), views, state)  # no state yet: every one boxed before
+    assert np.asarray(candidates.detected).all() and state.others.shape == (3,)
+    hidden = views._replace(visible=jnp.array([True, False, True]))
+    _, state = model.sample_crowd(jnp.full(3, 0.5), hidden, state)
+    for _ in range(3):  # the one missed never comes back; the others stay boxed
+        candidates, state = model.sample_crowd(jnp.full(3, 0.5), views, state)
+        assert np.asarray(candidates.detected).tolist() == [True, False, True]
