@@ -26,10 +26,11 @@ Three models:
   second, small table over bins of each person's place among the rest in the image
   (`CROWD_AXES`: how much of the box a nearer person covers, how far the nearest other person's
   box is: `jaxnav.camera.crowding`) scales the followed person's chance of a box (`crowd_detect`;
-  the bin of a person alone keeps the one-person tables as they are), gives the others' chance of
-  a box by their range and the same bins (`crowd_others`: they are farther away, and smaller in
-  the image, than the one-person tables were fitted for), and the chance that a box merges with
-  the neighbour's (`crowd_merge`: its centre moves halfway to theirs). The default env loads
+  the bin of a person alone keeps the one-person tables as they are), gives each other their own
+  two-state chain by their range and the same bins (`crowd_others_stay`, `crowd_others_recover`:
+  they are farther away, and smaller in the image, than the one-person tables were fitted for),
+  and the chance that a box merges with the neighbour's (`crowd_merge`: its centre moves halfway
+  to theirs). The default env loads
   `DEFAULT_NOISE_MODEL`, the shipped file.
 """
 
@@ -58,8 +59,8 @@ PER_BIN_RANGES = {"p_stay": (0.0, 1.0), "p_recover": (0.0, 1.0), "p_wrong": (0.0
                   "scale_px": (0.0, np.inf)}  # allowed values; bias_px may be any finite number
 IMAGE_WIDTH_PX = DAVIS346.width  # false positives' columns lie in the image
 CROWD_AXES = ("covered", "apart")  # the crowd table's conditions (jaxnav.camera.crowding), in order
-CROWD_TABLES = ("detect", "merge")  # its tables of one value per bin: crowd_detect, crowd_merge
-# and the others' chance of a box per bin of their range (inner edges "others_range_m") and the crowd bins
+CROWD_TABLES = ("detect", "merge")  # its tables of one value per bin: crowd_detect, crowd_merge; and the
+# others' chains, "others_stay" and "others_recover", per bin of their range ("others_range_m") and the crowd bins
 
 
 class NoiseModelError(ValueError):

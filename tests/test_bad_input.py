@@ -3,6 +3,7 @@ errors before work that name the input. docs/errors.md lists what each input get
 
 import copy
 import json
+import os
 import pathlib
 import time
 
@@ -233,8 +234,11 @@ def test_a_bad_checkpoint_on_the_command_line_is_one_line(tmp_path):
     shutil.copytree(pathlib.Path(__file__).parents[1] / "eval" / "actors" / "rl", actor)
     for part in ("d", "ocdbt.process_0"):
         shutil.rmtree(actor / "params" / part)
+    # Without the suite's compilation cache: on some CPUs XLA logs a line per program it loads from
+    # it (a machine-feature mismatch of its own tuning flags), which is not this command's output.
+    alone = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
     run = subprocess.run([sys.executable, "-m", "train.evaluate", "--policy", str(actor), "--episodes", "2"],
-                         capture_output=True, text=True, timeout=600)
+                         capture_output=True, text=True, timeout=600, env=alone)
     assert run.returncode == 1
     assert run.stderr.strip().count("\n") == 0 and "cannot restore the parameters" in run.stderr, run.stderr
 
