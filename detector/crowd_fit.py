@@ -107,10 +107,14 @@ def select(records: CrowdRecords, rows: np.ndarray) -> CrowdRecords:
     return CrowdRecords(*(x[rows] for x in records))
 
 
+def _whose(records: CrowdRecords) -> np.ndarray:
+    """(S, T, P, M) bool: the detector's box m is on person p."""
+    return records.boxes_on[..., None, :] == np.arange(records.visible.shape[-1])[:, None]
+
+
 def people_detected(records: CrowdRecords) -> np.ndarray:
     """(S, T, P) bool: a box of the detector's is on the person."""
-    p = records.visible.shape[-1]
-    return np.any(records.boxes_on[..., None, :] == np.arange(p)[:, None], -1)
+    return _whose(records).any(-1)
 
 
 def crowd_bins(records: CrowdRecords, edges: dict = EDGES) -> np.ndarray:
@@ -125,8 +129,7 @@ def alone_bin(edges: dict = EDGES) -> int:
 def merged(records: CrowdRecords) -> tuple[np.ndarray, np.ndarray]:
     """(S, T, P) for each visible person with someone else in view: a box on them, and one of
     those boxes spanning their neighbour's centre too."""
-    p = records.visible.shape[-1]
-    mine = records.boxes_on[..., None, :] == np.arange(p)[:, None]  # (S, T, P, M)
+    mine = _whose(records)
     lo = np.minimum(records.x_true, records.neighbour_x)[..., None]
     hi = np.maximum(records.x_true, records.neighbour_x)[..., None]
     spans = mine & (records.boxes[..., None, :, 0] <= lo) & (records.boxes[..., None, :, 2] >= hi)
