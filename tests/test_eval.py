@@ -292,13 +292,13 @@ def test_bootstrap_intervals_on_hand_made_episodes_with_known_answers():
     reward = (np.arange(n) % 2).astype(float)[None]
     pd = _episodes(obs, alive, detected, reward, cause=np.ones(n, int))
     rl = _episodes(obs, alive, detected, reward + 100.0, cause=np.ones(n, int))
-    got = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0, resamples=4000)
+    got = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0)
     lo, hi = got["controllers"]["pd"]["mean_return"]
     assert abs(lo - 0.345) < 0.03 and abs(hi - 0.655) < 0.03
     assert got["controllers"]["rl"]["success_rate"] == [1.0, 1.0]
     assert got["differences"]["rl-pd"]["mean_return"] == pytest.approx([100.0, 100.0, 100.0])
     assert "rl-il" not in got["differences"]
-    again = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0, resamples=4000)
+    again = report.bootstrap({"pd": pd, "rl": rl}, params, seed=0)
     assert again == got  # seeded
     lines = report.interval_lines(got)
     assert lines[-1].startswith("  RL - PD") and "100 [100, 100]" in lines[-1]
