@@ -233,7 +233,7 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     assert [[r.get(k) for k in keys] for r in rows(whole)] == [[r.get(k) for k in keys] for r in rows(tmp_path / "cut")]
 
 
-@pytest.mark.slow  # 4 minutes here; the 2-process run below all-reduces over 2 devices too
+@pytest.mark.slow  # 227 s in a suite run on 2026-12-18; the 2-process run below all-reduces over 2 devices too
 @pytest.mark.xdist_group("whole")
 def test_two_devices_give_the_one_device_result(tmp_path, whole):
     assert len(jax.devices()) == 1
@@ -264,7 +264,7 @@ def test_two_processes_give_the_one_process_result(tmp_path, whole):
         (r["env_steps"], r["episodes"]) for r in map(json.loads, (whole / "metrics.jsonl").read_text().splitlines())]
 
 
-@pytest.mark.slow  # 6 minutes here (two launches); one process's resumption is in the suite
+@pytest.mark.slow  # 352 s in a suite run on 2026-12-18 (two launches); one process's resumption is in the suite
 @pytest.mark.xdist_group("whole")
 def test_a_run_over_two_processes_resumes_after_one_is_killed(tmp_path, whole):
     config = _tiny(tmp_path, "cut")

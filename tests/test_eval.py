@@ -208,7 +208,7 @@ def test_adaptive_inference_calls_the_detector_less_on_a_still_scene():
     assert runs["adaptive"].record.called[0].all()  # the first step always runs it
 
 
-# The full simulation takes 4 minutes of the suite here; the shortcut shows the same rule (-m slow runs both).
+# The full simulation took 225 s in a suite run on 2026-12-18; the shortcut shows the same rule (full: -m slow).
 @pytest.mark.parametrize("history", ["shortcut", pytest.param("full", marks=pytest.mark.slow)])
 def test_rendering_only_the_running_episodes_changes_nothing(history):
     """One episode charges into the person (too close within a few steps), the other stands
