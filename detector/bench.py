@@ -16,7 +16,12 @@ import sys
 import time
 
 import numpy as np
-import torch
+from jaxnav import extras
+
+try:
+    import torch
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 from detector import boxes as box_ops
 from detector import yolo

@@ -10,7 +10,12 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import cv2
+from jaxnav import extras
+
+try:
+    import cv2
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 import numpy as np
 
 

@@ -16,7 +16,12 @@ import json
 import pathlib
 import sys
 
-import cv2
+from jaxnav import extras
+
+try:
+    import cv2
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 import numpy as np
 
 from detector import metrics, yolo

@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import eventcam, flags, robot
+from jaxnav import eventcam, extras, flags, robot
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import MAX_CROWD, make_env
 from jaxnav.eventcam import dvs, render, sae
@@ -196,7 +196,7 @@ def line_scene(params) -> eventcam.SceneAt:
     def walk(xy, heading, speed, t):
         direction = jnp.stack([jnp.cos(heading), jnp.sin(heading)], -1)
         return eventcam.Person(xy + (speed * t)[..., None] * direction, heading,
-                               2 * jnp.pi * speed * t / params.ped_stride)
+                               2 * jnp.pi * speed * t / params.person.ped_stride)
 
     def at(line: Line, t):
         t = line.t0 + t
@@ -234,7 +234,7 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
             def widths(xy, build):  # the bodies' unclipped widths [px] (0 behind the camera)
                 ahead = jnp.cos(pose[:, 2, None]) * (xy[..., 0] - pose[:, 0, None]) + \
                     jnp.sin(pose[:, 2, None]) * (xy[..., 1] - pose[:, 1, None])
-                w = params.davis.fx * 2 * params.ped_half_width * build / jnp.maximum(ahead, params.cam_near)
+                w = params.camera.davis.fx * 2 * params.person.ped_half_width * build / jnp.maximum(ahead, params.camera.cam_near)
                 return jnp.where(ahead > 0, w, 0.0)
 
             main = person.xy if others is None else person.xy[:, 0]  # (F, 2) the clip's person
@@ -276,7 +276,7 @@ def write(out: pathlib.Path, num_images: int, frames_per_clip: int = 2, seed: in
     for split in SPLITS:
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
-    import cv2
+    cv2 = extras.load("cv2", __name__)
 
     frames, counts = [], {s: 0 for s in SPLITS}
     t0 = time.perf_counter()

@@ -18,7 +18,12 @@ import io
 import warnings
 
 import numpy as np
-import torch
+from jaxnav import extras
+
+try:
+    import torch
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 from detector import boxes as box_ops
 from detector import yolo
@@ -103,8 +108,7 @@ class Detector:
 
     def _session(self, hw: tuple[int, int]):
         if hw not in self._sessions:
-            import onnxruntime
-
+            onnxruntime = extras.load("onnxruntime", __name__)
             options = onnxruntime.SessionOptions()
             if self.threads is not None:
                 options.intra_op_num_threads = self.threads

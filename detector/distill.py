@@ -8,7 +8,7 @@ that instant goes through the shipped detector; the pixels power on `dataset.WAR
 before it (what the SAE of one window needs; the data set's frames were made the same way). Each
 step records the conditions the env knows (`jaxnav.camera.Target`), whether the person is
 labelled, and the detector's best box. One sequence in five (by seed) is held out.
-`detector.noise_fit` fits the tables on the rest and validates them on the held-out ones; the
+`jaxnav.noise.fit` fits the tables on the rest and validates them on the held-out ones; the
 file (`--out`, by default the one the env loads), its card (`README.md` beside it) and the plot
 (`--plot`) are written. The model's latency is a stated parameter (`--latency-ms`, by default the
 shipped model's 22.9 ms, the detector's batch-1 median measured when it was distilled), never the
@@ -29,7 +29,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import dataset, metrics, noise_fit, yolo
+from detector import dataset, metrics, yolo
+from jaxnav.noise import fit as noise_fit
 from detector.detector import RUNTIMES, Detector
 from jaxnav import camera, detection, flags, lidar
 from jaxnav.detection import GaussianDetector
@@ -75,7 +76,7 @@ class DistillConfig:
     latency_ms: float = 22.9
     """The detector's latency [ms] the model delays its boxes by (the shipped model's, the batch-1 median measured when it was distilled)."""
     conditions: str = "range_m,offset,image_speed_pxps,walk_speed_mps"
-    """Comma-separated conditions to bin (jaxnav.detection.AXES, edges in detector.noise_fit.EDGES); the others get one bin. Add behind_m for the background's distance (docs/noise_model.md measures both)."""
+    """Comma-separated conditions to bin (jaxnav.detection.AXES, edges in jaxnav.noise.fit.EDGES); the others get one bin. Add behind_m for the background's distance (docs/noise_model.md measures both)."""
     overwrite: bool = False
     """Replace the noise-model file OUT if it exists (the shipped one by default); without it an existing OUT is refused."""
 
@@ -133,7 +134,7 @@ def make_sequence_renderer(params, steps: int, preset: str):
     conditions (x_true, offset, range, image speed, walk speed, behind) at that instant."""
     clip = dataset.make_clip_renderer(params, 1, {preset: dvs.PRESETS[preset]}, jit=False)[preset]
     lead = (dataset.WARMUP + 1) * dataset.WINDOW_US * 1e-6  # s from power-on to the window's end
-    ends = jnp.asarray(params.dt * np.arange(1, steps + 1), jnp.float32)
+    ends = jnp.asarray(params.robot.dt * np.arange(1, steps + 1), jnp.float32)
     scene_at = dataset.line_scene(params)
 
     def run(segments, circles, view, look, pose0, vel, xy0, heading, speed, key):
@@ -150,8 +151,8 @@ def make_sequence_renderer(params, steps: int, preset: str):
         x_true = 0.5 * (box[:, 0] + box[:, 2])
         speed_px = jax.vmap(lambda a, b, pv: camera.image_speed(params, a, b, vel, pv))(x, y, ped_vel)
         behind = jax.vmap(lambda p, xy: camera.behind(params, lidar.to_local(segments, circles, p, xy,
-                                                                             params.ped_radius)))(pose, person.xy)
-        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.davis.cx) / params.davis.cx,
+                                                                             params.person.ped_radius)))(pose, person.xy)
+        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.camera.davis.cx) / params.camera.davis.cx,
                 jnp.sqrt(x * x + y * y), speed_px, jnp.full(steps, speed), behind)
 
     return jax.jit(run)
@@ -212,40 +213,6 @@ def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndar
     log(f"rendered and detected {steps} steps in {timing['seconds']:.0f} s; detector batch 1: "
         f"{timing['detector_ms_batch1_median']:.1f} ms")
     return records, np.asarray(held), timing, {"turn_rate": np.asarray(turn)}
-
-
-def read_records(path: pathlib.Path) -> tuple[noise_fit.Records, np.ndarray, dict, str]:
-    """A records file (this command's or `python -m eval.record`'s): the records, which sequences
-    are held out, its timing or run figures, and the command that made it.
-
-    Raises:
-      NoiseModelError: a file that is not such records, named with what is wrong.
-    """
-    try:
-        with np.load(path, allow_pickle=False) as stored:
-            saved = dict(stored)
-    except (OSError, ValueError, EOFError) as e:
-        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
-    missing = [k for k in (*noise_fit.Records._fields, "held_out", "timing", "command") if k not in saved]
-    if missing == ["behind"]:
-        raise detection.NoiseModelError(f"{path}: records without the behind condition (made before it existed); "
-                                        "record them again")
-    if missing:
-        raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
-    try:
-        info = json.loads(str(saved["timing"]))
-    except ValueError as e:
-        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
-    records = noise_fit.Records(*(saved[name] for name in noise_fit.Records._fields))
-    held, command = saved["held_out"], str(saved["command"])
-    shape = records.visible.shape
-    if len(shape) != 2 or any(np.shape(a) != shape for a in records) or held.shape != shape[:1]:
-        raise detection.NoiseModelError(f"{path}: records of mismatched shapes (expected (S, T) arrays and (S,) held_out)")
-    return records, held.astype(bool), info, command
-
-
-def subset(records: noise_fit.Records, rows: np.ndarray) -> noise_fit.Records:
-    return noise_fit.Records(*(np.asarray(a)[rows] for a in records))
 
 
 def fitted_rates_inside(fields: dict, report: dict, fitted: noise_fit.Records) -> int:
@@ -351,7 +318,7 @@ def card_text(fields: dict, config: DistillConfig, lines: list[str], report: dic
         "median measured when the first model was distilled), never a wall time measured here.",
         f"- Bins: {', '.join(f'{k} {v}' for k, v in fields['axes'].items())} (inner edges); a bin with few",
         f"  samples borrows {noise_fit.PSEUDO_COUNT:g} pseudo-samples from its neighbours' pooled estimate "
-        "(`detector.noise_fit`).",
+        "(`jaxnav.noise.fit`).",
         "",
         "## Validation on the held-out sequences (`docs/noise_model.png`)",
         "",
@@ -398,7 +365,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
     """The whole of `python -m detector.distill`; returns the written fields."""
     t0 = time.perf_counter()
     if config.refit:
-        read = [read_records(path) for path in config.record_paths]
+        read = [noise_fit.read_records(path) for path in config.record_paths]
         for path, (r, _, _, made_by) in zip(config.record_paths, read):
             log(f"refitting {path}: {r.visible.shape[0]} sequences of {r.visible.shape[1]} steps (made by {made_by})")
         records, held = noise_fit.union([r[0] for r in read]), np.concatenate([r[1] for r in read])
@@ -412,9 +379,9 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
                             **records._asdict())
         sources = [{"file": str(path), "sequences": config.sequences, "command": command, "info": timing}]
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
-    fields = noise_fit.fit(subset(records, fit_rows), config.edges, latency_s=config.latency_ms * 1e-3)
-    report = noise_fit.validate(fields, subset(records, val_rows), jax.random.key(config.seed))
-    lines = summary_lines(fields, report, subset(records, fit_rows))
+    fields = noise_fit.fit(noise_fit.subset(records, fit_rows), config.edges, latency_s=config.latency_ms * 1e-3)
+    report = noise_fit.validate(fields, noise_fit.subset(records, val_rows), jax.random.key(config.seed))
+    lines = summary_lines(fields, report, noise_fit.subset(records, fit_rows))
     for line in lines:
         log(line)
     digest = hashlib.sha256(pathlib.Path(config.weights).read_bytes()).hexdigest()
@@ -422,7 +389,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
         "command": command, "sources": sources, "weights": pathlib.Path(config.weights).name,
         "weights_sha256": digest, "sequences": len(held), "steps": int(records.visible.shape[1]),
         "fit_sequences": len(fit_rows), "held_out_sequences": len(val_rows),
-        "steps_visible_fit": int(subset(records, fit_rows).visible.sum()),
+        "steps_visible_fit": int(noise_fit.subset(records, fit_rows).visible.sum()),
         "seconds": round(time.perf_counter() - t0, 1), "validation": lines,
     }
     out = pathlib.Path(config.out)

@@ -12,7 +12,12 @@ import dataclasses
 import pathlib
 import sys
 
-import cv2
+from jaxnav import extras
+
+try:
+    import cv2
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 import numpy as np
 
 from detector import yolo

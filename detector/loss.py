@@ -13,8 +13,13 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import torch
-import torch.nn.functional as F
+from jaxnav import extras
+
+try:
+    import torch
+    import torch.nn.functional as F
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 # Cell offsets tried for each target: its own cell, then left, up, right, down (x, y).
 _OFFSETS = torch.tensor([[0, 0], [1, 0], [0, 1], [-1, 0], [0, -1]], dtype=torch.float32) * 0.5

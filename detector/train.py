@@ -21,9 +21,15 @@ import pathlib
 import sys
 import time
 
-import cv2
 import numpy as np
-import torch
+
+from jaxnav import extras
+
+try:
+    import cv2
+    import torch
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 from detector import boxes as box_ops
 from detector import loss as yolo_loss

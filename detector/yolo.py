@@ -18,8 +18,13 @@ import dataclasses
 import math
 from typing import Sequence
 
-import torch
-from torch import nn
+from jaxnav import extras
+
+try:
+    import torch
+    from torch import nn
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 # (from, repeats, block, args): upstream yolov5s.yaml's backbone and head, before scaling.
 ARCHITECTURE = (

@@ -51,14 +51,14 @@ def step_scene(params, world) -> eventcam.SceneAt:
     0.1 s of it)."""
     def at(step: Step, t):
         pose = robot.integrate(step.pose, jnp.where(t < 0, step.vel_before, step.vel), t)
-        ped = pedestrian.locate(world, step.ped_s + step.ped_v * t, step.ped_v, params.ped_stride)
+        ped = pedestrian.locate(world, step.ped_s + step.ped_v * t, step.ped_v, params.person.ped_stride)
         person = eventcam.Person(ped.xy, ped.heading, ped.gait_phase)
         if step.crowd is None:
             return pose, person
         c = step.crowd
         speed = jnp.sqrt(jnp.sum(c.velocity**2, -1))
         others = eventcam.Person(c.xy + c.velocity * t, jnp.arctan2(c.velocity[:, 1], c.velocity[:, 0]),
-                                 c.gait_phase + 2 * jnp.pi * speed * t / params.ped_stride)
+                                 c.gait_phase + 2 * jnp.pi * speed * t / params.person.ped_stride)
         return pose, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), person, others)
 
     return at
@@ -73,9 +73,9 @@ def make_camera(params, world, scene: eventcam.Scene, preset: str = "clean", his
     shortcut (the data set's 2)."""
     if window not in WINDOWS:
         raise ValueError(f"window: expected one of {', '.join(WINDOWS)}, got {window!r}")
-    per_step = int(round(params.dt / (eventcam.WINDOW_US * 1e-6)))
+    per_step = int(round(params.robot.dt / (eventcam.WINDOW_US * 1e-6)))
     camera = eventcam.batched(eventcam.make_camera(
-        params, scene, step_scene(params, world), params.dt - latency_s, history=history,
+        params, scene, step_scene(params, world), params.robot.dt - latency_s, history=history,
         warmup=per_step - 1 if history == "full" else warmup, preset=dvs.PRESETS[preset],
         window="count" if window == "count" else "time", count=count))
     shot = jax.jit(lambda dense, boxes: jax.tree.map(lambda x: x[:, 0], camera.shot(dense, boxes)))

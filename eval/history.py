@@ -47,7 +47,7 @@ def compare(steps: int = 300, seed: int = 0, weights: str | None = None, log=pri
 
     env = make_env("paper")
     ep = run_episodes(env, make_pd_policy(env.params), seeds.stream(seed, "evaluation"), 1)
-    track = motion(ep, steps, env.params.dt)
+    track = motion(ep, steps, env.params.robot.dt)
     latency = default_detector().latency_s
     scene = cam.scene_of(env.scenario)
     full = cam.make_camera(env.params, env.params.world, scene, history="full", latency_s=latency)

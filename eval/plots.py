@@ -5,7 +5,12 @@ from __future__ import annotations
 
 import pathlib
 
-import cv2
+from jaxnav import extras
+
+try:
+    import cv2
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 import matplotlib
 import numpy as np
 
@@ -48,13 +53,13 @@ def trajectories(path: pathlib.Path, scenario, params, runs: dict) -> None:
 def timeseries(path: pathlib.Path, name: str, params, ep) -> None:
     """v_r, w_r, x_box, d_ped of the first episode over time, with the targets and bands."""
     steps = ep.alive[:, 0]
-    t = params.dt * (np.flatnonzero(steps) + 1)
+    t = params.robot.dt * (np.flatnonzero(steps) + 1)
     obs = ep.obs[steps, 0]
     detected = ep.detected[steps, 0]
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
-    rows = (("v_r [m/s]", 0, None, (params.v_min, params.v_max)), ("w_r [rad/s]", 1, 0.0, (-params.w_max, params.w_max)),
-            ("x_box [px]", 2, params.x_target, (0, params.davis.width)),
-            ("d_ped [m]", 3, params.d_target, (params.d_ped_min, params.d_ped_max)))
+    rows = (("v_r [m/s]", 0, None, (params.robot.v_min, params.robot.v_max)), ("w_r [rad/s]", 1, 0.0, (-params.robot.w_max, params.robot.w_max)),
+            ("x_box [px]", 2, params.task.x_target, (0, params.camera.davis.width)),
+            ("d_ped [m]", 3, params.task.d_target, (params.task.d_ped_min, params.task.d_ped_max)))
     for ax, (label, i, target, band) in zip(axes, rows):
         ax.plot(t, obs[:, i], lw=1, color="tab:blue")
         if i >= 2:

@@ -7,12 +7,12 @@ normalised action each step, clipped to [-1, 1]). Per step it keeps what the noi
 needs: the env's ideal view after the step (`jaxnav.env.target_of`: visibility, box column,
 offset, range, image speed, walking speed; the conditions the model looks up there), the
 detector's best box and score, the renderer's box of the person in the read window and the
-robot's velocity and pose. Episodes are cut into sequences of `--chunk` steps (`detector.noise_fit.Records`,
+robot's velocity and pose. Episodes are cut into sequences of `--chunk` steps (`jaxnav.noise.fit.Records`,
 (S, T)); one episode in five is held out. The file has the layout of `detector.distill`'s records:
 `python -m detector.distill --refit --records OPEN.npz,LOOP.npz` fits the union.
 
 With `--crowd N` others walk too, and the file also keeps what the crowd's part of the model is
-fitted on (`detector.crowd_fit.CrowdRecords`, the `crowd_` arrays): every person's ideal view
+fitted on (`jaxnav.noise.crowd_fit.CrowdRecords`, the `crowd_` arrays): every person's ideal view
 with their place among the rest (`jaxnav.camera.crowding`), every box the detector gave (up to
 N + 2) and whom each is on, the association's state at each sequence's start and whom the
 robot's box was on.
@@ -30,7 +30,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import crowd_fit, metrics, noise_fit
+from detector import metrics
+from jaxnav.noise import crowd_fit
+from jaxnav.noise import fit as noise_fit
 from eval import loop
 from eval import camera as cam
 from eval.config import (ACTORS, MAX_CROWD, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency,
@@ -87,7 +89,7 @@ class RecordConfig(ControllersOnMaps):
     latency_ms: float = -1.0
     """The read window ends this long before the control instant; -1: the shipped noise model's."""
     crowd: int = 0
-    """Others walking in every episode (jaxnav.crowd); with some, the records of every person and box as well (python -m detector.crowd_fit)."""
+    """Others walking in every episode (jaxnav.crowd); with some, the records of every person and box as well (python -m jaxnav.noise.crowd_fit)."""
     overwrite: bool = False
     """Replace OUT if it exists."""
 
@@ -165,7 +167,7 @@ def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[
 
 def crowd_records(run: loop.Run, latency_s: float, rows: np.ndarray, steps: np.ndarray):
     """The crowd's part of the run's sequences (`to_records`' rows and steps): a
-    `detector.crowd_fit.CrowdRecords`, the followed person first among the people; the columns of
+    `jaxnav.noise.crowd_fit.CrowdRecords`, the followed person first among the people; the columns of
     where the bodies were when the read window ended (the offsets, which pick a bin, of the env's)."""
     rec, ep = run.record, run.episodes
     t, b = steps, rows[:, None]
@@ -208,7 +210,7 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
         log(f"{spec}: {', '.join(names)} x {e} episodes side by side, at most {config.max_steps} steps")
         run = loop.run(env, batched_policy(list(policies.values()), e), state, camera, detector,
                        max_steps=config.max_steps, key=jax.random.fold_in(key_map, 1))
-        records, rows, steps = to_records(run, latency, env.params.davis.cx, config.chunk)
+        records, rows, steps = to_records(run, latency, env.params.camera.davis.cx, config.chunk)
         parts.append(records)
         if config.crowd:
             for name, value in crowd_records(run, latency, rows, steps)._asdict().items():

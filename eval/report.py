@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxnav import stats
 from jaxnav.rollout import Episodes
 from train.evaluate import STATS, summarize
 
@@ -60,15 +61,14 @@ def bootstrap(episodes: dict, params, seed: int, resamples: int = 1000) -> dict:
     n = len(episodes[names[0]].cause)
     rng = np.random.default_rng(seed)
     draws = {name: {f: np.empty(resamples) for f in INTERVAL_FIGURES} for name in names}
-    for b in range(resamples):
-        rows = rng.integers(0, n, n)
+    for b, rows in enumerate(stats.resampled_rows(rng, n, resamples)):
         for name in names:
             m = metrics(episodes[name].select(rows), params)
             for f in INTERVAL_FIGURES:
                 draws[name][f][b] = m[f]
 
     def interval(x):
-        return [float(np.percentile(x, 2.5)), float(np.percentile(x, 97.5))]
+        return stats.interval(x).tolist()
 
     point = {name: metrics(ep, params) for name, ep in episodes.items()}
     out = {"resamples": resamples, "controllers": {name: {f: interval(draws[name][f]) for f in INTERVAL_FIGURES}
@@ -113,7 +113,7 @@ def detector_figures(episodes: Episodes, record, params, detector_s: float, call
         "detection_rate_in_view": float((found & in_view).sum() / max(in_view.sum(), 1)),
         "on_person_rate_in_view": float(on_person.sum() / max(in_view.sum(), 1)),
         "false_positives_per_step": float((found & ~on_person).sum() / max(steps, 1)),
-        "lost_s_per_episode": float(((~episodes.detected) & alive).sum(0).mean() * params.dt),
+        "lost_s_per_episode": float(((~episodes.detected) & alive).sum(0).mean() * params.robot.dt),
         "detector_calls": int(calls),
         "calls_saved": float(1.0 - calls / max(steps, 1)),
         "detector_ms_per_call": float(1e3 * detector_s / max(calls, 1)),

@@ -102,7 +102,7 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
 
 
 def _max_steps(config: EvalConfig, env) -> int:
-    return config.max_steps or int(round(env.params.time_limit / env.params.dt))
+    return config.max_steps or int(round(env.params.task.time_limit / env.params.robot.dt))
 
 
 def batched_policy(policies: list, episodes: int):
@@ -145,7 +145,7 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
     state = loop.starts(env, seeds.stream(config.seed, "evaluation"), e, len(names))
     videos = {}
     if config.video:
-        videos = {i * e: plots.Video(out / f"{name}.mp4", env.scenario, fps=1.0 / env.params.dt)
+        videos = {i * e: plots.Video(out / f"{name}.mp4", env.scenario, fps=1.0 / env.params.robot.dt)
                   for i, name in enumerate(names)}
 
     frames = {i * e: [] for i in range(len(names))} if config.mcap else {}
@@ -181,18 +181,18 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
         results[name]["_episodes"] = ep
         if config.mcap:
             alive = ep.alive[:, 0]
-            record_episode(out / f"{name}.mcap", env.scenario, env.params.world, env.params.dt, ep.pose[alive, 0],
+            record_episode(out / f"{name}.mcap", env.scenario, env.params.world, env.params.robot.dt, ep.pose[alive, 0],
                            plots.pedestrian_xy(env.params, ep.ped_s[alive, 0]), ep.obs[alive, 0],
                            ep.detected[alive, 0], ep.reward[alive, 0], sae=np.stack(frames[i * e]),
                            det_box=rec.det_box[alive, 0], true_box=rec.true_box[alive, 0])
-    simulated = result.episodes.alive.sum() * env.params.dt
+    simulated = result.episodes.alive.sum() * env.params.robot.dt
     timing = {
         "wall_s": round(wall, 2),
         "compile_s": round(result.compile_s, 2),
         "batch": len(names) * e,
         "simulated_episode_s": round(float(simulated), 1),
         "wall_s_per_100_s_episode": round(float(100.0 * wall / simulated), 2),
-        "ms_per_episode_step": {k: round(1e3 * v / (simulated / env.params.dt), 2) for k, v in result.seconds.items()},
+        "ms_per_episode_step": {k: round(1e3 * v / (simulated / env.params.robot.dt), 2) for k, v in result.seconds.items()},
         "detector_calls": result.detector_calls,
         "detector_batches": result.detector_batches,
         "latency_s": latency,

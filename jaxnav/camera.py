@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import lidar
+from jaxnav import checks, lidar
 
 
 class Target(NamedTuple):
@@ -58,6 +58,27 @@ DAVIS346 = Intrinsics(fx=293.0, fy=293.0, cx=173.0, cy=130.0, width=346.0, heigh
 REALSENSE = Intrinsics(fx=385.0, fy=385.0, cx=320.0, cy=240.0, width=640.0, height=480.0)  # D435 depth, 640 x 480
 
 
+@struct.dataclass
+class CameraParams:
+    """The event camera and the depth camera beside it; `Params.camera`."""
+
+    davis: Intrinsics = DAVIS346  # px: fx, fy 293, principal point (173, 130), 346 x 260
+    cam_mount: float = 0.8  # m above the floor
+    cam_near: float = 0.2  # m, nothing closer is imaged
+    min_visible: float = 0.5  # fraction of the body's width that must be in the image
+    # Depth camera (RealSense D435 depth stream, 640 x 480)
+    realsense: Intrinsics = REALSENSE  # px: fx, fy 385, principal point (320, 240), 640 x 480
+    depth_noise_2m: float = 0.015  # m, std of the depth reading at 2 m; grows with depth^2
+    rs_range_max: float = 10.0  # m, the depth read where the ray meets nothing
+
+    def check(self) -> None:
+        """ValueError naming the first field out of its range."""
+        check_intrinsics("davis", self.davis)
+        check_intrinsics("realsense", self.realsense)
+        checks.fields(self, skip=("davis", "realsense"), positive=("cam_mount", "cam_near", "rs_range_max"),
+                      non_negative=("depth_noise_2m",), fractions=("min_visible",))
+
+
 def check_intrinsics(name: str, value) -> None:
     """ValueError naming `name.field` unless `value` is an `Intrinsics` of positive finite numbers."""
     if not isinstance(value, Intrinsics):
@@ -70,9 +91,9 @@ def check_intrinsics(name: str, value) -> None:
 
 def homography(params) -> jnp.ndarray:
     """tf_DAVIS->RealSense (paper Eq. 3) for co-located cameras: K_rs K_davis^-1, (3, 3)."""
-    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
+    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
     k_davis_inv = jnp.array([[1 / fx, 0.0, -cx / fx], [0.0, 1 / fy, -cy / fy], [0.0, 0.0, 1.0]])
-    return params.realsense.matrix() @ k_davis_inv
+    return params.camera.realsense.matrix() @ k_davis_inv
 
 
 def observe_target(params, local: lidar.Local, vel: jnp.ndarray, ped_vel_local: jnp.ndarray) -> Target:
@@ -111,7 +132,7 @@ def _observe(params, local: lidar.Local, x, y, vel, body_vel, own) -> Target:
     u0, v0, u1, v1 = box[..., 0], box[..., 1], box[..., 2], box[..., 3]
     visible = in_view & ~lidar.occluded(local, x, y, own)
     x_box = 0.5 * (u0 + u1)
-    cx = params.davis.cx
+    cx = params.camera.davis.cx
     depth, in_depth_image = read_depth(params, local, x_box, 0.5 * (v0 + v1))
     return Target(
         visible=visible & in_depth_image,
@@ -174,34 +195,34 @@ def behind(params, local: lidar.Local, x=None, y=None, own=None) -> jnp.ndarray:
     hits = jnp.concatenate([jnp.broadcast_to(lidar.ray_segments(ux, uy, local.ax, local.ay, local.bx, local.by),
                                              (*circles.shape[:-1], local.ax.shape[0])), circles], -1)
     first = jnp.min(jnp.where(hits > dist[..., None], hits, jnp.inf), -1)
-    return jnp.minimum(first, params.rs_range_max) - dist
+    return jnp.minimum(first, params.camera.rs_range_max) - dist
 
 
 def project_body(params, x, y):
     """The box (4,) u0, v0, u1, v1 [px] of the body's cylinder centred at (x, y) in the robot frame,
     clipped to the image, and whether it is in front with `min_visible` of its width in view
     (x, y (N,): boxes (N, 4))."""
-    front = x > params.cam_near
-    xs = jnp.maximum(x, params.cam_near)
-    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
-    u_left = cx - fx * (y + params.ped_half_width) / xs
-    u_right = cx - fx * (y - params.ped_half_width) / xs
-    v_top = cy - fy * (params.ped_height - params.cam_mount) / xs
-    v_bottom = cy + fy * params.cam_mount / xs
-    u0, u1 = jnp.clip(u_left, 0, params.davis.width), jnp.clip(u_right, 0, params.davis.width)
-    v0, v1 = jnp.clip(v_top, 0, params.davis.height), jnp.clip(v_bottom, 0, params.davis.height)
-    enough = (u1 - u0) >= params.min_visible * (u_right - u_left)
+    front = x > params.camera.cam_near
+    xs = jnp.maximum(x, params.camera.cam_near)
+    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
+    u_left = cx - fx * (y + params.person.ped_half_width) / xs
+    u_right = cx - fx * (y - params.person.ped_half_width) / xs
+    v_top = cy - fy * (params.person.ped_height - params.camera.cam_mount) / xs
+    v_bottom = cy + fy * params.camera.cam_mount / xs
+    u0, u1 = jnp.clip(u_left, 0, params.camera.davis.width), jnp.clip(u_right, 0, params.camera.davis.width)
+    v0, v1 = jnp.clip(v_top, 0, params.camera.davis.height), jnp.clip(v_bottom, 0, params.camera.davis.height)
+    enough = (u1 - u0) >= params.camera.min_visible * (u_right - u_left)
     return jnp.stack([u0, v0, u1, v1], -1), front & enough
 
 
 def image_speed(params, x, y, vel, ped_vel_local):
     """() px/s: d/dt of the column u = cx - fx y / x of a point at (x, y) in the robot frame moving
     at `ped_vel_local` (2,) m/s, seen from a robot driving at `vel` (2,) = v [m/s], w [rad/s]."""
-    xs = jnp.maximum(x, params.cam_near)
+    xs = jnp.maximum(x, params.camera.cam_near)
     v, w = vel[0], vel[1]
     dx = ped_vel_local[0] - v + w * y  # relative motion in the rotating robot frame
     dy = ped_vel_local[1] - w * x
-    return -params.davis.fx * (dy * xs - y * dx) / (xs * xs)
+    return -params.camera.davis.fx * (dy * xs - y * dx) / (xs * xs)
 
 
 def read_depth(params, local: lidar.Local, u, v):
@@ -215,12 +236,12 @@ def read_depth(params, local: lidar.Local, u, v):
     w = h[2, 0] * u + h[2, 1] * v + h[2, 2]
     xr = (h[0, 0] * u + h[0, 1] * v + h[0, 2]) / w
     yr = (h[1, 0] * u + h[1, 1] * v + h[1, 2]) / w
-    inside = (xr >= 0) & (xr <= params.realsense.width) & (yr >= 0) & (yr <= params.realsense.height)
-    k = -(xr - params.realsense.cx) / params.realsense.fx  # ray (1, k) in the robot frame
+    inside = (xr >= 0) & (xr <= params.camera.realsense.width) & (yr >= 0) & (yr <= params.camera.realsense.height)
+    k = -(xr - params.camera.realsense.cx) / params.camera.realsense.fx  # ray (1, k) in the robot frame
     norm = jnp.sqrt(1.0 + k * k)
     ux, uy = 1.0 / norm, k / norm
     rx, ry = ux[..., None], uy[..., None]  # rays (one, or (N,)) against every segment and circle
     r = jnp.min(lidar.ray_segments(rx, ry, local.ax, local.ay, local.bx, local.by), -1, initial=jnp.inf)
     r = jnp.minimum(r, jnp.min(lidar.ray_circles(rx, ry, local.cx, local.cy, local.cr), -1))
-    depth = jnp.where(jnp.isfinite(r), r * ux, params.rs_range_max)
-    return jnp.minimum(depth, params.rs_range_max), inside
+    depth = jnp.where(jnp.isfinite(r), r * ux, params.camera.rs_range_max)
+    return jnp.minimum(depth, params.camera.rs_range_max), inside

@@ -21,18 +21,51 @@ Functions take one episode's crowd, (N,) or (N, 2) arrays; `jaxnav.env` vmaps th
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
+from jaxnav import checks
 from jaxnav import world as worlds
+from jaxnav.scenario import MAX_WALK_SPEED
 from jaxnav.world import path_rows
 
 LOOKAHEAD_M = 1.5  # m ahead on the lane that a person steers toward
 SPEED_CAP = 1.3  # a person walks at most this times its desired speed (Helbing and Molnar)
 SEPARATION_ITERATIONS = 2  # rounds of moving overlapping bodies apart per step
 _TINY = 1e-6
+
+
+@struct.dataclass
+class CrowdParams:
+    """The others' bodies, lanes and social forces, and the robot's association of its box among
+    everyone's; `Params.crowd`. How many walk is static: `EnvConfig.crowd`."""
+
+    crowd_radius: float = 0.25  # m, each other's body, as the followed person's
+    crowd_lane: float = 0.6  # m, each walks a lane up to this far beside the route
+    crowd_speed_range: tuple = (0.5, 1.3)  # m/s, each one's desired speed (ours)
+    sf_tau: float = 0.5  # s, relaxation time toward the desired velocity (Helbing and Molnar)
+    sf_v0: float = 2.1  # m^2/s^2, strength of the repulsion between people (V0)
+    sf_sigma: float = 0.3  # m, its range
+    sf_u0: float = 10.0  # m^2/s^2, strength of the repulsion of walls and obstacles (U0)
+    sf_r: float = 0.2  # m, its range (R)
+    sf_view: float = math.radians(200.0)  # rad, the view cone 2 phi: pushes from outside count sf_behind
+    sf_behind: float = 0.5  # weight c of a push from outside the view cone
+    # The robot's box: the one nearest the last, within a gate that opens while none is taken (ours; jaxnav.env.associate)
+    assoc_gate_px: float = 50.0  # px, the gate right after a step with a box
+    assoc_gate_growth_px: float = 25.0  # px added per step without one
+
+    def check(self) -> None:
+        """ValueError naming the first field out of its range."""
+        checks.fields(self, pairs=("crowd_speed_range",), positive=("crowd_radius", "sf_tau", "sf_sigma", "sf_r", "sf_view"),
+                      non_negative=("crowd_lane", "sf_v0", "sf_u0", "assoc_gate_px", "assoc_gate_growth_px"),
+                      fractions=("sf_behind",))
+        lo, hi = self.crowd_speed_range
+        checks.need(self, "crowd_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
+        checks.need(self, "sf_view", self.sf_view <= 2 * math.pi, "at most 2 pi rad")
 
 
 class Crowd(NamedTuple):
@@ -91,7 +124,7 @@ def _nearest_obstacle(world, x, y, radius):
 
 def _other_radii(params, m: int) -> jnp.ndarray:
     """(M,) radii of the bodies that push and are not pushed: the followed person(s), the robot last."""
-    return jnp.concatenate([jnp.full(m - 1, params.ped_radius), jnp.array([params.robot_radius])])
+    return jnp.concatenate([jnp.full(m - 1, params.person.ped_radius), jnp.array([params.robot.robot_radius])])
 
 
 def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear_s: tuple = (0.0, 0.0)) -> Crowd:
@@ -106,13 +139,13 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear
     width = jnp.clip(clear_s[1], 0.0, world.path_length) - lo
     s = jax.random.uniform(key_s, (count,)) * (world.path_length - width)
     s = jnp.where(s >= lo, s + width, s)
-    lane = (2.0 * jax.random.uniform(key_lane, (count,)) - 1.0) * params.crowd_lane
+    lane = (2.0 * jax.random.uniform(key_lane, (count,)) - 1.0) * params.others.crowd_lane
     direction = jnp.where(jax.random.bernoulli(key_dir, 0.5, (count,)), 1.0, -1.0)
-    lo, hi = params.crowd_speed_range
+    lo, hi = params.others.crowd_speed_range
     speed = lo + (hi - lo) * jax.random.uniform(key_speed, (count,))
     x, y, _, _ = _lane_point(world, s, lane)
     # Where the lane runs too close to a wall for a body, walk the route itself (kept clear of walls).
-    d, _, _ = _nearest_obstacle(world, x, y, params.crowd_radius)
+    d, _, _ = _nearest_obstacle(world, x, y, params.others.crowd_radius)
     cramped = d < 0.05
     lane = jnp.where(cramped, 0.0, lane)
     x, y, _, _ = _lane_point(world, s, lane)
@@ -122,9 +155,9 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear
     x, y = jnp.where(placed, given[:, 0], x), jnp.where(placed, given[:, 1], y)
     direction, s, lane = (jnp.where(placed, given[:, k], v) for k, v in ((2, direction), (3, s), (4, lane)))
     # Kept off the robot by more than the collision rule's reach, so that no episode begins as one.
-    roomy = params.replace(robot_radius=params.d_col_min + 0.3)
+    roomy = params.replace(robot=params.robot.replace(robot_radius=params.task.d_col_min + 0.3))
     for _ in range(4):
-        d, wx, wy = _nearest_obstacle(world, x, y, params.crowd_radius)
+        d, wx, wy = _nearest_obstacle(world, x, y, params.others.crowd_radius)
         x, y = _separate(x, y, roomy, avoid_xy, (d, wx, wy, x, y), iterations=2)
     return Crowd(jnp.stack([x, y], -1), jnp.zeros((count, 2)), s, direction, lane, speed,
                  2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
@@ -140,7 +173,7 @@ def _separate(x, y, params, others_xy, wall, iterations: int = SEPARATION_ITERAT
         elsewhere is taken along (wx, wy) (exact for a flat face), so a round needs no lookup.
     """
     gap0, wx, wy, at_x, at_y = wall
-    r = params.crowd_radius
+    r = params.others.crowd_radius
     n = x.shape[0]
     ox, oy = others_xy[:, 0], others_xy[:, 1]
     reach = r + _other_radii(params, others_xy.shape[0])
@@ -160,33 +193,33 @@ def _separate(x, y, params, others_xy, wall, iterations: int = SEPARATION_ITERAT
 
 
 def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
-    """One control period `params.dt` of the social force model, then overlapping bodies apart.
+    """One control period `params.robot.dt` of the social force model, then overlapping bodies apart.
 
     Args:
       others_xy: (M, 2) m, the followed person then the robot: they push and are not pushed.
     """
-    r, dt = params.crowd_radius, params.dt
+    r, dt = params.others.crowd_radius, params.robot.dt
     x, y = crowd.xy[:, 0], crowd.xy[:, 1]
     vx, vy = crowd.velocity[:, 0], crowd.velocity[:, 1]
     goal_x, goal_y, tx, ty = _lane_point(world, crowd.s + crowd.direction * LOOKAHEAD_M, crowd.lane)
     gx, gy = goal_x - x, goal_y - y
     norm = jnp.maximum(jnp.sqrt(gx * gx + gy * gy), _TINY)
     ex, ey = gx / norm, gy / norm  # where it wants to go
-    fx, fy = (crowd.speed * ex - vx) / params.sf_tau, (crowd.speed * ey - vy) / params.sf_tau
+    fx, fy = (crowd.speed * ex - vx) / params.others.sf_tau, (crowd.speed * ey - vy) / params.others.sf_tau
 
     # People: the crowd, then the followed person and the robot; b between the bodies' surfaces.
     # Two blocks (the crowd among itself, the bodies that are not pushed), each summed on its own.
     n = x.shape[0]
-    cos_view = jnp.cos(params.sf_view / 2)
+    cos_view = jnp.cos(params.others.sf_view / 2)
 
     def push(dx, dy, reach):
         """Each one's summed push (N,) x, y from bodies at offsets dx, dy (N, K) (them to me)."""
         centre = jnp.maximum(jnp.sqrt(dx * dx + dy * dy), _TINY)
         b = jnp.maximum(centre - reach, 0.0)
-        strength = params.sf_v0 / params.sf_sigma * jnp.exp(-b / params.sf_sigma) / centre
+        strength = params.others.sf_v0 / params.others.sf_sigma * jnp.exp(-b / params.others.sf_sigma) / centre
         # In view when the other is within phi of the walking direction: cos(angle to them) >= cos(phi).
         seen = -(dx * ex[:, None] + dy * ey[:, None]) >= cos_view * centre
-        return jnp.where(seen, strength, params.sf_behind * strength)
+        return jnp.where(seen, strength, params.others.sf_behind * strength)
 
     dx, dy = x[:, None] - x[None, :], y[:, None] - y[None, :]
     among = jnp.where(jnp.eye(n, dtype=bool), 0.0, push(dx, dy, 2 * r))  # not oneself
@@ -196,7 +229,7 @@ def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
     fixed = push(dx, dy, r + _other_radii(params, others_xy.shape[0])[None, :])
     fx, fy = fx + jnp.sum(fixed * dx, 1), fy + jnp.sum(fixed * dy, 1)
     d, wx, wy = _nearest_obstacle(world, x, y, r)
-    wall = params.sf_u0 / params.sf_r * jnp.exp(-jnp.maximum(d, 0.0) / params.sf_r)
+    wall = params.others.sf_u0 / params.others.sf_r * jnp.exp(-jnp.maximum(d, 0.0) / params.others.sf_r)
     fx, fy = fx + wall * wx, fy + wall * wy
 
     vx, vy = vx + fx * dt, vy + fy * dt
@@ -211,7 +244,7 @@ def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
     return crowd._replace(xy=jnp.stack([nx, ny], -1), velocity=jnp.stack([vx, vy], -1),
                           s=jnp.clip(s, 0.0, world.path_length),
                           direction=jnp.where(turn, -crowd.direction, crowd.direction),
-                          gait_phase=(crowd.gait_phase + 2 * jnp.pi * walked / params.ped_stride) % (2 * jnp.pi))
+                          gait_phase=(crowd.gait_phase + 2 * jnp.pi * walked / params.person.ped_stride) % (2 * jnp.pi))
 
 
 def circles(crowd: Crowd, radius) -> jnp.ndarray:

@@ -359,7 +359,7 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
 
 
 def _crowd_tables(path, crowd) -> dict:
-    """The TableDetector fields of a file's optional `crowd` section (`detector.crowd_fit`):
+    """The TableDetector fields of a file's optional `crowd` section (`jaxnav.noise.crowd_fit`):
     {"axes": {covered: edges, apart: edges}, "detect": table, "merge": table, "others_range_m": edges,
     "others_stay": table, "others_recover": table (each: range bins, covered, apart)}; none: one neutral bin."""
     if crowd is None:

@@ -18,10 +18,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import camera, crowd, lidar, pedestrian, reward, robot
+from jaxnav import camera, crowd, lidar, pedestrian, reward, robot, start
 from jaxnav.detection import DEFAULT_NOISE_MODEL, ExternalDetector, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
-from jaxnav.scenario import MAX_WALK_SPEED, Scenario, ScenarioError, StartRegion, check_crowd, check_route
+from jaxnav.scenario import Scenario, ScenarioError, StartRegion, check_crowd, check_route
+from jaxnav.start import sample_start
 from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
@@ -33,80 +34,24 @@ MAX_CROWD = 64  # other pedestrians at most (EnvConfig.crowd)
 
 @struct.dataclass
 class Params:
-    """Everything physical: constants, noise scales, reward weights, the map. A pytree, so a batch
-    of Params can be vmapped for domain randomisation. Defaults from the paper (Table 1) and docs/world.md."""
+    """Everything physical, one group per concern, each beside the module that uses it and with its
+    own range checks. A pytree, so a batch of Params can be vmapped for domain randomisation.
+    Defaults from the paper (Table 1) and docs/world.md. Each field of a group has one name in the
+    whole of Params, the name `make_env` takes: `make_env(lidar_noise=0.0)` sets `params.lidar.lidar_noise`."""
 
     world: World
     detector: Any = GaussianDetector()  # a detection model (jaxnav.detection); make_env's default: the shipped table
-    # Robot (Pioneer 3-AT)
-    dt: float = 0.1  # s, control period
-    dv_max: float = 0.2  # m/s per step (2 m/s^2)
-    dw_max: float = 0.5  # rad/s per step (5.24 rad/s^2, rounded as in the paper)
-    v_min: float = 0.0  # m/s
-    v_max: float = 1.0  # m/s
-    w_max: float = 0.5  # rad/s
-    robot_radius: float = 0.30  # m, collision radius for geometry checks
-    # Pedestrian
-    ped_speed: float = 0.7  # m/s
-    ped_radius: float = 0.25  # m, as the LIDAR and the depth camera see it
-    ped_half_width: float = 0.25  # m, half the body's width for the camera box
-    ped_height: float = 1.75  # m
-    ped_stride: float = 1.0  # m walked per gait cycle
-    # Event camera (DAVIS346)
-    davis: camera.Intrinsics = camera.DAVIS346  # px: fx, fy 293, principal point (173, 130), 346 x 260
-    cam_mount: float = 0.8  # m above the floor
-    cam_near: float = 0.2  # m, nothing closer is imaged
-    min_visible: float = 0.5  # fraction of the body's width that must be in the image
-    # Depth camera (RealSense D435 depth stream, 640 x 480)
-    realsense: camera.Intrinsics = camera.REALSENSE  # px: fx, fy 385, principal point (320, 240), 640 x 480
-    depth_noise_2m: float = 0.015  # m, std of the depth reading at 2 m; grows with depth^2
-    rs_range_max: float = 10.0  # m, the depth read where the ray meets nothing
-    # LIDAR (Hokuyo URG-04LX class)
-    lidar_fov: float = math.radians(240.0)  # rad
-    lidar_range_min: float = 0.02  # m
-    lidar_range_max: float = 5.6  # m; beams with no return read this
-    lidar_noise: float = 0.01  # m, std per reading
-    # Task (paper Sec. 4.6, 4.8)
-    x_target: float = 173.0  # px
-    d_target: float = 2.0  # m
-    d_ped_min: float = 1.0  # m
-    d_ped_max: float = 3.0  # m
-    d_col_min: float = 0.5  # m
-    success_px: float = 1.0  # px, |e_x| below this and |e_d| below success_m pay r_success
-    success_m: float = 0.1  # m
-    r_success: float = 500.0
-    r_fail: float = -500.0  # collision, d_ped out of [d_ped_min, d_ped_max]
-    r_lost: float = -500.0  # pedestrian lost for more than lost_time
-    k_dist: float = 10.0  # per m^2: |e_d| = 0.3 m costs 0.9 per step
-    k_x: float = 1e-3  # per px^2: |e_x| = 30 px costs 0.9 per step
-    alpha: float = 4.0  # per m^2: the centring weight halves at |e_d| = 0.5 m
-    lost_time: float = 4.0  # s
-    time_limit: float = 120.0  # s, truncation
-    # Start region (from the scenario; see jaxnav.scenario.StartRegion)
-    start_distance: tuple = (1.5, 2.5)  # m
-    start_lateral: tuple = (-0.3, 0.3)  # m
-    start_heading: tuple = (-0.2, 0.2)  # rad
-    start_fraction: tuple = (0.0, 0.6)
-    # Pedestrian motion when EnvConfig.motion is "varied" (jaxnav.pedestrian.sample_walk)
-    ped_speed_range: tuple = (0.3, 0.9)  # m/s, the episode's base speed
-    ped_speed_max: float = 0.9  # m/s, a varied walk's top speed: below the robot's v_max, so it can catch up
-    ped_swing: float = 0.3  # the speed swings by up to this fraction of the base, over 8-20 s
-    ped_pause_prob: float = 0.5  # each of the pedestrian.PAUSES pauses happens with this probability
-    ped_pause_s: tuple = (1.0, 4.0)  # s, a pause's length
-    # The crowd (EnvConfig.crowd others; jaxnav.crowd: Helbing and Molnar 1995's social force model)
-    crowd_radius: float = 0.25  # m, each other's body, as the followed person's
-    crowd_lane: float = 0.6  # m, each walks a lane up to this far beside the route
-    crowd_speed_range: tuple = (0.5, 1.3)  # m/s, each one's desired speed (ours)
-    sf_tau: float = 0.5  # s, relaxation time toward the desired velocity (Helbing and Molnar)
-    sf_v0: float = 2.1  # m^2/s^2, strength of the repulsion between people (V0)
-    sf_sigma: float = 0.3  # m, its range
-    sf_u0: float = 10.0  # m^2/s^2, strength of the repulsion of walls and obstacles (U0)
-    sf_r: float = 0.2  # m, its range (R)
-    sf_view: float = math.radians(200.0)  # rad, the view cone 2 phi: pushes from outside count sf_behind
-    sf_behind: float = 0.5  # weight c of a push from outside the view cone
-    # Association, with a crowd: the box nearest the last one, within a gate that opens while none is taken (ours)
-    assoc_gate_px: float = 50.0  # px, the gate right after a step with a box
-    assoc_gate_growth_px: float = 25.0  # px added per step without one
+    robot: robot.RobotParams = robot.RobotParams()  # the Pioneer 3-AT: control period, increments, speed limits, radius
+    person: pedestrian.PersonParams = pedestrian.PersonParams()  # the followed person's body and walk
+    camera: camera.CameraParams = camera.CameraParams()  # the DAVIS346 and the RealSense depth camera
+    lidar: lidar.LidarParams = lidar.LidarParams()  # the 2D LIDAR
+    task: reward.TaskParams = reward.TaskParams()  # targets, reward and termination (paper Sec. 4.6, 4.8)
+    start: start.StartParams = start.StartParams()  # where episodes start
+    others: crowd.CrowdParams = crowd.CrowdParams()  # the others and the association (EnvConfig.crowd of them)
+
+
+GROUPS = {f.name: f.default for f in dataclasses.fields(Params) if f.name not in ("world", "detector")}
+FIELD_GROUP = {f.name: group for group, default in GROUPS.items() for f in dataclasses.fields(default)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -155,26 +100,6 @@ class Sim:
     crowd: Any = None  # jaxnav.crowd.Crowd of EnvConfig.crowd others (None: none)
 
 
-def _lerp(lo_hi, u):
-    return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u
-
-
-def sample_start(params: Params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """A random start (paper Alg. 2): the robot's pose (3,) and the pedestrian's arc length ()."""
-    u = jax.random.uniform(key, (4,))
-    dist = _lerp(params.start_distance, u[0])
-    lateral = _lerp(params.start_lateral, u[1])
-    heading_err = _lerp(params.start_heading, u[2])
-    length = params.world.path_length
-    s0 = dist + _lerp(params.start_fraction, u[3]) * (length - dist)
-    behind = pedestrian.locate(params.world, s0 - dist, params.ped_speed, params.ped_stride)
-    ahead = pedestrian.locate(params.world, s0, params.ped_speed, params.ped_stride)
-    left = jnp.stack([-jnp.sin(behind.heading), jnp.cos(behind.heading)])
-    xy = behind.xy + lateral * left
-    facing = jnp.arctan2(ahead.xy[1] - xy[1], ahead.xy[0] - xy[0])
-    return jnp.concatenate([xy, robot.wrap_angle(facing + heading_err)[None]]), s0
-
-
 class Sensed(struct.PyTreeNode):
     obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
     x_box: jnp.ndarray  # () px, the detected (or held) box centre: obs[2]
@@ -193,8 +118,8 @@ def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian,
                   others=None) -> tuple[lidar.Local, camera.Target, camera.Target | None]:
     """The obstacles in the robot frame, the followed person's view and the others' (None without a
     crowd), each with its place among the rest (`camera.crowding`)."""
-    local = lidar.local_obstacles(params.world, pose, ped.xy, params.ped_radius,
-                                  None if others is None else crowd.circles(others, params.crowd_radius))
+    local = lidar.local_obstacles(params.world, pose, ped.xy, params.person.ped_radius,
+                                  None if others is None else crowd.circles(others, params.others.crowd_radius))
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     ped_vel = jnp.stack([c * ped.velocity[0] + s * ped.velocity[1], c * ped.velocity[1] - s * ped.velocity[0]])
     target = camera.observe_target(params, local, vel, ped_vel)
@@ -210,7 +135,7 @@ def people_of(params: Params, sim: Sim) -> tuple[camera.Target, camera.Target | 
     a crowd) in the episode state `sim`: the conditions the detection model looked up at that step
     (one episode; vmap for a batch)."""
     params = _on_map(params, sim.world_id)
-    ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
+    ped = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.person.ped_stride)
     return _sense_target(params, sim.pose, sim.vel, ped, sim.crowd)[1:]
 
 
@@ -234,7 +159,7 @@ def associate(params: Params, last_x, unassociated, detected, x_box, box_on) -> 
     nearest = jnp.min(dist)
     # The first candidate at the minimum; a min over indices vectorises, argmin does not.
     i = jnp.min(jnp.where(dist == nearest, jnp.arange(dist.shape[0]), dist.shape[0] - 1))
-    taken = nearest <= params.assoc_gate_px + params.assoc_gate_growth_px * unassociated
+    taken = nearest <= params.others.assoc_gate_px + params.others.assoc_gate_growth_px * unassociated
     return taken, x_box[i], jnp.where(taken, box_on[i], -1)
 
 
@@ -244,7 +169,7 @@ def person_gap(params: Params, sim: Sim) -> jnp.ndarray:
     if sim.crowd is None:
         return jnp.asarray(jnp.inf, jnp.float32)
     d = jnp.sqrt(jnp.sum((sim.crowd.xy - sim.pose[:2]) ** 2, -1))
-    return jnp.min(d) - params.crowd_radius - params.robot_radius
+    return jnp.min(d) - params.others.crowd_radius - params.robot.robot_radius
 
 
 def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key,
@@ -270,31 +195,31 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         detected, x_det, box_on = associate(
             params, held[0], unassociated, jnp.concatenate([det.detected[None], more.detected]),
             jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]))
-    column = jnp.clip(x_det, 0.0, params.davis.width)
+    column = jnp.clip(x_det, 0.0, params.camera.davis.width)
     read, _ = camera.read_depth(params, local, column, target.row)
-    depth = read + params.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
+    depth = read + params.camera.depth_noise_2m * (read / 2.0) ** 2 * noise[0]
     x_box = jnp.where(detected, column, held[0])
     d_ped = jnp.where(detected, depth, held[1])
 
-    r_min, r_max = params.lidar_range_min, params.lidar_range_max
+    r_min, r_max = params.lidar.lidar_range_min, params.lidar.lidar_range_max
     scan = None
     if config.lidar_mode == "scan":
-        beams = lidar.beam_directions(params.lidar_fov, config.num_beams)
+        beams = lidar.beam_directions(params.lidar.lidar_fov, config.num_beams)
         true = lidar.scan(local, beams)
         # Per-beam noise: a window of iid normals at a random offset into a fixed table. Fresh
         # normals for all beams would cost 4x the scan itself.
         table = params.world.noise_table
         start = (u[2] * (table.shape[0] - config.num_beams)).astype(jnp.int32)
-        noisy = true + params.lidar_noise * jax.lax.dynamic_slice(table, (start,), (config.num_beams,))
+        noisy = true + params.lidar.lidar_noise * jax.lax.dynamic_slice(table, (start,), (config.num_beams,))
         scan = jnp.where(true <= r_max, jnp.clip(noisy, r_min, r_max), r_max)
         d_obs = jnp.min(scan)
         # First beam at the minimum; a plain min over indices vectorises, argmin does not.
         i = jnp.min(jnp.where(scan == d_obs, jnp.arange(config.num_beams), config.num_beams))
         theta_obs = jnp.where(d_obs < r_max, jnp.arctan2(beams[i, 1], beams[i, 0]), 0.0)
     else:
-        near = lidar.nearest(local, params.lidar_fov)
+        near = lidar.nearest(local, params.lidar.lidar_fov)
         in_range = near.distance <= r_max
-        d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar_noise * noise[1], r_min, r_max), r_max)
+        d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
     obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
     if n:
@@ -303,7 +228,7 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         person_clearance = jnp.min(jnp.sqrt(local.cx[mine] ** 2 + local.cy[mine] ** 2) - local.cr[mine])
     else:
         person_clearance = jnp.asarray(jnp.inf, jnp.float32)
-    return Sensed(obs, x_box, d_ped, d_obs, detected, box_on, tracker, target.range - params.ped_radius,
+    return Sensed(obs, x_box, d_ped, d_obs, detected, box_on, tracker, target.range - params.person.ped_radius,
                   lidar.clearance(local), person_clearance, scan)
 
 
@@ -324,7 +249,7 @@ def _on_map(params: Params, world_id) -> Params:
 
 def _walk_speed(params: Params, config: EnvConfig, walk: pedestrian.Walk, t) -> jnp.ndarray:
     if config.motion == "constant":
-        return jnp.asarray(params.ped_speed, jnp.float32)
+        return jnp.asarray(params.person.ped_speed, jnp.float32)
     return pedestrian.walk_speed(walk, t)
 
 
@@ -337,19 +262,19 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     else:
         world_id = jnp.zeros((), jnp.int32)
     if config.motion == "varied":
-        walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), params.ped_speed_range, params.ped_swing,
-                                      params.ped_pause_prob, params.ped_pause_s, params.time_limit,
-                                      params.ped_speed_max)
+        walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), params.person.ped_speed_range, params.person.ped_swing,
+                                      params.person.ped_pause_prob, params.person.ped_pause_s, params.task.time_limit,
+                                      params.person.ped_speed_max)
     else:
-        walk = pedestrian.constant_walk(params.ped_speed)
+        walk = pedestrian.constant_walk(params.person.ped_speed)
     params = _on_map(params, world_id)
     pose, s0 = sample_start(params, key_start)
     v0 = _walk_speed(params, config, walk, 0.0)
-    ped = pedestrian.locate(params.world, s0, v0, params.ped_stride)
+    ped = pedestrian.locate(params.world, s0, v0, params.person.ped_stride)
     vel = jnp.zeros(2)
     others = None
     if config.crowd:
-        clear = (s0 - params.start_distance[1] - 1.0, s0 + 1.0)  # the robot's and the person's stretch
+        clear = (s0 - params.start.start_distance[1] - 1.0, s0 + 1.0)  # the robot's and the person's stretch
         others = crowd.init(params.world, jax.random.fold_in(key_start, 3), config.crowd, params,
                             jnp.stack([ped.xy, pose[:2]]), clear)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
@@ -364,11 +289,11 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     sim = state.pipeline_state
     params = _on_map(params, sim.world_id)
     key, key_obs = jax.random.split(sim.key)
-    vel = robot.apply_action(sim.vel, action, params)
-    pose = robot.integrate(sim.pose, vel, params.dt)
-    ped_v = _walk_speed(params, config, sim.walk, sim.steps * params.dt)
-    ped_s = sim.ped_s + ped_v * params.dt
-    ped = pedestrian.locate(params.world, ped_s, ped_v, params.ped_stride)
+    vel = robot.apply_action(sim.vel, action, params.robot)
+    pose = robot.integrate(sim.pose, vel, params.robot.dt)
+    ped_v = _walk_speed(params, config, sim.walk, sim.steps * params.robot.dt)
+    ped_s = sim.ped_s + ped_v * params.robot.dt
+    ped = pedestrian.locate(params.world, ped_s, ped_v, params.person.ped_stride)
     others = None
     if config.crowd:
         others = crowd.step(params.world, sim.crowd, params, jnp.stack([ped.xy, pose[:2]]))
@@ -429,51 +354,41 @@ def default_detector() -> TableDetector:
     return load_noise_model(DEFAULT_NOISE_MODEL)
 
 
-_PARAM_FIELDS = {f.name for f in dataclasses.fields(Params)} - {"world"}
 _CONFIG_FIELDS = {f.name for f in dataclasses.fields(EnvConfig)}
-
-
-_RANGES = ("start_distance", "start_lateral", "start_heading", "start_fraction", "ped_speed_range", "ped_pause_s",
-           "crowd_speed_range")
 _START = {"start_distance": "distance", "start_lateral": "lateral", "start_heading": "heading",
-          "start_fraction": "path_fraction"}  # Params field -> StartRegion field
-_POSITIVE = ("dt", "dv_max", "dw_max", "v_max", "w_max", "robot_radius", "ped_radius", "ped_half_width", "ped_height",
-             "ped_stride", "cam_mount", "cam_near", "rs_range_max", "lidar_fov", "lidar_range_max", "d_ped_min",
-             "d_ped_max", "success_px", "success_m", "lost_time", "time_limit", "crowd_radius", "sf_tau", "sf_sigma",
-             "sf_r", "sf_view")
-_NON_NEGATIVE = ("v_min", "depth_noise_2m", "lidar_range_min", "lidar_noise", "d_col_min", "k_dist", "k_x", "alpha",
-                 "crowd_lane", "sf_v0", "sf_u0", "assoc_gate_px", "assoc_gate_growth_px")
-_FRACTIONS = ("min_visible", "ped_swing", "ped_pause_prob", "sf_behind")
+          "start_fraction": "path_fraction"}  # StartParams field -> StartRegion field
 
 
-def _check_ranges(v: dict) -> None:
-    """ValueError naming the field and its allowed range for a physically meaningless value."""
-    def need(name, ok, expected):
-        if not ok:
-            raise ValueError(f"{name}: expected {expected}, got {v[name]!r}")
+def _check_detector(detector, crowd_size: int) -> None:
+    if not all(hasattr(detector, name) for name in ("sample", "initial", "num_uniforms")):
+        raise ValueError(f"detector: expected a detection model with num_uniforms, initial() and "
+                         f"sample(u, target, state), got {detector!r}")
+    if crowd_size and not hasattr(detector, "sample_crowd"):
+        raise ValueError(f"detector: with a crowd, expected a detection model that also boxes the others "
+                         f"(sample_crowd(u, targets, state) -> (Candidates, state)), got {type(detector).__name__}")
+    if crowd_size and isinstance(detector, ExternalDetector) and not detector.boxes:
+        raise ValueError("detector: with a crowd, expected ExternalDetector(boxes=M): up to M boxes per step, "
+                         "each a candidate of the association")
 
-    for name in _POSITIVE:
-        need(name, v[name] > 0, "a positive number")
-    for name in _NON_NEGATIVE:
-        need(name, v[name] >= 0, "a number >= 0")
-    for name in _FRACTIONS:
-        need(name, 0 <= v[name] <= 1, "a number in [0, 1]")
-    need("v_max", v["v_max"] >= v["v_min"], f"a number >= v_min ({v['v_min']})")
-    need("lidar_fov", v["lidar_fov"] <= 2 * math.pi, "at most 2 pi rad")
-    need("lidar_range_max", v["lidar_range_max"] > v["lidar_range_min"], "more than lidar_range_min")
-    need("d_ped_max", v["d_ped_max"] > v["d_ped_min"], "more than d_ped_min")
-    need("ped_speed", 0 <= v["ped_speed"] <= MAX_WALK_SPEED, f"a walking speed in [0, {MAX_WALK_SPEED:g}] m/s")
-    lo, hi = v["ped_speed_range"]
-    need("ped_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
-    need("ped_speed_max", 0 < v["ped_speed_max"] <= MAX_WALK_SPEED, f"a walking speed in (0, {MAX_WALK_SPEED:g}] m/s")
-    need("ped_pause_s", v["ped_pause_s"][0] >= 0, "non-negative pause lengths [s]")
-    need("crowd_speed_range", 0 < v["crowd_speed_range"][0] and v["crowd_speed_range"][1] <= MAX_WALK_SPEED,
-         f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
-    need("sf_view", v["sf_view"] <= 2 * math.pi, "at most 2 pi rad")
-    need("start_distance", v["start_distance"][0] > 0, "positive distances [m]")
-    need("start_fraction", 0 <= v["start_fraction"][0] and v["start_fraction"][1] <= 1, "fractions within [0, 1]")
-    need("start_heading", -math.pi <= v["start_heading"][0] and v["start_heading"][1] <= math.pi,
-         "angles within [-pi, pi] rad")
+
+def _groups(overrides: dict, scenario: Scenario) -> dict:
+    """Each parameter group: passed whole, or the default with the scenario's walking speed and
+    start; then its fields given flat on top, and its range checks."""
+    start = scenario.start
+    from_scenario = {"ped_speed": scenario.speed, "start_distance": start.distance, "start_lateral": start.lateral,
+                     "start_heading": start.heading, "start_fraction": start.path_fraction}
+    groups = {}
+    for name, default in GROUPS.items():
+        group = overrides.get(name)
+        if group is None:
+            group = default.replace(**{k: v for k, v in from_scenario.items() if FIELD_GROUP[k] == name})
+        elif type(group) is not type(default):
+            kind = type(default)
+            raise ValueError(f"{name}: expected a {kind.__module__}.{kind.__name__}, got {group!r}")
+        group = group.replace(**{k: v for k, v in overrides.items() if FIELD_GROUP.get(k) == name})
+        group.check()
+        groups[name] = group
+    return groups
 
 
 def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
@@ -484,19 +399,20 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         path, a `Scenario`; or a pool (`jaxnav.maps`: "procedural", "heldout",
         "procedural:LOW-HIGH"), where each episode draws its map at reset and the pedestrian's
         motion is "varied" unless `motion="constant"` is given.
-      **overrides: any `Params` field (e.g. `lidar_noise=0.0`, `detector=GaussianDetector(...)`)
-        or `EnvConfig` field (`num_beams`, `lidar_mode`, `motion`, `crowd`: others walking, by
-        default the scenario's `crowd`). Without `detector`, the distilled YOLOv5s
-        (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
+      **overrides: any field of a `Params` group by its name (e.g. `lidar_noise=0.0`), a group
+        whole (`lidar=jaxnav.lidar.LidarParams(...)`, taken as given: the scenario's speed and
+        start fill only groups not passed; fields given by name still go on top), `detector`
+        (e.g. `GaussianDetector(...)`) or an `EnvConfig` field (`num_beams`, `lidar_mode`,
+        `motion`, `crowd`: others walking, by default the scenario's `crowd`). Without
+        `detector`, the distilled YOLOv5s (`jaxnav.detection.DEFAULT_NOISE_MODEL`, a `TableDetector`).
     Raises:
-      TypeError: an override that is neither; ValueError: a value of the wrong kind;
-      ScenarioError: a crowd that does not fit a map's route.
+      TypeError: an override that is none of these; ValueError: a value of the wrong kind or out
+        of its range, naming the field; ScenarioError: a crowd that does not fit a map's route.
     """
-    unknown = sorted(set(overrides) - _PARAM_FIELDS - _CONFIG_FIELDS)
+    known = set(FIELD_GROUP) | set(GROUPS) | _CONFIG_FIELDS | {"detector"}
+    unknown = sorted(set(overrides) - known)
     if unknown:
-        raise TypeError(
-            f"make_env: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(_PARAM_FIELDS | _CONFIG_FIELDS))}"
-        )
+        raise TypeError(f"make_env: unknown parameter {unknown[0]!r}; known: {', '.join(sorted(known))}")
     maps, is_pool = resolve(scenario)
     config_values = {k: v for k, v in overrides.items() if k in _CONFIG_FIELDS}
     if is_pool:
@@ -507,51 +423,23 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     if config.crowd:
         for s in maps:
             check_crowd(s, config.crowd)
-    values = {k: v for k, v in overrides.items() if k in _PARAM_FIELDS}
-    if "detector" not in values:
-        values["detector"] = default_detector()
-    if config.crowd and not hasattr(values["detector"], "sample_crowd"):
-        raise ValueError(f"detector: with a crowd, expected a detection model that also boxes the others "
-                         f"(sample_crowd(u, targets, state) -> (Candidates, state)), got {type(values['detector']).__name__}")
-    if config.crowd and isinstance(values["detector"], ExternalDetector) and not values["detector"].boxes:
-        raise ValueError("detector: with a crowd, expected ExternalDetector(boxes=M): up to M boxes per step, "
-                         "each a candidate of the association")
-    start = first.start
-    values.setdefault("ped_speed", first.speed)
-    values.setdefault("start_distance", start.distance)
-    values.setdefault("start_lateral", start.lateral)
-    values.setdefault("start_heading", start.heading)
-    values.setdefault("start_fraction", start.path_fraction)
-    start_overrides = {name: overrides[name] for name in _START if name in overrides}
-    for name, value in values.items():
-        if name == "detector":
-            if not all(hasattr(value, name) for name in ("sample", "initial", "num_uniforms")):
-                raise ValueError(
-                    f"detector: expected a detection model with num_uniforms, initial() and "
-                    f"sample(u, target, state), got {value!r}"
-                )
-        elif isinstance(value, camera.Intrinsics) or name in ("davis", "realsense"):
-            camera.check_intrinsics(name, value)
-        elif name in _RANGES:
-            if not (len(value) == 2 and all(isinstance(x, (int, float)) for x in value) and value[0] <= value[1]):
-                raise ValueError(f"{name}: expected a (low, high) pair of numbers, got {value!r}")
-        elif isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ValueError(f"{name}: expected a finite number, got {value!r}")
-    _check_ranges({**{f.name: f.default for f in dataclasses.fields(Params) if f.name != "world"}, **values})
-    if start_overrides:  # the scenario file's start checks, on the start as overridden
+    detector = overrides["detector"] if "detector" in overrides else default_detector()
+    _check_detector(detector, config.crowd)
+    groups = _groups(overrides, first)
+    start_overrides = [name for name in _START if name in overrides]
+    if start_overrides or "start" in overrides:  # the scenario file's start checks, on the start as overridden
+        region = StartRegion(**{field: tuple(float(x) for x in getattr(groups["start"], name))
+                                for name, field in _START.items()})
         for s in maps:
-            region = StartRegion(**{field: tuple(float(x) for x in values[name]) for name, field in _START.items()})
             try:
                 check_route(dataclasses.replace(s, start=region))
             except ScenarioError as e:
-                raise ValueError(f"{', '.join(start_overrides)}: {e}") from None
-    defaults = Params(world=None)
+                raise ValueError(f"{', '.join(start_overrides or ['start'])}: {e}") from None
     # Cull obstacles beyond what the LIDAR or the camera can be asked about (+ one step's motion).
-    sensor_radius = max(values.get("lidar_range_max", defaults.lidar_range_max),
-                        values.get("d_ped_max", defaults.d_ped_max)) + 0.5
+    sensor_radius = max(groups["lidar"].lidar_range_max, groups["task"].d_ped_max) + 0.5
     if is_pool:
         world = stack_worlds([build_world(s, sensor_radius=sensor_radius) for s in maps])
     else:
         world = build_world(first, sensor_radius=sensor_radius)
-    params = Params(world=world, **values)
+    params = Params(world=world, detector=detector, **groups)
     return FollowEnv(params, config, maps if is_pool else first)

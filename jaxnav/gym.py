@@ -17,12 +17,18 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import gymnasium
 import jax
 import jax.numpy as jnp
 import numpy as np
-from gymnasium.vector import AutoresetMode
-from gymnasium.vector.utils import batch_space
+
+from jaxnav import extras
+
+try:
+    import gymnasium
+    from gymnasium.vector import AutoresetMode
+    from gymnasium.vector.utils import batch_space
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 
 from jaxnav import flags
 from jaxnav.env import FollowEnv, make_env
@@ -33,9 +39,9 @@ from jaxnav.wrappers import AutoReset
 
 def spaces(params) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:
     """(observation, action) spaces of one env with `params`."""
-    half = params.lidar_fov / 2
-    low = np.array([params.v_min, -params.w_max, 0.0, 0.0, params.lidar_range_min, -half], np.float32)
-    high = np.array([params.v_max, params.w_max, params.davis.width, np.inf, params.lidar_range_max, half], np.float32)
+    half = params.lidar.lidar_fov / 2
+    low = np.array([params.robot.v_min, -params.robot.w_max, 0.0, 0.0, params.lidar.lidar_range_min, -half], np.float32)
+    high = np.array([params.robot.v_max, params.robot.w_max, params.camera.davis.width, np.inf, params.lidar.lidar_range_max, half], np.float32)
     return (gymnasium.spaces.Box(low, high, dtype=np.float32),
             gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32))
 

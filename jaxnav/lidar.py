@@ -18,13 +18,32 @@ vectorised over beams, 10x faster than reducing a (K, N) array over K. The per-e
 (`nearest`, `occluded`, `clearance`) stay on (K,) arrays: unrolled, they compile to slower code.
 """
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
+from flax import struct
 
+from jaxnav import checks
 from jaxnav import world as worlds
 
 _TINY = 1e-9
+
+
+@struct.dataclass
+class LidarParams:
+    """The 2D LIDAR (Hokuyo URG-04LX class); `Params.lidar`. Its beam count is static: `EnvConfig.num_beams`."""
+
+    lidar_fov: float = math.radians(240.0)  # rad
+    lidar_range_min: float = 0.02  # m
+    lidar_range_max: float = 5.6  # m; beams with no return read this
+    lidar_noise: float = 0.01  # m, std per reading
+
+    def check(self) -> None:
+        """ValueError naming the first field out of its range."""
+        checks.fields(self, positive=("lidar_fov", "lidar_range_max"), non_negative=("lidar_range_min", "lidar_noise"))
+        checks.need(self, "lidar_fov", self.lidar_fov <= 2 * math.pi, "at most 2 pi rad")
+        checks.need(self, "lidar_range_max", self.lidar_range_max > self.lidar_range_min, "more than lidar_range_min")
 
 
 class Local(NamedTuple):

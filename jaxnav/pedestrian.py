@@ -5,8 +5,41 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
+from jaxnav import checks
+from jaxnav.scenario import MAX_WALK_SPEED
 from jaxnav.world import path_rows
+
+
+@struct.dataclass
+class PersonParams:
+    """The followed person's body and walk; `Params.person`. The speed's default is the scenario's."""
+
+    ped_speed: float = 0.7  # m/s
+    ped_radius: float = 0.25  # m, as the LIDAR and the depth camera see it
+    ped_half_width: float = 0.25  # m, half the body's width for the camera box
+    ped_height: float = 1.75  # m
+    ped_stride: float = 1.0  # m walked per gait cycle
+    # When EnvConfig.motion is "varied" (`sample_walk`)
+    ped_speed_range: tuple = (0.3, 0.9)  # m/s, the episode's base speed
+    ped_speed_max: float = 0.9  # m/s, a varied walk's top speed: below the robot's v_max, so it can catch up
+    ped_swing: float = 0.3  # the speed swings by up to this fraction of the base, over 8-20 s
+    ped_pause_prob: float = 0.5  # each of the PAUSES pauses happens with this probability
+    ped_pause_s: tuple = (1.0, 4.0)  # s, a pause's length
+
+    def check(self) -> None:
+        """ValueError naming the first field out of its range."""
+        checks.fields(self, pairs=("ped_speed_range", "ped_pause_s"),
+                      positive=("ped_radius", "ped_half_width", "ped_height", "ped_stride"),
+                      fractions=("ped_swing", "ped_pause_prob"))
+        walking = f"a walking speed in [0, {MAX_WALK_SPEED:g}] m/s"
+        checks.need(self, "ped_speed", 0 <= self.ped_speed <= MAX_WALK_SPEED, walking)
+        lo, hi = self.ped_speed_range
+        checks.need(self, "ped_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
+        checks.need(self, "ped_speed_max", 0 < self.ped_speed_max <= MAX_WALK_SPEED,
+                    f"a walking speed in (0, {MAX_WALK_SPEED:g}] m/s")
+        checks.need(self, "ped_pause_s", self.ped_pause_s[0] >= 0, "non-negative pause lengths [s]")
 
 
 class Pedestrian(NamedTuple):

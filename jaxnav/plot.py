@@ -118,7 +118,7 @@ def main(argv=None) -> None:
         ep = episodes(env, follower, jax.random.key(config.seed), 1, config.steps)
         alive = np.asarray(ep.alive[:, 0])
         try:
-            record_episode(config.mcap, env.scenario, env.params.world, env.params.dt, np.asarray(ep.pose[alive, 0]),
+            record_episode(config.mcap, env.scenario, env.params.world, env.params.robot.dt, np.asarray(ep.pose[alive, 0]),
                            np.asarray(pedestrian.positions(env.params.world, ep.ped_s[alive, 0])),
                            np.asarray(ep.obs[alive, 0]),
                            np.asarray(ep.detected[alive, 0]), np.asarray(ep.reward[alive, 0]))

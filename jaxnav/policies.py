@@ -66,15 +66,15 @@ class PDGains:
 def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     """Normalised action (2,) in [-1, 1] from one observation (6,), for the env with `params`."""
     v, w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(6))
-    e_d = d_ped - params.d_target
-    e_x = x_box - params.x_target
+    e_d = d_ped - params.task.d_target
+    e_x = x_box - params.task.x_target
     v_target = gains.v_ff + gains.kp_d * e_d - gains.kd_d * (v - gains.v_ff)
-    w_target = -gains.kp_x * e_x - gains.kd_x * params.davis.fx * w
+    w_target = -gains.kp_x * e_x - gains.kd_x * params.camera.davis.fx * w
     ahead = jnp.abs(theta_obs) < jnp.pi / 2
     push = jnp.where(ahead & (d_obs < gains.d_safe), gains.d_safe - d_obs, 0.0)
     w_target = w_target - gains.k_avoid * push * jnp.sign(theta_obs)
     v_target = v_target * (1.0 - jnp.clip(push / gains.d_safe, 0.0, 1.0))
-    action = jnp.stack([(v_target - v) / params.dv_max, (w_target - w) / params.dw_max])
+    action = jnp.stack([(v_target - v) / params.robot.dv_max, (w_target - w) / params.robot.dw_max])
     return jnp.clip(action, -1.0, 1.0)
 
 

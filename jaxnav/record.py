@@ -21,6 +21,8 @@ import pathlib
 
 import numpy as np
 
+from jaxnav import extras
+
 OBS_FIELDS = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")
 
 
@@ -55,7 +57,9 @@ def record_episode(path, scenario, world, dt: float, pose, ped_xy, obs, detected
       RecordError: a field with NaNs or the wrong shape, or a path that cannot be written.
     """
     from google.protobuf.struct_pb2 import Struct
-    from mcap_protobuf.writer import Writer
+
+    Writer = extras.load("mcap_protobuf.writer", __name__).Writer
+    extras.load("foxglove_schemas_protobuf", __name__)
 
     pose, ped_xy, obs = _check("pose", pose, (3,)), _check("ped_xy", ped_xy, (2,)), _check("obs", obs, (6,))
     steps = len(pose)
@@ -154,8 +158,9 @@ def _scan(ns: int, ranges: np.ndarray, fov: float):
 
 
 def _image(ns: int, sae: np.ndarray):
-    import cv2
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    cv2 = extras.load("cv2", __name__)
 
     gray = sae if sae.ndim == 2 else np.clip(0.5 * sae[0] + 0.5 * sae[1], 0, 255)
     gray = np.asarray(gray).astype(np.uint8)

@@ -1,15 +1,37 @@
 """Pioneer 3-AT differential-drive kinematics (paper Sec. 3.3, Table 1)."""
 
 import jax.numpy as jnp
+from flax import struct
+
+from jaxnav import checks
 
 
-def apply_action(vel: jnp.ndarray, action: jnp.ndarray, params) -> jnp.ndarray:
+@struct.dataclass
+class RobotParams:
+    """The Pioneer 3-AT and its controller (paper Table 1); `Params.robot`."""
+
+    dt: float = 0.1  # s, control period
+    dv_max: float = 0.2  # m/s per step (2 m/s^2)
+    dw_max: float = 0.5  # rad/s per step (5.24 rad/s^2, rounded as in the paper)
+    v_min: float = 0.0  # m/s
+    v_max: float = 1.0  # m/s
+    w_max: float = 0.5  # rad/s
+    robot_radius: float = 0.30  # m, collision radius for geometry checks
+
+    def check(self) -> None:
+        """ValueError naming the first field out of its range."""
+        checks.fields(self, positive=("dt", "dv_max", "dw_max", "v_max", "w_max", "robot_radius"),
+                      non_negative=("v_min",))
+        checks.need(self, "v_max", self.v_max >= self.v_min, f"a number >= v_min ({self.v_min})")
+
+
+def apply_action(vel: jnp.ndarray, action: jnp.ndarray, params: RobotParams) -> jnp.ndarray:
     """New (v, w) from the normalised action: increments (0.2 a1, 0.5 a2), then clipped.
 
     Args:
       vel: (2,) current v [m/s], w [rad/s].
       action: (2,) in [-1, 1]; values outside are clipped and NaN counts as 0.
-      params: env `Params` (dv_max, dw_max, v_min, v_max, w_max).
+      params: the robot's increment and speed limits.
     Returns:
       (2,) new v [m/s], w [rad/s] within the speed limits.
     """

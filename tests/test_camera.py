@@ -15,7 +15,7 @@ ROOM = ((0, 0, 30, 0), (30, 0, 30, 30), (30, 30, 0, 30), (0, 30, 0, 0))
 def _target(params, ped_xy, walls=(), circles=(), pose=(10.0, 10.0, 0.0), vel=(0.0, 0.0), ped_vel=(0.0, 0.0)):
     scenario = Scenario("room", (30.0, 30.0), ROOM + tuple(walls), (), tuple(circles), ((1.0, 1.0), (2.0, 1.0)))
     world = build_world(scenario, sensor_radius=100.0)
-    local = lidar.local_obstacles(world, jnp.array(pose), jnp.array(ped_xy), params.ped_radius)
+    local = lidar.local_obstacles(world, jnp.array(pose), jnp.array(ped_xy), params.person.ped_radius)
     return camera.observe_target(params, local, jnp.array(vel), jnp.array(ped_vel))
 
 
@@ -71,7 +71,7 @@ def test_homography_maps_davis_pixels_onto_the_same_rays(params):
 def test_a_depth_read_beside_the_body_reads_the_wall_behind(params):
     scenario = Scenario("room", (30.0, 30.0), ROOM + ((14.0, 0.0, 14.0, 30.0),), (), (), ((1.0, 1.0), (2.0, 1.0)))
     world = build_world(scenario, sensor_radius=100.0)
-    local = lidar.local_obstacles(world, jnp.array([10.0, 10.0, 0.0]), jnp.array([12.0, 10.0]), params.ped_radius)
+    local = lidar.local_obstacles(world, jnp.array([10.0, 10.0, 0.0]), jnp.array([12.0, 10.0]), params.person.ped_radius)
     on_body, inside = camera.read_depth(params, local, 173.0, 130.0)
     assert bool(inside) and abs(float(on_body) - 1.75) < 1e-5
     # column 60: the ray (1, 113 / 293) passes 0.77 m left of the body's centre and meets the
@@ -80,7 +80,7 @@ def test_a_depth_read_beside_the_body_reads_the_wall_behind(params):
     assert abs(float(beside) - 4.0) < 1e-4
     nothing = lidar.local_obstacles(world, jnp.array([10.0, 10.0, math.pi]), jnp.array([12.0, 10.0]), 0.25)
     far, _ = camera.read_depth(params, nothing, 173.0, 130.0)  # 10 m to the wall behind: out of range
-    assert float(far) == params.rs_range_max
+    assert float(far) == params.camera.rs_range_max
 
 
 def test_behind_is_the_distance_from_the_person_to_the_background_on_the_cameras_ray(params):
@@ -94,14 +94,14 @@ def test_behind_is_the_distance_from_the_person_to_the_background_on_the_cameras
     aside = _target(params, (12.0, 11.0), walls=wall, circles=[(13.0, 10.5, 0.2), (11.0, 10.5, 0.1)])
     assert abs(float(aside.behind) - math.sqrt(5.0)) < 1e-4
     # Nothing within the depth camera's range: as far as rs_range_max from the camera.
-    assert abs(float(_target(params, (12.0, 10.0)).behind) - (params.rs_range_max - 2.0)) < 1e-4
+    assert abs(float(_target(params, (12.0, 10.0)).behind) - (params.camera.rs_range_max - 2.0)) < 1e-4
 
 
 def test_both_cameras_share_one_intrinsics_type_and_bad_ones_are_named():
     from jaxnav.camera import DAVIS346, REALSENSE, Intrinsics
 
     params = jaxnav.make_env(realsense=REALSENSE.replace(fx=400.0)).params
-    assert isinstance(params.davis, Intrinsics) and params.davis == DAVIS346
+    assert isinstance(params.camera.davis, Intrinsics) and params.camera.davis == DAVIS346
     # K_rs K_davis^-1 maps the DAVIS principal point to the RealSense one, and scales by the focal ratio.
     h = np.asarray(camera.homography(params))
     np.testing.assert_allclose(h @ [173.0, 130.0, 1.0], [320.0, 240.0, 1.0], atol=1e-3)

@@ -82,7 +82,7 @@ COMMANDS = {  # every `python -m` command and the config dataclass its flags com
     "train.export": "train.export.ExportConfig", "detector.dataset": "detector.dataset.DatasetConfig",
     "detector.train": "detector.train.TrainConfig", "detector.card": "detector.card.CardConfig",
     "detector.infer": "detector.infer.InferConfig", "detector.bench": "detector.bench.BenchConfig",
-    "detector.distill": "detector.distill.DistillConfig", "detector.crowd_fit": "detector.crowd_fit.CrowdFitConfig",
+    "detector.distill": "detector.distill.DistillConfig", "jaxnav.noise.crowd_fit": "jaxnav.noise.crowd_fit.CrowdFitConfig",
     "eval.run": "eval.config.EvalConfig",
     "eval.history": "eval.history.HistoryConfig", "eval.record": "eval.record.RecordConfig",
     "train.launch": "train.launch.LaunchConfig", "train.bench": "train.bench.BenchConfig",

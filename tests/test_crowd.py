@@ -70,14 +70,14 @@ def test_no_two_people_overlap_over_a_long_random_rollout():
         d = jnp.linalg.norm(c.xy[:, :, None] - c.xy[:, None], axis=-1) + 9 * jnp.eye(16)
         to_ped = jnp.linalg.norm(c.xy - sim.ped_xy[:, None], axis=-1)
         to_robot = jnp.linalg.norm(c.xy - sim.pose[:, None, :2], axis=-1)
-        wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy[:, 0], xy[:, 1], params.crowd_radius)[0])(c.xy)
+        wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy[:, 0], xy[:, 1], params.others.crowd_radius)[0])(c.xy)
         return b, (d.min(), to_ped.min(), to_robot.min(), wall.min())
 
     b = batch.reset(jax.random.key(3))
     _, (people, ped, robot, wall) = jax.jit(lambda b: jax.lax.scan(one, b, None, length=1000))(b)
-    assert float(people.min()) >= 2 * params.crowd_radius - 0.01  # within 1 cm over 4000 crowd-steps
-    assert float(ped.min()) >= params.crowd_radius + params.ped_radius - 0.01
-    assert float(robot.min()) >= params.crowd_radius + params.robot_radius - 0.01
+    assert float(people.min()) >= 2 * params.others.crowd_radius - 0.01  # within 1 cm over 4000 crowd-steps
+    assert float(ped.min()) >= params.others.crowd_radius + params.person.ped_radius - 0.01
+    assert float(robot.min()) >= params.others.crowd_radius + params.robot.robot_radius - 0.01
     assert float(wall.min()) >= -0.01
 
 
@@ -85,14 +85,14 @@ def test_a_person_between_the_robot_and_the_target_hides_it_and_the_lidar_sees_t
     env = make_env("paper", crowd=1, lidar_noise=0.0)
     state = env.reset(jax.random.key(0))
     sim = state.pipeline_state
-    ped = locate(env.params.world, sim.ped_s, sim.ped_v, env.params.ped_stride)
+    ped = locate(env.params.world, sim.ped_s, sim.ped_v, env.params.person.ped_stride)
     between = 0.5 * (sim.pose[:2] + ped.xy)
     people = sim.crowd._replace(xy=between[None])
     _, seen, _ = _sense_target(env.params, sim.pose, sim.vel, ped, None)
     local, hidden, _ = _sense_target(env.params, sim.pose, sim.vel, ped, people)
     assert bool(seen.visible) and not bool(hidden.visible)
-    near = lidar.nearest(local, env.params.lidar_fov)
-    gap = float(jnp.linalg.norm(between - sim.pose[:2])) - env.params.crowd_radius
+    near = lidar.nearest(local, env.params.lidar.lidar_fov)
+    gap = float(jnp.linalg.norm(between - sim.pose[:2])) - env.params.others.crowd_radius
     assert float(near.distance) == pytest.approx(gap, abs=1e-4)  # the closest return is the person's body
     aside = sim.crowd._replace(xy=(between + 3.0 * jnp.array([jnp.cos(sim.pose[2] + 1.5), jnp.sin(sim.pose[2] + 1.5)]))[None])
     assert bool(_sense_target(env.params, sim.pose, sim.vel, ped, aside)[1].visible)  # off the line: seen again
@@ -157,7 +157,7 @@ def _crossing(ahead_m: float) -> np.ndarray:
                    depth_noise_2m=0.0)
     params, config = env.params, env.config
     pose, vel = jnp.array([4.0, 5.0, 0.0]), jnp.zeros(2)
-    ped = locate(params.world, jnp.asarray(5.5), jnp.asarray(0.0), params.ped_stride)  # at (6.5, 5)
+    ped = locate(params.world, jnp.asarray(5.5), jnp.asarray(0.0), params.person.ped_stride)  # at (6.5, 5)
     sense = jax.jit(lambda held, unassociated, other: observe(params, config, pose, vel, ped, held, (),
                                                               jax.random.key(0), other, unassociated))
     held, unassociated, on = None, jnp.zeros((), jnp.int32), []
@@ -193,7 +193,7 @@ def test_walking_into_a_person_is_a_person_collision():
     state = state.replace(pipeline_state=sim.replace(crowd=sim.crowd._replace(xy=front[None], speed=jnp.zeros(1))))
     after = env.step(state, jnp.array([1.0, 0.0]))
     assert int(after.pipeline_state.cause) == Cause.PERSON_COLLISION
-    assert float(after.reward) == env.params.r_fail
+    assert float(after.reward) == env.params.task.r_fail
 
 
 def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
@@ -201,7 +201,7 @@ def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
     params = env.params
     state = env.reset(jax.random.key(5))
     sim = state.pipeline_state
-    ped = locate(params.world, sim.ped_s, sim.ped_v, params.ped_stride)
+    ped = locate(params.world, sim.ped_s, sim.ped_v, params.person.ped_stride)
     key = jax.random.key(1)
     heading = jnp.array([jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])])
     for k in range(4):  # people scattered in front of the robot, so that they hide each other

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import jaxnav
-from detector import noise_fit
+from jaxnav.noise import fit as noise_fit
 from jaxnav import detection
 
 
@@ -329,7 +329,7 @@ def test_a_bad_crowd_table_is_named_with_its_field(tmp_path, crowd, message):
 
 
 def test_the_crowd_fit_recovers_a_stand_ins_factor_and_merges():
-    from detector import crowd_fit
+    from jaxnav.noise import crowd_fit
 
     rng = np.random.default_rng(0)
     s, t, p, m = 300, 20, 2, 3

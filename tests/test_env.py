@@ -196,8 +196,14 @@ def test_params_vmapped_over_a_batch_give_each_env_its_own_physics():
     values = [(0.3, 0.4), (0.6, 0.7), (1.0, 0.9)]  # v_max [m/s], ped_speed [m/s]
     envs = [jaxnav.make_env("paper", v_max=v, ped_speed=s) for v, s in values]
     params = envs[0].params
-    batch = params.replace(v_max=jnp.array([v for v, _ in values]), ped_speed=jnp.array([s for _, s in values]))
-    axes = params.replace(**{f.name: None for f in dataclasses.fields(params)}).replace(v_max=0, ped_speed=0)
+    batch = params.replace(robot=params.robot.replace(v_max=jnp.array([v for v, _ in values])),
+                           person=params.person.replace(ped_speed=jnp.array([s for _, s in values])))
+
+    def unbatched(group):
+        return group.replace(**{f.name: None for f in dataclasses.fields(group)})
+
+    axes = unbatched(params).replace(robot=unbatched(params.robot).replace(v_max=0),
+                                     person=unbatched(params.person).replace(ped_speed=0))
     config = envs[0].config
 
     def run(params, key):

@@ -247,7 +247,7 @@ def test_both_histories_make_an_sae_with_events_on_the_person(history):
     camera = cam.make_camera(env.params, env.params.world, cam.scene_of(env.scenario), history=history)
     state = loop.starts(env, jax.random.key(0), 1, 1)
     sim = state.pipeline_state
-    step = cam.Step(sim.pose, sim.vel, sim.vel + jnp.array([[0.7, 0.2]]), sim.ped_s, jnp.full(1, env.params.ped_speed))
+    step = cam.Step(sim.pose, sim.vel, sim.vel + jnp.array([[0.7, 0.2]]), sim.ped_s, jnp.full(1, env.params.person.ped_speed))
     pixels = camera.power_on(step, jax.random.split(jax.random.key(1), 1)) if history == "full" else None
     intensity, boxes = camera.frames(step)
     assert intensity.shape[1] == (40 if history == "full" else 13)
@@ -287,7 +287,7 @@ def test_bootstrap_intervals_on_hand_made_episodes_with_known_answers():
     params = make_env("paper").params
     n = 40
     obs = np.zeros((1, n, 6))
-    obs[..., 2], obs[..., 3] = params.x_target, params.d_target
+    obs[..., 2], obs[..., 3] = params.task.x_target, params.task.d_target
     alive, detected = np.ones((1, n), bool), np.ones((1, n), bool)
     reward = (np.arange(n) % 2).astype(float)[None]
     pd = _episodes(obs, alive, detected, reward, cause=np.ones(n, int))

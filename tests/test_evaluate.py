@@ -57,7 +57,7 @@ def test_social_metrics_on_hand_made_episodes(env):
     assert m["min_person_m"] == pytest.approx(0.1) and m["mean_min_person_m"] == pytest.approx((0.1 + 0.6) / 2)
     assert m["person_collisions"] == 1
     assert m["path_irregularity_rad_per_m"] == pytest.approx(1.0 / 4.0)
-    jerk = np.array([0.2, 0.2]) / env.params.dt**2  # episode 0's second differences; episode 1's are 0
+    jerk = np.array([0.2, 0.2]) / env.params.robot.dt**2  # episode 0's second differences; episode 1's are 0
     assert m["rms_jerk_mps3"] == pytest.approx(np.sqrt(np.sum(jerk**2) / 4))
     no_crowd = social(types.SimpleNamespace(**{**vars(episodes), "person_gap": np.full((t, 2), np.inf)}), env.params)
     assert "min_person_m" not in no_crowd and "intrusion_share" not in no_crowd

@@ -119,7 +119,7 @@ def test_render_box_matches_the_cylinder_that_jaxnav_detects(env):
     ped_xy = jnp.array([4.5, 6.1])
     frame = render.render(params, render.View(), jnp.zeros((0, 4)), jnp.zeros((0, 3)), pose,
                           render.figure(ped_xy, 0.0, 0.0))
-    local = lidar.local_obstacles(params.world, pose, ped_xy, params.ped_radius)
+    local = lidar.local_obstacles(params.world, pose, ped_xy, params.person.ped_radius)
     target = camera.observe_target(params, local, jnp.zeros(2), jnp.zeros(2))
     u0, v0, u1, v1 = np.asarray(frame.box)
     assert abs(0.5 * (u0 + u1) - float(target.x_box)) < 3.0

@@ -4,9 +4,9 @@ noise model's fit reads."""
 import numpy as np
 import pytest
 
-from detector import distill
 from eval import record
 from eval.config import WEIGHTS
+from jaxnav.noise import fit as noise_fit
 
 
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason="no shipped weights")
@@ -14,7 +14,7 @@ def test_twenty_closed_loop_steps_record_true_and_detected_boxes(tmp_path, capsy
     out = tmp_path / "loop.npz"
     record.main(["--controllers", "pd,rl-explore", "--scenario", "paper", "--episodes", "1", "--max-steps", "20",
                  "--out", str(out), "--threads", "1"])
-    records, held, info, command = distill.read_records(out)
+    records, held, info, command = noise_fit.read_records(out)
     assert records.visible.shape == (2, 20) and held.tolist() == [True, False]  # one episode in five, by episode
     assert info["controllers"] == ["pd", "rl-explore"] and command.startswith("python -m eval.record")
     # The person starts 1.5-2.5 m ahead, near the image centre: in view, and found on most steps.
@@ -47,16 +47,16 @@ def test_bad_record_settings_are_refused_before_work(tmp_path, capsys):
 def test_a_records_file_that_is_not_one_is_named(tmp_path):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"not a zip")
-    with pytest.raises(distill.detection.NoiseModelError, match="bad.npz: not a readable records file"):
-        distill.read_records(bad)
+    with pytest.raises(noise_fit.detection.NoiseModelError, match="bad.npz: not a readable records file"):
+        noise_fit.read_records(bad)
     np.savez(tmp_path / "other.npz", x=np.zeros(3))
-    with pytest.raises(distill.detection.NoiseModelError, match="other.npz: not a records file"):
-        distill.read_records(tmp_path / "other.npz")
+    with pytest.raises(noise_fit.detection.NoiseModelError, match="other.npz: not a records file"):
+        noise_fit.read_records(tmp_path / "other.npz")
 
 
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason="no shipped weights")
 def test_crowd_records_fit_the_crowd_table_and_replay_the_loops_association(tmp_path, capsys):
-    from detector import crowd_fit
+    from jaxnav.noise import crowd_fit
     from jaxnav import detection
     from jaxnav.env import make_env
 
@@ -93,7 +93,7 @@ def test_crowd_records_fit_the_crowd_table_and_replay_the_loops_association(tmp_
 
 
 def test_records_without_a_crowd_are_refused_by_the_crowd_fit(tmp_path):
-    from detector import crowd_fit
+    from jaxnav.noise import crowd_fit
 
     np.savez(tmp_path / "plain.npz", held_out=np.zeros(1, bool), command="x", visible=np.zeros((1, 2), bool))
     with pytest.raises(crowd_fit.detection.NoiseModelError, match="plain.npz: no crowd records .* --crowd N"):

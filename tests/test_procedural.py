@@ -108,10 +108,10 @@ def test_a_pool_of_maps_steps_under_one_jit_with_each_lidar_on_its_own_map():
     singles = {seed: make_env(f"procedural:{seed}").params.world for seed in seeds}
     for i in range(32):
         own = singles[int(ids[i])]
-        local = lidar.local_obstacles(own, sim.pose[i], sim.ped_xy[i], env.params.ped_radius)
-        near = lidar.nearest(local, env.params.lidar_fov)
-        expected = min(float(near.distance), env.params.lidar_range_max)
-        assert float(state.obs[i, 4]) == pytest.approx(max(expected, env.params.lidar_range_min), abs=1e-4)
+        local = lidar.local_obstacles(own, sim.pose[i], sim.ped_xy[i], env.params.person.ped_radius)
+        near = lidar.nearest(local, env.params.lidar.lidar_fov)
+        expected = min(float(near.distance), env.params.lidar.lidar_range_max)
+        assert float(state.obs[i, 4]) == pytest.approx(max(expected, env.params.lidar.lidar_range_min), abs=1e-4)
     speeds = np.asarray(sim.ped_v)
     assert len(set(np.round(speeds, 4))) > 10  # each episode its own walk
 

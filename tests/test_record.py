@@ -28,7 +28,7 @@ def test_an_episode_reads_back_with_its_channels_schemas_counts_and_times(tmp_pa
 
     env = make_env("paper")
     episode = _episode()
-    path = record_episode(tmp_path / "episode.mcap", env.scenario, env.params.world, env.params.dt, **episode)
+    path = record_episode(tmp_path / "episode.mcap", env.scenario, env.params.world, env.params.robot.dt, **episode)
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         summary = reader.get_summary()
@@ -57,9 +57,9 @@ def test_nans_and_unwritable_paths_are_named_and_leave_no_file(tmp_path):
     episode = _episode(steps=6)
     episode["obs"][4, 3] = np.nan
     with pytest.raises(RecordError, match="obs: not finite at step 4"):
-        record_episode(tmp_path / "bad.mcap", env.scenario, env.params.world, env.params.dt, **episode)
+        record_episode(tmp_path / "bad.mcap", env.scenario, env.params.world, env.params.robot.dt, **episode)
     with pytest.raises(RecordError, match="nowhere/x.mcap: cannot write here"):
-        record_episode(tmp_path / "nowhere" / "x.mcap", env.scenario, env.params.world, env.params.dt, **_episode(6))
+        record_episode(tmp_path / "nowhere" / "x.mcap", env.scenario, env.params.world, env.params.robot.dt, **_episode(6))
     assert list(tmp_path.iterdir()) == []
 
 

@@ -30,7 +30,7 @@ def test_limits_hold_for_any_action_nan_included():
     vel = jax.random.uniform(key_v, (5000, 2), minval=jnp.array([0.0, -0.5]), maxval=jnp.array([1.0, 0.5]))
     actions = 10 * jax.random.normal(key_a, (5000, 2))
     actions = actions.at[::7, 0].set(jnp.nan).at[::11, 1].set(jnp.inf).at[::13, 1].set(-jnp.inf)
-    new = jax.vmap(lambda v, a: robot.apply_action(v, a, params))(vel, actions)
+    new = jax.vmap(lambda v, a: robot.apply_action(v, a, params.robot))(vel, actions)
     assert bool(jnp.isfinite(new).all())
     assert float(new[:, 0].min()) >= 0.0 and float(new[:, 0].max()) <= 1.0
     assert float(jnp.abs(new[:, 1]).max()) <= 0.5
@@ -41,5 +41,5 @@ def test_limits_hold_for_any_action_nan_included():
 
 def test_action_scaling_matches_the_paper_increments():
     params = jaxnav.make_env().params
-    new = robot.apply_action(jnp.array([0.5, 0.0]), jnp.array([1.0, -1.0]), params)
+    new = robot.apply_action(jnp.array([0.5, 0.0]), jnp.array([1.0, -1.0]), params.robot)
     np.testing.assert_allclose(new, [0.7, -0.5], atol=1e-6)

@@ -44,7 +44,7 @@ def run_episodes(env: FollowEnv, policy: Policy, key: jax.Array, num_episodes: i
     Args:
       policy: (obs (6,), key) -> action (2,); or, with `params`, (params, obs, key) -> action.
     """
-    max_steps = max_steps or int(round(env.params.time_limit / env.params.dt))
+    max_steps = max_steps or int(round(env.params.task.time_limit / env.params.robot.dt))
     return Episodes(*(np.asarray(x) for x in episodes(env, policy, key, num_episodes, max_steps, params)))
 
 
@@ -66,9 +66,9 @@ def social(episodes: Episodes, params) -> dict:
     both = alive[1:]  # a step's change from the one before, inside the episode
     v = episodes.obs[..., 0]
     ok = alive[2:] & alive[1:-1] & alive[:-2]
-    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.dt**2
+    jerk = (v[2:] - 2 * v[1:-1] + v[:-2]) / params.robot.dt**2
     out = {
-        "following_rate": float(np.mean((box_on == 0) & (d >= params.d_ped_min) & (d <= params.d_ped_max))),
+        "following_rate": float(np.mean((box_on == 0) & (d >= params.task.d_ped_min) & (d <= params.task.d_ped_max))),
         "wrong_person_share": float(np.mean(box_on >= 1)),
         "path_irregularity_rad_per_m": float(turn[both].sum() / max(moved[both].sum(), 1e-9)),
         "rms_jerk_mps3": float(np.sqrt(np.mean(jerk[ok] ** 2))) if ok.any() else 0.0,
@@ -87,11 +87,11 @@ def summarize(episodes: Episodes, params) -> dict:
     Table 2 statistics and the `social` metrics of `episodes`."""
     obs, alive = episodes.obs, episodes.alive
     steps = obs[alive]  # (S, 6) every step of every episode
-    e_x = np.abs(steps[:, 2] - params.x_target)
-    e_d = np.abs(steps[:, 3] - params.d_target)
+    e_x = np.abs(steps[:, 2] - params.task.x_target)
+    e_d = np.abs(steps[:, 3] - params.task.d_target)
     d = steps[:, 3]
     cause = episodes.cause
-    lost = (~episodes.detected & alive).sum(0) * params.dt
+    lost = (~episodes.detected & alive).sum(0) * params.robot.dt
     min_obs = np.where(alive, obs[..., 4], np.inf).min(0)
     table = {
         name: dict(zip(STATS, (float(f(steps[:, i])) for f in (np.mean, np.median, np.std, np.min, np.max))))
@@ -101,7 +101,7 @@ def summarize(episodes: Episodes, params) -> dict:
         "episodes": int(len(cause)),
         "success_rate": float(np.mean(cause == Cause.PATH_END)),
         "causes": {c.name.lower(): int(np.sum(cause == c)) for c in Cause if c != Cause.RUNNING},
-        "episode_length_s": float(episodes.length.mean() * params.dt),
+        "episode_length_s": float(episodes.length.mean() * params.robot.dt),
         "mean_return": float(np.where(alive, episodes.reward, 0.0).sum(0).mean()),
         "mean_abs_e_x_px": float(e_x.mean()),
         "rms_e_x_px": float(np.sqrt(np.mean(e_x**2))),

@@ -21,6 +21,8 @@ import sys
 
 import numpy as np
 
+from jaxnav import extras
+
 OPSET = 17
 
 
@@ -67,7 +69,7 @@ def actor_forward(weights, obs):
 
 def onnx_model(weights: dict):
     """The actor as an onnx ModelProto."""
-    import onnx
+    onnx = extras.load("onnx", __name__)
     from onnx import TensorProto, helper, numpy_helper
 
     n = sum(1 for k in weights if k.startswith("w"))
@@ -117,8 +119,7 @@ def export(checkpoint, onnx_path=None, numpy_path=None) -> dict:
     if weights["w0"].shape[0] != 6 or weights[f"w{len(settings['hidden'])}"].shape[1] != 2:
         raise ExportError(f"{checkpoint}: not a 6-input, 2-output actor")
     if onnx_path:
-        import onnx
-
+        onnx = extras.load("onnx", __name__)
         _write(pathlib.Path(onnx_path), lambda tmp: onnx.save(onnx_model(weights), str(tmp)))
     if numpy_path:
         def save(tmp):

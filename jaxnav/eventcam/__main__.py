@@ -21,7 +21,7 @@ import time
 import jax
 import numpy as np
 
-from jaxnav import flags
+from jaxnav import extras, flags
 from jaxnav.eventcam import WINDOW_US, demo, dvs, recordings, sae
 from jaxnav.flags import integer, require
 from jaxnav.policies import make_pd_policy
@@ -74,7 +74,7 @@ def convert(config: EventsConfig) -> None:
     if not samples:
         raise recordings.EventFileError(f"{config.pedro}: no .npy samples under it")
     out.mkdir(parents=True, exist_ok=True)
-    import cv2
+    cv2 = extras.load("cv2", __name__)
 
     for path, label in samples:
         events = recordings.read_pedro_events(path)
@@ -105,7 +105,7 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     out = pathlib.Path(config.out)
     windows = int(round(config.seconds * 1e6 / WINDOW_US))
-    steps = math.ceil(config.seconds / env.params.dt) + 1
+    steps = math.ceil(config.seconds / env.params.robot.dt) + 1
     key_drive, key_events = jax.random.split(jax.random.key(config.seed))
     run = demo.drive(env, make_pd_policy(env.params), key_drive, steps)
     images, boxes, events, dropped = demo.record(env, run, key_events, windows, dvs.PRESETS[config.preset],

@@ -4,7 +4,12 @@ can spin forever on a damaged file). Usage: python _aedat4_reader.py IN.aedat4 O
 
 import sys
 
-import dv_processing as dv
+from jaxnav import extras
+
+try:
+    import dv_processing as dv
+except ImportError as e:
+    raise extras.missing(e, __name__) from None
 import numpy as np
 
 

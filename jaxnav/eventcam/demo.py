@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import eventcam, pedestrian
+from jaxnav import eventcam, extras, pedestrian
 from jaxnav.eventcam import dvs, render, sae
 from jaxnav.policies import make_pd_policy
 from jaxnav.rollout import episodes
@@ -47,14 +47,14 @@ def drive_scene(params) -> eventcam.SceneAt:
     """Robot pose and person `t` s after a `Drive`'s t0, linearly interpolated between its steps."""
     def at(d: Drive, t):
         last = d.ped_s.shape[0] - 1
-        f = jnp.clip((d.t0 + t) / params.dt, 0.0, last)
+        f = jnp.clip((d.t0 + t) / params.robot.dt, 0.0, last)
         i = jnp.minimum(jnp.floor(f).astype(jnp.int32), last - 1)
         a = f - i
         p0, p1 = d.pose[i], d.pose[i + 1]
         turn = (p1[2] - p0[2] + jnp.pi) % (2 * jnp.pi) - jnp.pi
         pose = jnp.concatenate([p0[:2] * (1 - a) + p1[:2] * a, (p0[2] + a * turn)[None]])
-        ped = pedestrian.locate(params.world, d.ped_s[i] * (1 - a) + d.ped_s[i + 1] * a, params.ped_speed,
-                                params.ped_stride)
+        ped = pedestrian.locate(params.world, d.ped_s[i] * (1 - a) + d.ped_s[i + 1] * a, params.person.ped_speed,
+                                params.person.ped_stride)
         return pose, eventcam.Person(ped.xy, ped.heading, ped.gait_phase)
 
     return at
@@ -119,8 +119,7 @@ def record(env, run: Drive, key: jax.Array, num_windows: int, preset: dvs.DVSPar
 
 def composite_png(image: np.ndarray, box=None) -> np.ndarray:
     """An 8-bit BGR picture of an SAE (2, H, W): the composite, and the box in red if given."""
-    import cv2
-
+    cv2 = extras.load("cv2", __name__)
     gray = np.asarray(sae.composite(image)).round().clip(0, 255).astype(np.uint8)
     picture = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     if box is not None and box[0] >= 0:
@@ -131,8 +130,7 @@ def composite_png(image: np.ndarray, box=None) -> np.ndarray:
 
 def write_frames(out: pathlib.Path, images, boxes, fps: float, prefix: str = "sae") -> pathlib.Path:
     """PNGs `prefix_00000.png` ... and `prefix.mp4` of SAE frames; returns the video's path."""
-    import cv2
-
+    cv2 = extras.load("cv2", __name__)
     out.mkdir(parents=True, exist_ok=True)
     height, width = images[0].shape[1:]
     video = out / f"{prefix}.mp4"

@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from jaxnav import extras
 from jaxnav.eventcam import sae
 from jaxnav.eventcam.sae import HEIGHT, WIDTH
 
@@ -161,7 +162,7 @@ def read_aedat4(path: str | pathlib.Path, timeout_s: float | None = None) -> tup
 def write_aedat4(path: str | pathlib.Path, events: np.ndarray, width: int = WIDTH, height: int = HEIGHT,
                  camera: str = "DAVIS346") -> None:
     """Writes int64 (N, 4) t [us], x, y, p events as an AEDAT4 event-only recording."""
-    import dv_processing as dv
+    dv = extras.load("dv_processing", __name__)
 
     events = check_events(np.asarray(events), "write_aedat4: events", width, height)
     writer = dv.io.MonoCameraWriter(str(path), dv.io.MonoCameraWriter.EventOnlyConfig(camera, (width, height)))

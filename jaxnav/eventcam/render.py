@@ -130,15 +130,15 @@ def _floor_texture(x, y):
 
 def image_size(params) -> tuple[int, int]:
     """(width, height) [px] of the env's camera, as Python ints (they fix array shapes)."""
-    return int(params.davis.width), int(params.davis.height)
+    return int(params.camera.davis.width), int(params.camera.davis.height)
 
 
 def _capsules(params, fig: Figure, owner, pose, uu, vv, nearest, shade, who):
     """Draws `fig`'s capsules (`owner` (L,): whose each is) over the per-pixel nearest depth,
     shade and owner so far (`owner` and `who` None: nobody else to tell apart); the limbs are
     unrolled in Python so that XLA fuses them into one pass over the pixels."""
-    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
-    mount, near = params.cam_mount, params.cam_near
+    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
+    mount, near = params.camera.cam_mount, params.camera.cam_near
     px0, py0 = lidar.to_frame(fig.x0, fig.y0, pose)
     px1, py1 = lidar.to_frame(fig.x1, fig.y1, pose)
     front = (px0 > near) & (px1 > near)
@@ -187,8 +187,8 @@ def render(params, view: View, segments: jnp.ndarray, circles: jnp.ndarray, pose
       others: the crowd's figures, a `Figure` of (N, L) arrays (`figure` vmapped), or None.
     """
     w, h = image_size(params)
-    fx, fy, cx, cy = params.davis.fx, params.davis.fy, params.davis.cx, params.davis.cy
-    mount = params.cam_mount
+    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
+    mount = params.camera.cam_mount
     u = jnp.arange(w, dtype=jnp.float32) + 0.5
     v = jnp.arange(h, dtype=jnp.float32) + 0.5
     k = -(u - cx) / fx  # column ray (1, k) in the camera frame: depth = distance along x

@@ -24,13 +24,15 @@ estimate is (its own sum + k x the neighbours' pooled estimate) / (its count + k
 from __future__ import annotations
 
 import itertools
+import json
+import pathlib
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import detection
+from jaxnav import detection, stats
 from jaxnav.camera import Target
 
 EDGES = {  # inner bin edges per axis of jaxnav.detection.AXES
@@ -257,23 +259,6 @@ def miss_runs(visible: np.ndarray, detected: np.ndarray) -> np.ndarray:
     return runs_of(np.asarray(visible, bool) & ~np.asarray(detected, bool))
 
 
-def _resampled(per_seq: list[np.ndarray], rng, draws: int = 400) -> list[np.ndarray]:
-    """Per-bin sums (draws, bins) of per-sequence sums (S, bins), sequences resampled with
-    replacement (the same resamples for every array)."""
-    s = per_seq[0].shape[0]
-    weights = rng.multinomial(s, np.full(s, 1 / s), size=draws).astype(float)  # (draws, S)
-    return [weights @ x for x in per_seq]
-
-
-def _interval(draws: np.ndarray) -> np.ndarray:
-    """(2, bins) 95% interval of bootstrap draws (draws, bins), ignoring empty resamples."""
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # bins that are empty in every resample
-        return np.nanpercentile(draws, [2.5, 97.5], axis=0)
-
-
 def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 30, replicates: int = 20,
              seed: int = 0) -> dict:
     """Per bin: the detector's detection rate, error mean and error spread (with bootstrap 95%
@@ -304,11 +289,12 @@ def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 
     e_num, e_den = per_seq(good, err), per_seq(good, np.ones(vis.shape))
     e2_num = per_seq(good, err * err)
     with np.errstate(invalid="ignore", divide="ignore"):
-        d_num, d_den, r_num, r_den, r2 = _resampled([det_num, det_den, e_num, e_den, e2_num], rng)
-        rate_ci = _interval(d_num / d_den)
+        weights = stats.resample_weights(rng, vis.shape[0], 400)  # (draws, S): sequences resampled
+        d_num, d_den, r_num, r_den, r2 = (weights @ x for x in (det_num, det_den, e_num, e_den, e2_num))
+        rate_ci = stats.interval(d_num / d_den)
         boot_mean = r_num / r_den
-        mean_ci = _interval(boot_mean)
-        std_ci = _interval(np.sqrt(np.maximum(r2 / r_den - boot_mean**2, 0.0)))
+        mean_ci = stats.interval(boot_mean)
+        std_ci = stats.interval(np.sqrt(np.maximum(r2 / r_den - boot_mean**2, 0.0)))
     rows = []
     for i in range(nb):
         n_vis = int(det_den[:, i].sum())
@@ -339,3 +325,37 @@ def validate(fields: dict, records: Records, key: jax.Array, min_samples: int = 
             "runs_model": miss_runs(np.broadcast_to(vis[None], m_det.shape), m_det).tolist(),
             "fp_per_empty_frame": {"detector": fp_detector, "model": fp_model, "frames": int(nobody.sum())},
             "replicates": replicates}
+
+
+def read_records(path: pathlib.Path) -> tuple[Records, np.ndarray, dict, str]:
+    """A records file (this command's or `python -m eval.record`'s): the records, which sequences
+    are held out, its timing or run figures, and the command that made it.
+
+    Raises:
+      NoiseModelError: a file that is not such records, named with what is wrong.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as stored:
+            saved = dict(stored)
+    except (OSError, ValueError, EOFError) as e:
+        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
+    missing = [k for k in (*Records._fields, "held_out", "timing", "command") if k not in saved]
+    if missing == ["behind"]:
+        raise detection.NoiseModelError(f"{path}: records without the behind condition (made before it existed); "
+                                        "record them again")
+    if missing:
+        raise detection.NoiseModelError(f"{path}: not a records file (no {', '.join(missing)})")
+    try:
+        info = json.loads(str(saved["timing"]))
+    except ValueError as e:
+        raise detection.NoiseModelError(f"{path}: not a readable records file ({e})") from None
+    records = Records(*(saved[name] for name in Records._fields))
+    held, command = saved["held_out"], str(saved["command"])
+    shape = records.visible.shape
+    if len(shape) != 2 or any(np.shape(a) != shape for a in records) or held.shape != shape[:1]:
+        raise detection.NoiseModelError(f"{path}: records of mismatched shapes (expected (S, T) arrays and (S,) held_out)")
+    return records, held.astype(bool), info, command
+
+
+def subset(records: Records, rows: np.ndarray) -> Records:
+    return Records(*(np.asarray(a)[rows] for a in records))

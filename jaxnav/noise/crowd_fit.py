@@ -1,4 +1,4 @@
-"""The detection-noise model among others: `python -m detector.crowd_fit --records LOOP.npz`.
+"""The detection-noise model among others: `python -m jaxnav.noise.crowd_fit --records LOOP.npz`.
 
 Closed-loop records with a crowd (`python -m eval.record --crowd N`: the shipped detector in
 the loop, every person's ideal view and every box it gave, each matched to whom it is on by the
@@ -47,8 +47,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import noise_fit
-from jaxnav import detection, flags
+from jaxnav import detection, flags, stats
+from jaxnav.noise import fit as noise_fit
 from jaxnav.camera import Target
 from jaxnav.env import associate, make_env
 
@@ -219,7 +219,7 @@ def replay_detector(params, records: CrowdRecords) -> np.ndarray:
     detected = np.isfinite(records.boxes[..., 0])
     x_box = np.where(detected, 0.5 * (records.boxes[..., 0] + records.boxes[..., 2]), 0.0)
     on = np.where(detected, records.boxes_on, -1)
-    run = jax.jit(jax.vmap(lambda *a: _associated(params, params.davis.width, *a)))
+    run = jax.jit(jax.vmap(lambda *a: _associated(params, params.camera.davis.width, *a)))
     return np.asarray(run(jnp.asarray(records.start_x), jnp.asarray(records.start_unassociated, jnp.int32),
                           jnp.asarray(detected), jnp.asarray(x_box, jnp.float32), jnp.asarray(on, jnp.int32)))
 
@@ -231,7 +231,7 @@ def replay_model(model: detection.TableDetector, params, records: CrowdRecords, 
     person, and (R, S, T) whom the associated box is on. Each sequence's chains start in
     `start_detected` (S, P)."""
     targets = _targets(records)
-    width = params.davis.width
+    width = params.camera.davis.width
 
     def sequence(people: Target, first, start_x, start_waited, key):
         def one(tracker, xs):
@@ -289,7 +289,7 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
     c, det, boxed = c[:, 1:], det[:, 1:], boxed[:, :, 1:]
     on, spans = (x[:, 1:] for x in merged(records))
     rng = np.random.default_rng(seed)
-    weights = rng.multinomial(len(vis), np.full(len(vis), 1 / len(vis)), size=draws).astype(float)  # (draws, S)
+    weights = stats.resample_weights(rng, len(vis), draws)  # (draws, S): sequences resampled
 
     def per_seq(mask, value):
         out = np.zeros((mask.shape[0], nb))
@@ -303,8 +303,8 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
         d_num, d_den = per_seq(v, det.astype(float)), per_seq(v, np.ones(v.shape))
         g_num, g_den = per_seq(o, spans.astype(float)), per_seq(o, np.ones(o.shape))
         with np.errstate(invalid="ignore", divide="ignore"):
-            rate_ci = noise_fit._interval((weights @ d_num) / (weights @ d_den))
-            merge_ci = noise_fit._interval((weights @ g_num) / (weights @ g_den))
+            rate_ci = stats.interval((weights @ d_num) / (weights @ d_den))
+            merge_ci = stats.interval((weights @ g_num) / (weights @ g_den))
         for i in range(nb):
             n = int(d_den[:, i].sum())
             if not n:
@@ -319,7 +319,7 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
     whom, m_whom = whom[:, 1:], m_whom[:, :, 1:]
     per = np.stack([(whom == 0).sum(1), (whom >= 1).sum(1), (whom < 0).sum(1)], 1).astype(float)  # (S, 3)
     boot = (weights @ per) / (weights @ per).sum(1, keepdims=True)
-    share_ci = np.percentile(boot, [2.5, 97.5], 0)
+    share_ci = stats.interval(boot)
     run_ci = []
     for w in weights[:100]:  # runs on someone else, sequences resampled
         picked = np.repeat(np.arange(len(whom)), w.astype(int))
@@ -327,12 +327,12 @@ def validate(model: detection.TableDetector, fields: dict, params, records: Crow
     return {"bins": rows, "loop_agrees": loop_agrees, "steps": int(whom.size), "replicates": replicates,
             "detector": {**_shares(whom), **_run_figures(whom)}, "model": {**_shares(m_whom), **_run_figures(m_whom)},
             "share_ci": {name: share_ci[:, j].tolist() for j, name in enumerate(("right", "wrong", "none"))},
-            "mean_run_ci": np.percentile(run_ci, [2.5, 97.5]).tolist()}
+            "mean_run_ci": stats.interval(run_ci).tolist()}
 
 
 @dataclasses.dataclass(frozen=True)
 class CrowdFitConfig:
-    """Settings of `python -m detector.crowd_fit` (each is a flag of the same name, `_` written `-`)."""
+    """Settings of `python -m jaxnav.noise.crowd_fit` (each is a flag of the same name, `_` written `-`)."""
 
     records: str = "runs/loop/crowd.npz"
     """Comma-separated records files of python -m eval.record --crowd N (their union)."""
@@ -442,8 +442,8 @@ def report_lines(report: dict) -> list[str]:
     return lines
 
 
-def run(config: CrowdFitConfig, command: str = "python -m detector.crowd_fit", log=print) -> dict:
-    """The whole of `python -m detector.crowd_fit`; returns the validation report."""
+def run(config: CrowdFitConfig, command: str = "python -m jaxnav.noise.crowd_fit", log=print) -> dict:
+    """The whole of `python -m jaxnav.noise.crowd_fit`; returns the validation report."""
     t0 = time.perf_counter()
     records, held, commands = load(config.record_paths)
     base = detection.load_noise_model(config.model)
@@ -482,9 +482,9 @@ def run(config: CrowdFitConfig, command: str = "python -m detector.crowd_fit", l
 
 def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
-    config = flags.parse(CrowdFitConfig, argv, "python -m detector.crowd_fit", __doc__.splitlines()[0])
+    config = flags.parse(CrowdFitConfig, argv, "python -m jaxnav.noise.crowd_fit", __doc__.splitlines()[0])
     try:
-        run(config, " ".join(["python -m detector.crowd_fit", *argv]))
+        run(config, " ".join(["python -m jaxnav.noise.crowd_fit", *argv]))
     except detection.NoiseModelError as e:
         sys.exit(f"error: {e}")
 
