@@ -209,8 +209,9 @@ def run(env, act: Callable, state, camera, detect: Callable | None, *, window: s
         print(file=sys.stderr)
     r = Row._make(jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x]), *column) for column in zip(*rows))
     sim = loop.env.pipeline_state
-    episodes = Episodes(r.obs, r.action, r.reward, r.detected, r.alive, r.pose, r.ped_s, r.box_on, r.gap, start_obs,
-                        start_pose, start_ped_s, np.asarray(sim.cause), np.asarray(sim.steps))
+    episodes = Episodes(obs=r.obs, action=r.action, reward=r.reward, detected=r.detected, alive=r.alive, pose=r.pose,
+                        ped_s=r.ped_s, box_on=r.box_on, person_gap=r.gap, start_obs=start_obs, start_pose=start_pose,
+                        start_ped_s=start_ped_s, cause=np.asarray(sim.cause), length=np.asarray(sim.steps))
     record = Record(true_box=r.true_box, det_box=r.det_box, det_score=r.det_score, called=r.called, active=r.active,
                     target=r.target, others_box=r.others_box, others=r.others, boxes=r.boxes, boxes_on=r.boxes_on,
                     unassociated=r.unassociated)

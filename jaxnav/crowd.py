@@ -42,7 +42,7 @@ _TINY = 1e-6
 @struct.dataclass
 class CrowdParams:
     """The others' bodies, lanes and social forces, and the robot's association of its box among
-    everyone's; `Params.crowd`. How many walk is static: `EnvConfig.crowd`."""
+    everyone's; `Params.others`. How many walk is static: `EnvConfig.crowd`."""
 
     crowd_radius: float = 0.25  # m, each other's body, as the followed person's
     crowd_lane: float = 0.6  # m, each walks a lane up to this far beside the route
@@ -159,8 +159,8 @@ def init(world, key: jax.Array, count: int, params, avoid_xy: jnp.ndarray, clear
     for _ in range(4):
         d, wx, wy = _nearest_obstacle(world, x, y, params.others.crowd_radius)
         x, y = _separate(x, y, roomy, avoid_xy, (d, wx, wy, x, y), iterations=2)
-    return Crowd(jnp.stack([x, y], -1), jnp.zeros((count, 2)), s, direction, lane, speed,
-                 2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
+    return Crowd(xy=jnp.stack([x, y], -1), velocity=jnp.zeros((count, 2)), s=s, direction=direction, lane=lane,
+                 speed=speed, gait_phase=2 * jnp.pi * jax.random.uniform(key_phase, (count,)))
 
 
 def _separate(x, y, params, others_xy, wall, iterations: int = SEPARATION_ITERATIONS):

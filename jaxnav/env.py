@@ -228,8 +228,9 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         person_clearance = jnp.min(jnp.sqrt(local.cx[mine] ** 2 + local.cy[mine] ** 2) - local.cr[mine])
     else:
         person_clearance = jnp.asarray(jnp.inf, jnp.float32)
-    return Sensed(obs, x_box, d_ped, d_obs, detected, box_on, tracker, target.range - params.person.ped_radius,
-                  lidar.clearance(local), person_clearance, scan)
+    return Sensed(obs=obs, x_box=x_box, d_ped=d_ped, d_obs=d_obs, detected=detected, box_on=box_on, tracker=tracker,
+                  true_distance=target.range - params.person.ped_radius, clearance=lidar.clearance(local),
+                  person_clearance=person_clearance, scan=scan)
 
 
 def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
@@ -279,8 +280,10 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
                             jnp.stack([ped.xy, pose[:2]]), clear)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
     zero = jnp.zeros((), jnp.int32)
-    sim = Sim(pose, vel, s0, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, zero, sensed.tracker,
-              zero, zero, key, world_id.astype(jnp.int32), walk, v0, sensed.box_on, zero, others)
+    sim = Sim(pose=pose, vel=vel, ped_s=s0, ped_xy=ped.xy, held=jnp.stack([sensed.x_box, sensed.d_ped]),
+              detected=sensed.detected, lost_steps=zero, tracker=sensed.tracker, steps=zero, cause=zero, key=key,
+              world_id=world_id.astype(jnp.int32), walk=walk, ped_v=v0, box_on=sensed.box_on, unassociated=zero,
+              crowd=others)
     return _state(sim, sensed, 0.0)
 
 
@@ -311,9 +314,10 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     if config.crowd:  # the same rule and penalty, told apart for the social metrics
         by_person = (cause == reward.Cause.COLLISION) & (sensed.person_clearance <= sensed.clearance)
         cause = jnp.where(by_person, int(reward.Cause.PERSON_COLLISION), cause).astype(jnp.int32)
-    sim = Sim(pose, vel, ped_s, ped.xy, jnp.stack([sensed.x_box, sensed.d_ped]), sensed.detected, lost_steps,
-              sensed.tracker, steps, cause, key, sim.world_id, sim.walk, ped_v, sensed.box_on,
-              jnp.where(sensed.detected, 0, sim.unassociated + 1).astype(jnp.int32), others)
+    sim = Sim(pose=pose, vel=vel, ped_s=ped_s, ped_xy=ped.xy, held=jnp.stack([sensed.x_box, sensed.d_ped]),
+              detected=sensed.detected, lost_steps=lost_steps, tracker=sensed.tracker, steps=steps, cause=cause, key=key,
+              world_id=sim.world_id, walk=sim.walk, ped_v=ped_v, box_on=sensed.box_on,
+              unassociated=jnp.where(sensed.detected, 0, sim.unassociated + 1).astype(jnp.int32), crowd=others)
     return _state(sim, sensed, r, state.info, state.metrics)
 
 

@@ -102,7 +102,7 @@ def to_local(seg: jnp.ndarray, circ: jnp.ndarray, pose: jnp.ndarray, ped_xy: jnp
     inv_area = jnp.where(ok, 1.0 / jnp.where(ok, area, 1.0), 0.0)
     cx, cy = to_frame(jnp.append(circ[:, 0], ped_xy[0]), jnp.append(circ[:, 1], ped_xy[1]), pose)
     cr = jnp.append(circ[:, 2], ped_radius)
-    return Local(ax, ay, bx, by, (by - ay) * inv_area, (ax - bx) * inv_area, cx, cy, cr)
+    return Local(ax=ax, ay=ay, bx=bx, by=by, mx=(by - ay) * inv_area, my=(ax - bx) * inv_area, cx=cx, cy=cy, cr=cr)
 
 
 def beam_directions(fov: float, num_beams: int) -> jnp.ndarray:

@@ -87,8 +87,8 @@ class Walk(NamedTuple):
 
 def constant_walk(speed) -> Walk:
     """The paper's walk: `speed` m/s throughout."""
-    return Walk(jnp.asarray(speed, jnp.float32), jnp.zeros(()), jnp.ones(()), jnp.zeros(()),
-                jnp.full(PAUSES, _NEVER), jnp.zeros(PAUSES))
+    return Walk(base=jnp.asarray(speed, jnp.float32), swing=jnp.zeros(()), period=jnp.ones(()), phase=jnp.zeros(()),
+                pause_at=jnp.full(PAUSES, _NEVER), pause_len=jnp.zeros(PAUSES))
 
 
 def sample_walk(key, speed_range, swing_max, pause_prob, pause_s, horizon_s, speed_max=float("inf")) -> Walk:
@@ -102,7 +102,8 @@ def sample_walk(key, speed_range, swing_max, pause_prob, pause_s, horizon_s, spe
     used = u[4:4 + PAUSES] < pause_prob
     at = 5.0 + (horizon_s - 5.0) * u[4 + PAUSES:4 + 2 * PAUSES]
     length = pause_s[0] + (pause_s[1] - pause_s[0]) * u[4 + 2 * PAUSES:]
-    return Walk(base, swing, 8.0 + 12.0 * u[2], 2 * jnp.pi * u[3], jnp.where(used, at, _NEVER), length)
+    return Walk(base=base, swing=swing, period=8.0 + 12.0 * u[2], phase=2 * jnp.pi * u[3],
+                pause_at=jnp.where(used, at, _NEVER), pause_len=length)
 
 
 def walk_speed(walk: Walk, t) -> jnp.ndarray:
