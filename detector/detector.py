@@ -25,11 +25,11 @@ try:
 except ImportError as e:
     raise extras.missing(e, __name__) from None
 
+from detector import RUNTIMES
 from detector import boxes as box_ops
 from detector import yolo
 
 
-RUNTIMES = ("torch", "onnxruntime")
 
 
 class Boxes(NamedTuple):

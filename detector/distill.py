@@ -29,13 +29,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from detector import dataset, metrics, yolo
-from jaxnav.noise import fit as noise_fit
-from detector.detector import RUNTIMES, Detector
+from detector import RUNTIMES, WeightsError, dataset, metrics
 from jaxnav import camera, detection, flags, lidar
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import make_env
 from jaxnav.eventcam import dvs
+from jaxnav.noise import fit as noise_fit
 
 SEED_BASE = 10**9  # sequence seeds start here: the data set's clip seeds are below 10**8
 WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
@@ -161,6 +160,9 @@ def make_sequence_renderer(params, steps: int, preset: str):
 def sample(config: DistillConfig, log=print) -> tuple[noise_fit.Records, np.ndarray, dict, dict]:
     """Renders the sequences and runs the detector: the records, which sequences are held out,
     timing figures and what else each step had (the robot's turn rate, (S, T))."""
+    from detector import yolo  # the one step that runs torch: --refit does not
+    from detector.detector import Detector
+
     params = make_env("paper", detector=GaussianDetector()).params  # the camera's geometry; no noise model
     render = make_sequence_renderer(params, config.steps, config.preset)
     model = yolo.load_weights(config.weights, expect_classes=("person",))
@@ -409,7 +411,7 @@ def main(argv=None) -> None:
     config = flags.parse(DistillConfig, argv, "python -m detector.distill", __doc__.splitlines()[0])
     try:
         distill(config, " ".join(["python -m detector.distill", *argv]))
-    except (yolo.WeightsError, detection.NoiseModelError) as e:
+    except (WeightsError, detection.NoiseModelError) as e:
         sys.exit(f"error: {e}")
     except KeyboardInterrupt:
         kept = "" if config.refit or not config.record_paths[0].is_file() else \

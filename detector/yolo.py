@@ -18,6 +18,7 @@ import dataclasses
 import math
 from typing import Sequence
 
+from detector import WeightsError  # noqa: F401 (raised here; yolo.WeightsError is the name callers know)
 from jaxnav import extras
 
 try:
@@ -273,10 +274,6 @@ def fuse(model: Yolo) -> Yolo:
                 fused.bias.copy_(bn.bias - bn.running_mean * scale)
             module.conv, module.bn = fused, nn.Identity()
     return model
-
-
-class WeightsError(ValueError):
-    """A weights file that is missing, unreadable or not for this network; the message names it."""
 
 
 FORMAT = "jaxnav-yolov5"

@@ -57,6 +57,17 @@ print(json.dumps({{"obs": list(traj.obs.shape), "loaded": sorted(m for m in sys.
     assert (tmp_path / "run" / "actor").is_dir()
 
 
+def test_the_noise_models_fitting_needs_no_extra():
+    """The fits from records (jaxnav.noise) and distill's --refit import without torch or OpenCV."""
+    out = _run(f"""
+import json, sys
+import detector.distill, jaxnav.noise.crowd_fit, jaxnav.noise.fit
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in {sorted(extras.EXTRAS)!r})))
+""")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+
+
 @pytest.mark.parametrize("command, module, package, extra", [
     ("detector.train", "detector.train", "opencv-python-headless", "detector"),  # cv2 is imported before torch
     ("detector.bench", "detector.bench", "torch", "detector"),
