@@ -141,26 +141,26 @@ class LoopState(NamedTuple):
 class Row(NamedTuple):
     """One control step of the batch, after the env's step (B, ...): what `Run` stacks over time."""
 
-    obs: Any
-    action: Any
-    reward: Any
-    detected: Any
+    obs: Any  # (B, 6) the observation after the step
+    action: Any  # (B, 2) the controller's action
+    reward: Any  # (B,)
+    detected: Any  # (B,) bool, the robot took a box
     alive: np.ndarray  # (B,) bool, running before the step
-    pose: Any
-    ped_s: Any
-    box_on: Any
+    pose: Any  # (B, 3) the robot's pose after the step
+    ped_s: Any  # (B,) m, the person's arc length
+    box_on: Any  # (B,) int32, whom the robot's box is on (0 the followed person, -1 no one)
     gap: Any  # (B,) m to the nearest other (jaxnav.env.person_gap)
-    true_box: np.ndarray
-    det_box: np.ndarray
-    det_score: np.ndarray
+    true_box: np.ndarray  # (B, 4) the renderer's box of the person; -1 if unseen
+    det_box: np.ndarray  # (B, 4) the detector's best box; nan if none
+    det_score: np.ndarray  # (B,) its score
     called: np.ndarray  # (B,) bool, the detector ran on this step's window
-    active: np.ndarray
-    target: Target
-    others_box: np.ndarray
-    others: Target | None
-    boxes: np.ndarray | None
-    boxes_on: np.ndarray | None
-    unassociated: Any
+    active: np.ndarray  # (B,) pixels with an event in the read window
+    target: Target  # (B,) the env's ideal view of the person after the step
+    others_box: np.ndarray  # (B, N, 4) the renderer's boxes of the others
+    others: Target | None  # (B, N) their ideal views (None without a crowd)
+    boxes: np.ndarray | None  # (B, M, 4) the boxes the step was given (with a crowd)
+    boxes_on: np.ndarray | None  # (B, M) whom each is on (with a crowd)
+    unassociated: Any  # (B,) the association's steps without a box (with a crowd; else None)
 
 
 def run(env, act: Callable, state, camera, detect: Callable | None, *, window: str = "time",

@@ -2,7 +2,9 @@
 
 `fit(records)` turns per-step records of a detector run on sequences of frames (`Records`) into
 the model's tables; `validate(model, records)` samples the model in jit on the same conditions
-and compares it with the detector, with bootstrap intervals over sequences.
+and compares it with the detector, with bootstrap intervals over sequences (`jaxnav.stats`).
+`read_records(path)` reads a records file (`detector.distill`'s or `eval.record`'s). None of it
+needs torch: a records file is refitted without the `detector` extra.
 
 How each table is estimated, per bin of the current step's conditions (`jaxnav.detection.AXES`):
 - `p_stay`, `p_recover`: transitions into steps with the person visible, split by whether a box
