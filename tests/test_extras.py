@@ -33,7 +33,6 @@ def test_the_blocker_blocks():
     assert out.returncode != 0 and "No module named 'torch'" in out.stderr
 
 
-@pytest.mark.xdist_group("whole")
 def test_the_world_a_rollout_and_the_learner_run_without_any_extra(tmp_path):
     out = _run(f"""
 import json, sys
