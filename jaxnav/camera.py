@@ -91,7 +91,8 @@ def check_intrinsics(name: str, value) -> None:
 
 def homography(params) -> jnp.ndarray:
     """tf_DAVIS->RealSense (paper Eq. 3) for co-located cameras: K_rs K_davis^-1, (3, 3)."""
-    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
+    davis = params.camera.davis
+    fx, fy, cx, cy = davis.fx, davis.fy, davis.cx, davis.cy
     k_davis_inv = jnp.array([[1 / fx, 0.0, -cx / fx], [0.0, 1 / fy, -cy / fy], [0.0, 0.0, 1.0]])
     return params.camera.realsense.matrix() @ k_davis_inv
 
@@ -204,13 +205,14 @@ def project_body(params, x, y):
     (x, y (N,): boxes (N, 4))."""
     front = x > params.camera.cam_near
     xs = jnp.maximum(x, params.camera.cam_near)
-    fx, fy, cx, cy = params.camera.davis.fx, params.camera.davis.fy, params.camera.davis.cx, params.camera.davis.cy
+    davis = params.camera.davis
+    fx, fy, cx, cy = davis.fx, davis.fy, davis.cx, davis.cy
     u_left = cx - fx * (y + params.person.ped_half_width) / xs
     u_right = cx - fx * (y - params.person.ped_half_width) / xs
     v_top = cy - fy * (params.person.ped_height - params.camera.cam_mount) / xs
     v_bottom = cy + fy * params.camera.cam_mount / xs
-    u0, u1 = jnp.clip(u_left, 0, params.camera.davis.width), jnp.clip(u_right, 0, params.camera.davis.width)
-    v0, v1 = jnp.clip(v_top, 0, params.camera.davis.height), jnp.clip(v_bottom, 0, params.camera.davis.height)
+    u0, u1 = jnp.clip(u_left, 0, davis.width), jnp.clip(u_right, 0, davis.width)
+    v0, v1 = jnp.clip(v_top, 0, davis.height), jnp.clip(v_bottom, 0, davis.height)
     enough = (u1 - u0) >= params.camera.min_visible * (u_right - u_left)
     return jnp.stack([u0, v0, u1, v1], -1), front & enough
 
