@@ -234,7 +234,8 @@ def make_clip_renderer(params, frames_per_clip: int, dvs_params: dict[str, dvs.D
             def widths(xy, build):  # the bodies' unclipped widths [px] (0 behind the camera)
                 ahead = jnp.cos(pose[:, 2, None]) * (xy[..., 0] - pose[:, 0, None]) + \
                     jnp.sin(pose[:, 2, None]) * (xy[..., 1] - pose[:, 1, None])
-                w = params.camera.davis.fx * 2 * params.person.ped_half_width * build / jnp.maximum(ahead, params.camera.cam_near)
+                near = jnp.maximum(ahead, params.camera.cam_near)
+                w = params.camera.davis.fx * 2 * params.person.ped_half_width * build / near
                 return jnp.where(ahead > 0, w, 0.0)
 
             main = person.xy if others is None else person.xy[:, 0]  # (F, 2) the clip's person

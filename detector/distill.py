@@ -151,7 +151,8 @@ def make_sequence_renderer(params, steps: int, preset: str):
         speed_px = jax.vmap(lambda a, b, pv: camera.image_speed(params, a, b, vel, pv))(x, y, ped_vel)
         behind = jax.vmap(lambda p, xy: camera.behind(params, lidar.to_local(segments, circles, p, xy,
                                                                              params.person.ped_radius)))(pose, person.xy)
-        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - params.camera.davis.cx) / params.camera.davis.cx,
+        cx = params.camera.davis.cx
+        return (images[:, 0], boxes[:, 0], body[:, 0], x_true, jnp.abs(x_true - cx) / cx,
                 jnp.sqrt(x * x + y * y), speed_px, jnp.full(steps, speed), behind)
 
     return jax.jit(run)

@@ -282,15 +282,15 @@ def make_step(env, act: Callable, camera, detect: Callable | None, *, window: st
         if detect is not None:
             detect(warm[:1])
         shape = (size, max_boxes) if max_boxes else (size,)
-        jax.block_until_ready(step_fn(state, action, given_of(np.zeros(shape, bool), np.zeros(shape),
-                                                              np.full(shape, -1))))
+        given = Given(np.zeros(shape, bool), np.zeros(shape, np.float32), np.full(shape, -1, np.int32))
+        jax.block_until_ready(step_fn(state, action, given_of(*given)))
         compiled.add(size)
         watch.lap("compile")
         return LoopState(
             env=state, key=key, pixels=pixels, sae=np.zeros_like(warm, shape=(size, *warm.shape[1:])),
             true_box=np.full((size, 4), -1.0, np.float32), others_box=np.full(warm_others.shape, -1.0, np.float32),
             active=np.zeros(size, np.int32),
-            given=Given(np.zeros(shape, bool), np.zeros(shape, np.float32), np.full(shape, -1, np.int32)),
+            given=given,
             boxes=np.full((*shape, 4), np.nan, np.float32) if max_boxes else None,
             det_box=np.full((size, 4), np.nan, np.float32), det_score=np.full(size, np.nan, np.float32),
             last_active=np.full(size, -1.0), since=np.zeros(size, np.int64))

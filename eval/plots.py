@@ -57,9 +57,10 @@ def timeseries(path: pathlib.Path, name: str, params, ep) -> None:
     obs = ep.obs[steps, 0]
     detected = ep.detected[steps, 0]
     fig, axes = plt.subplots(4, 1, figsize=(9, 8), sharex=True)
-    rows = (("v_r [m/s]", 0, None, (params.robot.v_min, params.robot.v_max)), ("w_r [rad/s]", 1, 0.0, (-params.robot.w_max, params.robot.w_max)),
-            ("x_box [px]", 2, params.task.x_target, (0, params.camera.davis.width)),
-            ("d_ped [m]", 3, params.task.d_target, (params.task.d_ped_min, params.task.d_ped_max)))
+    robot, task = params.robot, params.task
+    rows = (("v_r [m/s]", 0, None, (robot.v_min, robot.v_max)), ("w_r [rad/s]", 1, 0.0, (-robot.w_max, robot.w_max)),
+            ("x_box [px]", 2, task.x_target, (0, params.camera.davis.width)),
+            ("d_ped [m]", 3, task.d_target, (task.d_ped_min, task.d_ped_max)))
     for ax, (label, i, target, band) in zip(axes, rows):
         ax.plot(t, obs[:, i], lw=1, color="tab:blue")
         if i >= 2:

@@ -85,7 +85,7 @@ def check_intrinsics(name: str, value) -> None:
         raise ValueError(f"{name}: expected jaxnav.camera.Intrinsics, got {value!r}")
     for field in ("fx", "fy", "cx", "cy", "width", "height"):
         x = getattr(value, field)
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0:
+        if not checks.number(x) or x <= 0:
             raise ValueError(f"{name}.{field}: expected a positive number [px], got {x!r}")
 
 

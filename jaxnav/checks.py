@@ -13,7 +13,8 @@ def need(group, name: str, ok: bool, expected: str) -> None:
         raise ValueError(f"{name}: expected {expected}, got {getattr(group, name)!r}")
 
 
-def _number(value) -> bool:
+def number(value) -> bool:
+    """A finite int or float (a bool is not a number here)."""
     return not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value)
 
 
@@ -25,10 +26,10 @@ def fields(group, *, pairs=(), skip=(), positive=(), non_negative=(), fractions=
         if f.name in skip:
             continue
         if f.name in pairs:
-            ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(map(_number, value))
+            ok = isinstance(value, (tuple, list)) and len(value) == 2 and all(map(number, value))
             need(group, f.name, ok and value[0] <= value[1], "a (low, high) pair of numbers")
         else:
-            need(group, f.name, _number(value), "a finite number")
+            need(group, f.name, number(value), "a finite number")
     for name in positive:
         need(group, name, getattr(group, name) > 0, "a positive number")
     for name in non_negative:

@@ -263,9 +263,10 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     else:
         world_id = jnp.zeros((), jnp.int32)
     if config.motion == "varied":
-        walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), params.person.ped_speed_range, params.person.ped_swing,
-                                      params.person.ped_pause_prob, params.person.ped_pause_s, params.task.time_limit,
-                                      params.person.ped_speed_max)
+        person = params.person
+        walk = pedestrian.sample_walk(jax.random.fold_in(key_start, 2), person.ped_speed_range, person.ped_swing,
+                                      person.ped_pause_prob, person.ped_pause_s, params.task.time_limit,
+                                      person.ped_speed_max)
     else:
         walk = pedestrian.constant_walk(params.person.ped_speed)
     params = _on_map(params, world_id)
@@ -378,9 +379,8 @@ def _check_detector(detector, crowd_size: int) -> None:
 def _groups(overrides: dict, scenario: Scenario) -> dict:
     """Each parameter group: passed whole, or the default with the scenario's walking speed and
     start; then its fields given flat on top, and its range checks."""
-    start = scenario.start
-    from_scenario = {"ped_speed": scenario.speed, "start_distance": start.distance, "start_lateral": start.lateral,
-                     "start_heading": start.heading, "start_fraction": start.path_fraction}
+    from_scenario = {"ped_speed": scenario.speed,
+                     **{name: getattr(scenario.start, field) for name, field in _START.items()}}
     groups = {}
     for name, default in GROUPS.items():
         group = overrides.get(name)

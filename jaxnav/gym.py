@@ -39,9 +39,10 @@ from jaxnav.wrappers import AutoReset
 
 def spaces(params) -> tuple[gymnasium.spaces.Box, gymnasium.spaces.Box]:
     """(observation, action) spaces of one env with `params`."""
-    half = params.lidar.lidar_fov / 2
-    low = np.array([params.robot.v_min, -params.robot.w_max, 0.0, 0.0, params.lidar.lidar_range_min, -half], np.float32)
-    high = np.array([params.robot.v_max, params.robot.w_max, params.camera.davis.width, np.inf, params.lidar.lidar_range_max, half], np.float32)
+    robot, lidar = params.robot, params.lidar
+    half = lidar.lidar_fov / 2
+    low = np.array([robot.v_min, -robot.w_max, 0.0, 0.0, lidar.lidar_range_min, -half], np.float32)
+    high = np.array([robot.v_max, robot.w_max, params.camera.davis.width, np.inf, lidar.lidar_range_max, half], np.float32)
     return (gymnasium.spaces.Box(low, high, dtype=np.float32),
             gymnasium.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32))
 

@@ -70,7 +70,8 @@ def test_no_two_people_overlap_over_a_long_random_rollout():
         d = jnp.linalg.norm(c.xy[:, :, None] - c.xy[:, None], axis=-1) + 9 * jnp.eye(16)
         to_ped = jnp.linalg.norm(c.xy - sim.ped_xy[:, None], axis=-1)
         to_robot = jnp.linalg.norm(c.xy - sim.pose[:, None, :2], axis=-1)
-        wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy[:, 0], xy[:, 1], params.others.crowd_radius)[0])(c.xy)
+        radius = params.others.crowd_radius
+        wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy[:, 0], xy[:, 1], radius)[0])(c.xy)
         return b, (d.min(), to_ped.min(), to_robot.min(), wall.min())
 
     b = batch.reset(jax.random.key(3))

@@ -48,7 +48,8 @@ config = DDPGConfig(out={str(tmp_path / "run")!r}, scenario="paper", final_scena
                     learning_starts=64, total_env_steps=480, critic_warmup=5, eval_episodes=4, eval_every=320,
                     checkpoint_every=160, final_episodes=0, tensorboard=False)
 ddpg.train(config, log=lambda line: None)
-print(json.dumps({{"obs": list(traj.obs.shape), "loaded": sorted(m for m in sys.modules if m.split(".")[0] in {sorted(extras.EXTRAS)!r})}}))
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in {sorted(extras.EXTRAS)!r})
+print(json.dumps({{"obs": list(traj.obs.shape), "loaded": loaded}}))
 """)
     assert out.returncode == 0, out.stderr[-3000:]
     result = json.loads(out.stdout.strip().splitlines()[-1])
