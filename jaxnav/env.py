@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from jaxnav import camera, crowd, lidar, pedestrian, reward, robot, start
+from jaxnav import camera, crowd, lidar, pedestrian, reward, robot, start, track
 from jaxnav.detection import DEFAULT_NOISE_MODEL, ExternalDetector, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
 from jaxnav.scenario import Scenario, ScenarioError, StartRegion, check_crowd, check_route
@@ -28,8 +28,14 @@ from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 with contextlib.redirect_stdout(io.StringIO()):  # mujoco's MJX prints that its GPU backend is absent
     from brax.envs import base as brax_base
 
-OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s, px, m, m, rad
+# The track's numbers as leaves of Params (jaxnav.track imports NumPy alone, for the robot).
+jax.tree_util.register_dataclass(track.TrackParams, data_fields=[f.name for f in dataclasses.fields(track.TrackParams)],
+                                 meta_fields=[])
+
+OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s, px, m, m, rad: the paper's six
 MAX_CROWD = 64  # other pedestrians at most (EnvConfig.crowd)
+MAX_SECTORS = 64  # LIDAR sectors at most (EnvConfig.sectors)
+MAX_STACK = 32  # observations stacked at most (EnvConfig.stack)
 
 
 @struct.dataclass
@@ -48,6 +54,7 @@ class Params:
     task: reward.TaskParams = reward.TaskParams()  # targets, reward and termination (paper Sec. 4.6, 4.8)
     start: start.StartParams = start.StartParams()  # where episodes start
     others: crowd.CrowdParams = crowd.CrowdParams()  # the others and the association (EnvConfig.crowd of them)
+    tracking: track.TrackParams = track.TrackParams()  # the person's track (EnvConfig.track)
 
 
 GROUPS = {f.name: f.default for f in dataclasses.fields(Params) if f.name not in ("world", "detector")}
@@ -63,10 +70,26 @@ class EnvConfig:
     band: str = "true"  # which distance ends an episode outside [d_ped_min, d_ped_max]: "true" or "measured"
     motion: str = "constant"  # the pedestrian's speed: "constant" (ped_speed, the paper) or "varied" (per episode)
     crowd: int = 0  # other pedestrians in every episode (jaxnav.crowd); 0: the paper's one person
+    # The observation: the paper's six numbers (OBS_NAMES), then what these add (`obs_names`).
+    track: bool = False  # the followed person's track (jaxnav.track): its FEATURES, and association by its column
+    sectors: int = 0  # the LIDAR's closest return in this many equal sectors of its field of view, right to left
+    stack: int = 1  # the last `stack` observations, newest first (the earlier ones repeat the first at a start)
+    # Whom the robot's box is on among a crowd's: "box", the one nearest the last box's column (with
+    # the track, nearest the column the track predicts); "truth", the followed person's own box
+    # whenever it is detected: perfect association, for the oracle (jaxnav.oracle).
+    association: str = "box"
 
     def __post_init__(self):
-        if isinstance(self.crowd, bool) or not isinstance(self.crowd, int) or not 0 <= self.crowd <= MAX_CROWD:
-            raise ValueError(f"crowd: expected an integer in [0, {MAX_CROWD}] (other pedestrians), got {self.crowd!r}")
+        for name, most, what in (("crowd", MAX_CROWD, "other pedestrians"), ("sectors", MAX_SECTORS, "LIDAR sectors")):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= most:
+                raise ValueError(f"{name}: expected an integer in [0, {most}] ({what}), got {value!r}")
+        if isinstance(self.stack, bool) or not isinstance(self.stack, int) or not 1 <= self.stack <= MAX_STACK:
+            raise ValueError(f"stack: expected an integer in [1, {MAX_STACK}] (observations stacked), got {self.stack!r}")
+        if not isinstance(self.track, bool):
+            raise ValueError(f"track: expected True or False, got {self.track!r}")
+        if self.association not in ("box", "truth"):
+            raise ValueError(f"association: expected 'box' or 'truth', got {self.association!r}")
         if self.motion not in ("constant", "varied"):
             raise ValueError(f"motion: expected 'constant' or 'varied', got {self.motion!r}")
         if self.band not in ("true", "measured"):
@@ -75,6 +98,13 @@ class EnvConfig:
             raise ValueError(f"lidar_mode: expected 'nearest' or 'scan', got {self.lidar_mode!r}")
         if not isinstance(self.num_beams, int) or self.num_beams < 2:
             raise ValueError(f"num_beams: expected an integer >= 2, got {self.num_beams!r}")
+
+
+def obs_names(config: EnvConfig) -> tuple[str, ...]:
+    """The observation's entries for `config`: the paper's six, the track's, the sectors', each
+    stacked observation's after the newest (suffixed `@-k`, k periods back)."""
+    one = OBS_NAMES + (track.FEATURES if config.track else ()) + tuple(f"sector_{j}" for j in range(config.sectors))
+    return one + tuple(f"{name}@-{k}" for k in range(1, config.stack) for name in one)
 
 
 @struct.dataclass
@@ -98,10 +128,12 @@ class Sim:
     box_on: jnp.ndarray  # () int32, whom the robot's box is on this step: 0 the followed person, k other k (1..N), -1 no one
     unassociated: jnp.ndarray  # () int32, steps since the robot last took a box (what widens the association's gate)
     crowd: Any = None  # jaxnav.crowd.Crowd of EnvConfig.crowd others (None: none)
+    track: Any = None  # jaxnav.track.TrackState of the followed person (EnvConfig.track; None: none)
+    history: Any = None  # (stack - 1, one observation's size): the earlier observations, newest first (None: stack 1)
 
 
 class Sensed(struct.PyTreeNode):
-    obs: jnp.ndarray  # (6,) v_r, w_r, x_box, d_ped, d_obs, theta_obs
+    obs: jnp.ndarray  # (one observation's size,) the paper's six (v_r, w_r, x_box, d_ped, d_obs, theta_obs), then the options' (obs_names)
     x_box: jnp.ndarray  # () px, the detected (or held) box centre: obs[2]
     d_ped: jnp.ndarray  # () m, the depth read there (or held): obs[3]
     d_obs: jnp.ndarray  # () m, the LIDAR's closest return: obs[4]
@@ -112,6 +144,7 @@ class Sensed(struct.PyTreeNode):
     clearance: jnp.ndarray  # () m
     person_clearance: jnp.ndarray  # () m from the sensor to the nearest other's body (inf without a crowd)
     scan: jnp.ndarray | None  # (num_beams,) m, in "scan" mode
+    track: Any = None  # jaxnav.track.TrackState after this period's box (EnvConfig.track)
 
 
 def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian,
@@ -172,14 +205,21 @@ def person_gap(params: Params, sim: Sim) -> jnp.ndarray:
     return jnp.min(d) - params.others.crowd_radius - params.robot.robot_radius
 
 
+def track_geometry(params: Params) -> track.Geometry:
+    """What the person's track needs of the robot and its cameras."""
+    return track.Geometry(fx=params.camera.davis.fx, cx=params.camera.davis.cx, ped_radius=params.person.ped_radius,
+                          depth_noise_2m=params.camera.depth_noise_2m, dt=params.robot.dt)
+
+
 def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedestrian, held, tracker, key,
-            others=None, unassociated=0) -> Sensed:
+            others=None, unassociated=0, tracked=None) -> Sensed:
     """All sensors, the detection model (with its state `tracker`) and hold-last-value; `held`
     None means use the truth. The depth is read at the taken box's centre column. `others`: the
     crowd (a `jaxnav.crowd.Crowd`), seen by the LIDAR and the depth camera, hiding the pedestrian
     where it crosses the line of sight, and detected too: the robot takes a box by `associate`
-    (`unassociated`: steps since it last took one). Without others it takes the detector's box,
-    as in the paper."""
+    (`unassociated`: steps since it last took one), nearest the last box's column or, with the
+    person's track (`tracked`: its state before this period, None at a start), nearest the
+    column the track predicts. Without others it takes the detector's box, as in the paper."""
     local, target, views = _sense_target(params, pose, vel, ped, others)
     n = 0 if others is None else others.xy.shape[0]
     # One draw per step for every noise source: depth, LIDAR, scan offset, the detector's, then one per other.
@@ -190,10 +230,14 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
     if held is None:
         held = jnp.stack([target.x_box, target.depth])
     detected, x_det, box_on = det.detected, det.x_box, jnp.where(det.detected & det.on_target, 0, -1)
-    if n:
+    geo = track_geometry(params)
+    if tracked is not None:
+        tracked = track.predict(jnp, params.tracking, geo, tracked, vel[0], vel[1])
+    if n and config.association == "box":
         more, tracker = params.detector.sample_crowd(u[k:], views, tracker)
+        last_x = held[0] if tracked is None else track.column(jnp, geo, tracked)
         detected, x_det, box_on = associate(
-            params, held[0], unassociated, jnp.concatenate([det.detected[None], more.detected]),
+            params, last_x, unassociated, jnp.concatenate([det.detected[None], more.detected]),
             jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]))
     column = jnp.clip(x_det, 0.0, params.camera.davis.width)
     read, _ = camera.read_depth(params, local, column, target.row)
@@ -221,7 +265,20 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         in_range = near.distance <= r_max
         d_obs = jnp.where(in_range, jnp.clip(near.distance + params.lidar.lidar_noise * noise[1], r_min, r_max), r_max)
         theta_obs = jnp.where(in_range, near.bearing, 0.0)
-    obs = jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])
+    parts = [jnp.stack([vel[0], vel[1], x_box, d_ped, d_obs, theta_obs])]
+    if config.track:
+        if tracked is None:  # a start: the track begins at the first box
+            tracked = track.init(jnp, params.tracking, geo, x_box, d_ped)
+        else:
+            tracked = track.update(jnp, params.tracking, geo, tracked, detected, column, depth)[0]
+        parts.append(track.features(jnp, geo, tracked))
+    if config.sectors:
+        table = params.world.noise_table  # a window of it, at an offset of its own
+        offset = ((u[2] * (table.shape[0] - config.sectors) + table.shape[0] // 2) % (table.shape[0] - config.sectors))
+        near = lidar.sectors(local, params.lidar.lidar_fov, config.sectors)
+        noisy = near + params.lidar.lidar_noise * jax.lax.dynamic_slice(table, (offset.astype(jnp.int32),), (config.sectors,))
+        parts.append(jnp.where(near <= r_max, jnp.clip(noisy, r_min, r_max), r_max))
+    obs = jnp.concatenate(parts) if len(parts) > 1 else parts[0]
     if n:
         first = local.cx.shape[0] - n - 1
         mine = slice(first, first + n)
@@ -230,18 +287,32 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
         person_clearance = jnp.asarray(jnp.inf, jnp.float32)
     return Sensed(obs=obs, x_box=x_box, d_ped=d_ped, d_obs=d_obs, detected=detected, box_on=box_on, tracker=tracker,
                   true_distance=target.range - params.person.ped_radius, clearance=lidar.clearance(local),
-                  person_clearance=person_clearance, scan=scan)
+                  person_clearance=person_clearance, scan=scan, track=tracked)
 
 
-def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None) -> brax_base.State:
-    """A brax State; keeps the `info` and `metrics` entries that wrappers put there."""
+def _stacked(config: EnvConfig, obs, history, previous=None):
+    """The observation with the earlier ones after it, and the history it keeps: at a start
+    (`previous` None) the first observation repeated, then last period's (`previous`) ahead of
+    the rest."""
+    if config.stack == 1:
+        return obs, None
+    if previous is None:
+        history = jnp.broadcast_to(obs, (config.stack - 1,) + obs.shape)
+    else:
+        history = jnp.concatenate([previous[None], history[:-1]])
+    return jnp.concatenate([obs, history.reshape(-1)]), history
+
+
+def _state(sim: Sim, sensed: Sensed, reward_value, info=None, metrics=None, obs=None) -> brax_base.State:
+    """A brax State (its observation `obs`, by default the sensed one); keeps the `info` and
+    `metrics` entries that wrappers put there."""
     info = dict(info or {})
     info["truncation"] = (sim.cause == reward.Cause.TIME_LIMIT).astype(jnp.float32)
     if sensed.scan is not None:
         info["scan"] = sensed.scan
     done = (sim.cause != reward.Cause.RUNNING).astype(jnp.float32)
     reward_value = jnp.asarray(reward_value, jnp.float32)
-    return brax_base.State(sim, sensed.obs, reward_value, done, dict(metrics or {}), info)
+    return brax_base.State(sim, sensed.obs if obs is None else obs, reward_value, done, dict(metrics or {}), info)
 
 
 def _on_map(params: Params, world_id) -> Params:
@@ -270,7 +341,10 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
     else:
         walk = pedestrian.constant_walk(params.person.ped_speed)
     params = _on_map(params, world_id)
-    pose, s0 = sample_start(params, key_start)
+    reach = None
+    if config.motion == "varied":
+        reach = pedestrian.reach(walk, params.task.time_limit - start.FINISH_S)
+    pose, s0 = sample_start(params, key_start, reach)
     v0 = _walk_speed(params, config, walk, 0.0)
     ped = pedestrian.locate(params.world, s0, v0, params.person.ped_stride)
     vel = jnp.zeros(2)
@@ -280,12 +354,13 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
         others = crowd.init(params.world, jax.random.fold_in(key_start, 3), config.crowd, params,
                             jnp.stack([ped.xy, pose[:2]]), clear)
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
+    obs, history = _stacked(config, sensed.obs, None)
     zero = jnp.zeros((), jnp.int32)
     sim = Sim(pose=pose, vel=vel, ped_s=s0, ped_xy=ped.xy, held=jnp.stack([sensed.x_box, sensed.d_ped]),
               detected=sensed.detected, lost_steps=zero, tracker=sensed.tracker, steps=zero, cause=zero, key=key,
               world_id=world_id.astype(jnp.int32), walk=walk, ped_v=v0, box_on=sensed.box_on, unassociated=zero,
-              crowd=others)
-    return _state(sim, sensed, 0.0)
+              crowd=others, track=sensed.track, history=history)
+    return _state(sim, sensed, 0.0, obs=obs)
 
 
 def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.ndarray) -> brax_base.State:
@@ -301,7 +376,9 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     others = None
     if config.crowd:
         others = crowd.step(params.world, sim.crowd, params, jnp.stack([ped.xy, pose[:2]]))
-    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs, others, sim.unassociated)
+    sensed = observe(params, config, pose, vel, ped, sim.held, sim.tracker, key_obs, others, sim.unassociated,
+                     sim.track)
+    obs, history = _stacked(config, sensed.obs, sim.history, state.obs[:sensed.obs.shape[0]])
     # Lost: without others, steps without a box (the paper); with them, steps whose box is not on
     # the followed person, so following someone else ends as losing the person does.
     following = (sensed.box_on == 0) if config.crowd else sensed.detected
@@ -318,8 +395,9 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     sim = Sim(pose=pose, vel=vel, ped_s=ped_s, ped_xy=ped.xy, held=jnp.stack([sensed.x_box, sensed.d_ped]),
               detected=sensed.detected, lost_steps=lost_steps, tracker=sensed.tracker, steps=steps, cause=cause, key=key,
               world_id=sim.world_id, walk=sim.walk, ped_v=ped_v, box_on=sensed.box_on,
-              unassociated=jnp.where(sensed.detected, 0, sim.unassociated + 1).astype(jnp.int32), crowd=others)
-    return _state(sim, sensed, r, state.info, state.metrics)
+              unassociated=jnp.where(sensed.detected, 0, sim.unassociated + 1).astype(jnp.int32), crowd=others,
+              track=sensed.track, history=history)
+    return _state(sim, sensed, r, state.info, state.metrics, obs)
 
 
 class FollowEnv(brax_base.Env):
@@ -342,7 +420,12 @@ class FollowEnv(brax_base.Env):
 
     @property
     def observation_size(self) -> int:
-        return len(OBS_NAMES)
+        return len(obs_names(self._config))
+
+    @property
+    def obs_names(self) -> tuple[str, ...]:
+        """What each entry of the observation is (`jaxnav.env.obs_names`)."""
+        return obs_names(self._config)
 
     @property
     def action_size(self) -> int:

@@ -209,6 +209,30 @@ def nearest(local: Local, fov) -> Nearest:
     return Nearest(dist[i], bearing)
 
 
+def rotated(local: Local, angle) -> Local:
+    """`local` in the frame turned by `angle` [rad] counter-clockwise (a vector's angle in it is
+    `angle` less): a rotation keeps the segments' order and their inverse-range vectors' meaning."""
+    c, s = jnp.cos(angle), jnp.sin(angle)
+
+    def turn(x, y):
+        return x * c + y * s, y * c - x * s
+
+    (ax, ay), (bx, by), (mx, my), (cx, cy) = (turn(local.ax, local.ay), turn(local.bx, local.by),
+                                              turn(local.mx, local.my), turn(local.cx, local.cy))
+    return Local(ax=ax, ay=ay, bx=bx, by=by, mx=mx, my=my, cx=cx, cy=cy, cr=local.cr)
+
+
+def sector_centres(fov: float, count: int) -> list:
+    """The centres [rad] of `count` equal sectors across the field of view, right to left."""
+    return [-0.5 * fov + (j + 0.5) * fov / count for j in range(count)]
+
+
+def sectors(local: Local, fov: float, count: int) -> jnp.ndarray:
+    """(count,) m: the closest return in each of `count` equal sectors across the field of view,
+    right to left (inf: none), each exact as `nearest` is for its cone."""
+    return jnp.stack([nearest(rotated(local, a), fov / count).distance for a in sector_centres(fov, count)])
+
+
 def clearance(local: Local) -> jnp.ndarray:
     """() m from the sensor to the closest obstacle surface in any direction (blind side too)."""
     qx, qy = _closest_points(local)

@@ -115,6 +115,12 @@ def walk_speed(walk: Walk, t) -> jnp.ndarray:
     return jnp.maximum(v, 0.0) * gate
 
 
+def reach(walk: Walk, seconds, samples: int = 240) -> jnp.ndarray:
+    """() m the walk covers in its first `seconds` (the mean of `samples` speeds, midpoint rule)."""
+    t = (jnp.arange(samples) + 0.5) * (seconds / samples)
+    return jnp.mean(jax.vmap(lambda ti: walk_speed(walk, ti))(t)) * seconds
+
+
 def positions(world, s) -> jnp.ndarray:
     """(..., 2) positions on the path at arc lengths `s` (...) [m] (speed and gait play no part)."""
     s = jnp.asarray(s, jnp.float32)

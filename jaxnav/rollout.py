@@ -77,11 +77,22 @@ def rollout(env, policy: Policy, key: jax.Array, num_envs: int, num_steps: int, 
     return Trajectory(*_compiled(_rollout, env, policy, params is not None, num_envs, num_steps)(params, key))
 
 
-def episodes(env, policy: Policy, key: jax.Array, num_episodes: int, num_steps: int, params=None) -> Episodes:
+def episodes(env, policy: Policy, key: jax.Array, num_episodes: int, num_steps: int, params=None,
+             reads: str = "obs") -> Episodes:
     """Runs `policy` on `num_episodes` episodes, one per env, from the starts `key` seeds, for
-    `num_steps` steps (an episode that ends earlier is frozen; see `Episodes`)."""
+    `num_steps` steps (an episode that ends earlier is frozen; see `Episodes`). With
+    `reads="state"` the policy is (params, sim, key) -> action and reads the episode's true
+    state (`jaxnav.env.Sim`) instead of the observation: for oracles (`jaxnav.oracle`)."""
     _counts(num_episodes=num_episodes, num_steps=num_steps)
-    return Episodes(*_compiled(_episodes, env, policy, params is not None, num_episodes, num_steps)(params, key))
+    if reads not in ("obs", "state"):
+        raise ValueError(f"reads: expected 'obs' or 'state', got {reads!r}")
+    if reads == "state":
+        if params is None:
+            raise ValueError("reads='state': expected the policy's params (a state policy is (params, sim, key))")
+        make = _episodes_of_state
+    else:
+        make = _episodes
+    return Episodes(*_compiled(make, env, policy, params is not None, num_episodes, num_steps)(params, key))
 
 
 def _counts(**values) -> None:
@@ -125,14 +136,15 @@ def _rollout(env, policy, num_envs: int, num_steps: int):
     return run
 
 
-def _episodes(env, policy, num_envs: int, num_steps: int):
+def _episodes(env, policy, num_envs: int, num_steps: int, reads_state: bool = False):
     batched = OneEpisode(env, num_envs)
     vpolicy = jax.vmap(policy, in_axes=(None, 0, 0))
     gap = jax.vmap(functools.partial(person_gap, env.params))
 
     def one(carry, key):
         state, params = carry
-        action = vpolicy(params, state.obs, jax.random.split(key, num_envs))
+        seen = state.pipeline_state if reads_state else state.obs
+        action = vpolicy(params, seen, jax.random.split(key, num_envs))
         alive = state.pipeline_state.cause == Cause.RUNNING
         state = batched.step(state, action)
         sim = state.pipeline_state
@@ -148,3 +160,7 @@ def _episodes(env, policy, num_envs: int, num_steps: int):
         return (*per_step, start.obs, sim0.pose, sim0.ped_s, sim.cause, sim.steps)
 
     return run
+
+
+def _episodes_of_state(env, policy, num_envs: int, num_steps: int):
+    return _episodes(env, policy, num_envs, num_steps, reads_state=True)

@@ -36,8 +36,17 @@ def _lerp(lo_hi, u):
     return lo_hi[0] + (lo_hi[1] - lo_hi[0]) * u
 
 
-def sample_start(params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """A random start: the robot's pose (3,) and the pedestrian's arc length () on the env `Params`' map."""
+FINISH_S = 10.0  # s of the time limit left over when the person reaches the route's end at the latest
+
+
+def sample_start(params, key: jax.Array, reach=None) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """A random start: the robot's pose (3,) and the pedestrian's arc length () on the env `Params`' map.
+
+    Args:
+      reach: m the person walks in the time limit less FINISH_S, or None (the paper's walk at a
+        constant speed, which reaches the end of every route). A start farther than that from the
+        route's end is moved forward to it, so that every episode can end at the route's end (a
+        slow walk from early on a long route cannot, whatever the robot does)."""
     start, person = params.start, params.person
     u = jax.random.uniform(key, (4,))
     dist = _lerp(start.start_distance, u[0])
@@ -45,6 +54,8 @@ def sample_start(params, key: jax.Array) -> tuple[jnp.ndarray, jnp.ndarray]:
     heading_err = _lerp(start.start_heading, u[2])
     length = params.world.path_length
     s0 = dist + _lerp(start.start_fraction, u[3]) * (length - dist)
+    if reach is not None:
+        s0 = jnp.maximum(s0, length - reach)
     behind = pedestrian.locate(params.world, s0 - dist, person.ped_speed, person.ped_stride)
     ahead = pedestrian.locate(params.world, s0, person.ped_speed, person.ped_stride)
     left = jnp.stack([-jnp.sin(behind.heading), jnp.cos(behind.heading)])

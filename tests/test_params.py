@@ -38,7 +38,7 @@ def test_each_group_checks_its_own_fields_and_names_the_field(group, field, valu
 def test_every_field_has_one_name_across_the_groups():
     names = [f.name for g in GROUPS.values() for f in dataclasses.fields(g)]
     assert len(names) == len(set(names)) == len(FIELD_GROUP)
-    assert set(GROUPS) == {"robot", "person", "camera", "lidar", "task", "start", "others"}
+    assert set(GROUPS) == {"robot", "person", "camera", "lidar", "task", "start", "others", "tracking"}
 
 
 def test_a_field_by_its_name_finds_its_group_and_a_group_passes_whole():

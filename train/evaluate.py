@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from jaxnav import flags, seeds
-from jaxnav.env import FollowEnv, make_env
+from jaxnav.env import MAX_CROWD, FollowEnv, make_env
 from jaxnav.flags import integer, require
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
@@ -153,11 +153,13 @@ class EvaluateConfig:
     """Settings of `python -m train.evaluate` (each is a flag of the same name, `_` written `-`)."""
 
     policy: str
-    """'pd' (the PD expert) or an actor checkpoint directory (train.bc, train.ddpg)."""
+    """'pd' (the PD expert), 'baseline' (jaxnav.baseline, on the track and 8 LIDAR sectors) or an actor checkpoint directory (train.bc, train.ddpg)."""
     gains: str = ""
     """With --policy pd: a PD gains JSON file (python -m train.pd --out); empty: the built-in gains."""
     scenario: str = "paper"
     """Built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a pool of maps: procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH."""
+    crowd: int = 0
+    """Other pedestrians walking in every episode (jaxnav.crowd)."""
     episodes: int = 1000
     """Episodes, one per env (evaluation stream)."""
     seed: int = 0
@@ -168,6 +170,8 @@ class EvaluateConfig:
     def __post_init__(self):
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
+        integer("crowd", self.crowd, 0)
+        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         require("gains", self.gains, not self.gains or self.policy == "pd", "no gains file unless --policy pd")
         if self.json:
             flags.output_file("json", self.json, (".json",))
@@ -175,11 +179,18 @@ class EvaluateConfig:
 
 def main(argv=None) -> None:
     args = flags.parse(EvaluateConfig, argv, "python -m train.evaluate", __doc__.splitlines()[0])
+    observation = {"track": True, "sectors": 8} if args.policy == "baseline" else {}
     try:
-        env = make_env(args.scenario)
+        env = make_env(args.scenario, crowd=args.crowd, **observation)
     except ScenarioError as e:
         sys.exit(f"error: --scenario: {e}")
-    if args.policy == "pd":
+    except ValueError as e:
+        sys.exit(f"error: {e}")
+    if args.policy == "baseline":
+        from jaxnav.baseline import make_baseline
+
+        policy, name, paper = make_baseline(env), "baseline", None
+    elif args.policy == "pd":
         try:
             gains = PDGains.load(args.gains) if args.gains else PDGains()
         except ValueError as e:

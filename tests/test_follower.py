@@ -1,0 +1,212 @@
+"""What a real follower perceives (the track, the LIDAR's sectors, the stacked history), the
+baseline on it, the oracle and the start rule that keeps every episode winnable."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxnav import lidar, oracle, pedestrian, seeds, start, track
+from jaxnav.baseline import make_baseline
+from jaxnav.detection import GaussianDetector
+from jaxnav.env import OBS_NAMES, make_env
+from jaxnav.policies import make_pd_policy
+from jaxnav.reward import Cause
+from jaxnav.wrappers import AutoReset, OneEpisode
+
+GEO = track.Geometry(fx=293.0, cx=173.0, ped_radius=0.25, depth_noise_2m=0.02, dt=0.1)
+TP = track.TrackParams()
+
+
+def box_of(x, y):
+    """The box column and depth of a person centred at (x, y) in the robot's frame."""
+    return 173.0 - 293.0 * y / x, x - 0.25
+
+
+def walk(state, start_xy, velocity, steps, hidden=(), box=box_of, rng=None):
+    """Steps the track with a still robot along a person at constant `velocity`; returns the
+    state, the person's last position and how each box was taken."""
+    p = np.asarray(start_xy, float)
+    hows = []
+    for k in range(steps):
+        p = p + np.asarray(velocity) * GEO.dt
+        x_box, depth = box(*p)
+        if rng is not None:
+            x_box, depth = x_box + rng.normal() * 3.0, depth + rng.normal() * 0.02
+        state, how = track.step(np, TP, GEO, state, 0.0, 0.0, k not in hidden, x_box, depth)
+        hows.append(int(how))
+    return state, p, hows
+
+
+def test_track_coasts_through_two_hidden_seconds_and_takes_the_person_back():
+    rng = np.random.default_rng(0)
+    state = track.init(np, TP, GEO, *box_of(2.0, -1.0))
+    state, p, _ = walk(state, (2.0, -1.0), (0.1, 0.5), 40, rng=rng)  # seen for 4 s: the velocity is learnt
+    state, p, hows = walk(state, p, (0.1, 0.5), 20, hidden=range(20))  # hidden for 2 s
+    assert hows == [0] * 20
+    assert np.hypot(*(state.mean[:2] - p)) < 0.3
+    assert track.features(np, GEO, state)[4] == pytest.approx(2.0)  # seconds since the last box
+    state, p, hows = walk(state, p, (0.1, 0.5), 1)
+    assert hows == [2] and np.hypot(*(state.mean[:2] - p)) < 0.1
+
+
+def test_track_turns_with_the_robot():
+    """A still person, the robot turning on the spot: the track's bearing turns the other way."""
+    state = track.init(np, TP, GEO, *box_of(2.0, 0.0))
+    for _ in range(10):
+        state = track.predict(np, TP, GEO, state, 0.0, 0.5)
+    assert track.features(np, GEO, state)[1] == pytest.approx(-0.5, abs=1e-5)
+    assert track.features(np, GEO, state)[0] == pytest.approx(2.0, abs=1e-5)
+
+
+def test_a_depth_read_behind_the_person_is_taken_by_its_bearing_only():
+    state = track.init(np, TP, GEO, *box_of(2.0, 0.3))
+    state, p, _ = walk(state, (2.0, 0.3), (0.3, 0.0), 20)
+    x_box, depth = box_of(*(p + (0.03, 0.0)))
+    after, how = track.update(np, TP, GEO, state, True, x_box, depth + 1.5)
+    assert int(how) == 1
+    assert np.hypot(*(after.mean[:2] - (p + (0.03, 0.0)))) < 0.1
+
+
+def test_a_person_crossing_behind_does_not_take_the_track():
+    """The followed person stands at 2 m; another crosses 2 m behind them, and for 2 s every box
+    is the other's: the track stays on the followed person."""
+    state = track.init(np, TP, GEO, *box_of(2.0, 0.0))
+    state, _, _ = walk(state, (2.0, 0.0), (0.0, 0.0), 10)
+    state, other, hows = walk(state, (4.0, -1.4), (0.0, 1.4), 20)
+    assert hows.count(2) == 0 and hows.count(3) == 0  # never taken whole, never a restart
+    assert np.hypot(*(state.mean[:2] - (2.0, 0.0))) < 0.3
+
+
+def test_track_jax_and_numpy_agree():
+    state = track.init(np, TP, GEO, *box_of(2.0, -0.5))
+    args = (0.4, 0.2, True, 190.0, 1.9)
+    want, how = track.step(np, TP, GEO, state, *args)
+    got, got_how = jax.jit(lambda s: track.step(jnp, TP, GEO, s, *args))(jax.tree.map(jnp.asarray, state))
+    np.testing.assert_allclose(got.mean, want.mean, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(got.cov, want.cov, rtol=1e-4, atol=1e-7)
+    assert int(got_how) == int(how)
+
+
+def test_sectors_match_a_dense_scan():
+    env = make_env("heldout", crowd=3)
+    fov = env.params.lidar.lidar_fov
+    count = 8
+    states = OneEpisode(env, 16).reset(jax.random.key(3)).pipeline_state
+    for i in range(16):
+        sim = jax.tree.map(lambda x: x[i], states)
+        world = env.params.world
+        from jaxnav.world import pick
+
+        local = lidar.local_obstacles(pick(world, sim.world_id), sim.pose, sim.ped_xy, 0.25,
+                                      jnp.concatenate([sim.crowd.xy, jnp.full((3, 1), 0.25)], -1))
+        got = np.asarray(lidar.sectors(local, fov, count))
+        edges = np.linspace(-fov / 2, fov / 2, count + 1)
+        for j in range(count):
+            angles = np.linspace(edges[j], edges[j + 1], 4001)
+            dense = np.asarray(lidar.scan(local, jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1))).min()
+            if np.isinf(dense):
+                assert np.isinf(got[j])
+            else:
+                assert got[j] <= dense + 1e-4 and dense - got[j] < 5e-3, (i, j, got[j], dense)
+
+
+def test_stacked_observation_restarts_with_the_episode():
+    env = make_env("paper", detector=GaussianDetector(), stack=3, track=True, sectors=4, time_limit=2.0)
+    one = len(OBS_NAMES) + len(track.FEATURES) + 4
+    assert env.observation_size == 3 * one and env.obs_names[one] == "v_r@-1"
+    batch = AutoReset(env, 2)
+    b = batch.reset(jax.random.key(0))
+    first = np.asarray(b.state.obs)
+    np.testing.assert_array_equal(first[:, one:2 * one], first[:, :one])
+    policy = jax.vmap(make_pd_policy(env.params))
+    step = jax.jit(batch.step)
+    previous = first
+    for t in range(25):  # the time limit ends every episode at step 20
+        b = step(b, policy(b.state.obs))
+        obs = np.asarray(b.state.obs)
+        if t == 19:
+            assert np.all(np.asarray(b.done))
+            np.testing.assert_array_equal(obs[:, one:2 * one], obs[:, :one])  # a fresh start repeats itself
+            np.testing.assert_array_equal(obs[:, 2 * one:], obs[:, :one])
+            assert np.all(obs[:, len(OBS_NAMES) + 4] == 0.0)  # the track starts afresh: no time since a box
+        else:
+            np.testing.assert_array_equal(obs[:, one:2 * one], previous[:, :one])
+        previous = obs
+
+
+def test_observation_options_are_checked():
+    for bad, message in (({"sectors": -1}, "sectors"), ({"stack": 0}, "stack"), ({"track": 1}, "track")):
+        with pytest.raises(ValueError, match=message):
+            make_env("paper", **bad)
+
+
+def baseline_obs(env, sectors):
+    n = len(OBS_NAMES)
+    obs = np.zeros(env.observation_size, np.float32)
+    obs[:6] = (0.5, 0.0, 173.0, 2.0, 5.6, 0.0)
+    obs[n:n + 5] = (2.25, 0.0, 0.0, 0.1, 0.0)  # the followed person at 2 m, straight ahead
+    obs[n + 5:] = sectors
+    return jnp.asarray(obs)
+
+
+def test_baseline_stops_for_someone_close_ahead_and_not_for_someone_beside():
+    env = make_env("paper", track=True, sectors=8)
+    policy = make_baseline(env)
+    centres = np.asarray(lidar.sector_centres(env.params.lidar.lidar_fov, 8))
+    ahead = np.where(np.abs(centres) < 0.5, 0.8 - 0.25, 5.6)  # a body 0.8 m ahead (its surface 0.55 m)
+    assert float(policy(baseline_obs(env, ahead))[0]) == -1.0  # braking as hard as it can
+    beside = np.where(np.abs(centres - math.pi / 2) < 0.3, 3.0 - 0.25, 5.6)  # one 3 m to the left
+    assert float(policy(baseline_obs(env, beside))[0]) > 0.0
+    with pytest.raises(ValueError, match="track=True"):
+        make_baseline(make_env("paper"))
+
+
+def test_every_start_lets_the_person_reach_the_end_in_time():
+    env = make_env("heldout")
+    states = OneEpisode(env, 512).reset(jax.random.key(1)).pipeline_state
+    reach = jax.vmap(lambda w: pedestrian.reach(w, env.params.task.time_limit - start.FINISH_S))(states.walk)
+    remaining = env.params.world.path_length[states.world_id] - states.ped_s
+    assert np.all(np.asarray(remaining) <= np.asarray(reach) + 1e-3)
+    paper = make_env("paper")  # the paper's constant walk reaches every end: its starts are as drawn
+    s0 = OneEpisode(paper, 64).reset(jax.random.key(1)).pipeline_state.ped_s
+    assert float(np.max(s0)) < 0.61 * float(paper.params.world.path_length) + 2.5
+
+
+@pytest.mark.slow
+def test_the_oracle_wins_every_start_of_a_held_out_sample():
+    env = make_env("heldout", detector=GaussianDetector())
+    cause = oracle.episodes(env, seeds.stream(0, "evaluation"), 24).cause
+    lost = [(i, Cause(int(c)).name) for i, c in enumerate(cause) if c != Cause.PATH_END]
+    assert not lost, f"the oracle loses held-out starts {lost}"
+
+
+def test_state_policies_need_their_params():
+    from jaxnav.rollout import episodes
+
+    env = make_env("paper")
+    with pytest.raises(ValueError, match="reads"):
+        episodes(env, lambda p, s, k: jnp.zeros(2), jax.random.key(0), 2, 2, reads="truth")
+    with pytest.raises(ValueError, match="params"):
+        episodes(env, lambda p, s, k: jnp.zeros(2), jax.random.key(0), 2, 2, reads="state")
+
+
+def test_oracle_command_refuses_bad_policies_before_work(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        oracle.main(["--policies", "pd,pd"])
+    assert "policies: expected a comma-separated list without repeats" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        oracle.main(["--policies", str(tmp_path), "--scenario", "paper", "--episodes", "1"])
+    assert "expected pd, pd-ideal, baseline or a checkpoint directory" in str(e.value)
+
+
+def test_the_shared_evaluation_runs_the_baseline_among_others(capsys):
+    from train import evaluate
+
+    evaluate.main(["--policy", "baseline", "--scenario", "procedural:3", "--crowd", "2", "--episodes", "2"])
+    assert capsys.readouterr().out.startswith("baseline: 2 episodes, success")
+    with pytest.raises(SystemExit):
+        evaluate.main(["--policy", "pd", "--crowd", "65"])
+    assert "crowd: expected at most 64 others, got 65" in capsys.readouterr().err
