@@ -76,6 +76,7 @@ def test_a_bad_scenario_ends_with_its_own_message(module, tmp_path, capsys):
 
 COMMANDS = {  # every `python -m` command and the config dataclass its flags come from
     "jaxnav.bench": "jaxnav.bench.BenchConfig", "jaxnav.plot": "jaxnav.plot.PlotConfig",
+    "jaxnav.oracle": "jaxnav.oracle.OracleRun",
     "jaxnav.gym": "jaxnav.gym.GymBenchConfig", "jaxnav.eventcam.__main__": "jaxnav.eventcam.__main__.EventsConfig",
     "train.bc": "train.bc.BCConfig", "train.ddpg": "train.config.DDPGConfig", "train.pd": "train.pd.TuneConfig",
     "train.evaluate": "train.evaluate.EvaluateConfig", "train.matrix": "train.matrix.MatrixConfig",
