@@ -18,7 +18,11 @@ import jax.numpy as jnp
 from flax import struct
 
 from jaxnav import lidar
-from jaxnav.policies import PDGains
+from jaxnav.env import OBS_NAMES
+from jaxnav.policies import PDGains, toward
+
+
+OBSERVATION = {"track": True, "sectors": 8}  # the make_env options the baseline is run with (it needs both)
 
 
 @struct.dataclass
@@ -33,8 +37,6 @@ class BaselineGains:
 
 def baseline_action(gains: BaselineGains, params, config, obs: jnp.ndarray) -> jnp.ndarray:
     """Normalised action (2,) from one observation of an env with the track and the sectors."""
-    from jaxnav.env import OBS_NAMES
-
     n = len(OBS_NAMES)
     v, w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(6))
     rng, bearing, since = obs[n], obs[n + 1], obs[n + 4]
@@ -53,8 +55,7 @@ def baseline_action(gains: BaselineGains, params, config, obs: jnp.ndarray) -> j
     front = jnp.min(jnp.where(jnp.abs(centres) <= gains.ahead_rad, sectors, jnp.inf))
     slow = jnp.clip((front - gains.stop_m) / (gains.slow_m - gains.stop_m), 0.0, 1.0)
     v_target = jnp.clip(v_target, 0.0, params.robot.v_max) * slow
-    action = jnp.stack([(v_target - v) / params.robot.dv_max, (w_target - w) / params.robot.dw_max])
-    return jnp.clip(action, -1.0, 1.0)
+    return toward(params, obs[:2], jnp.stack([v_target, w_target]))
 
 
 def make_baseline(env, gains: BaselineGains | None = None):
@@ -63,14 +64,14 @@ def make_baseline(env, gains: BaselineGains | None = None):
     Raises:
       ValueError: an env without the track or the sectors, naming what to pass to `make_env`.
     """
+    gains = gains or BaselineGains()
     config = env.config
     if not config.track or not config.sectors:
         raise ValueError(f"baseline: expected an env that observes the track and the LIDAR's sectors "
                          f"(make_env(..., track=True, sectors=8)), got track={config.track}, sectors={config.sectors}")
     centres = lidar.sector_centres(env.params.lidar.lidar_fov, config.sectors)
-    if not any(abs(c) <= (gains or BaselineGains()).ahead_rad for c in centres):
+    if not any(abs(c) <= gains.ahead_rad for c in centres):
         raise ValueError(f"sectors: expected sectors narrow enough that one is straight ahead, got {config.sectors}")
-    gains = gains or BaselineGains()
     params = env.params
 
     def policy(obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:

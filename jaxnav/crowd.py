@@ -105,9 +105,7 @@ def _nearest_obstacle(world, x, y, radius):
     or obstacle [m] (negative: overlapping) and the unit direction wx, wy (N,) away from it. The
     nearest only, as Helbing and Molnar's border term: of the two nearest its grid cell's centre
     (`World.cell_nearest`), one gather per person."""
-    gx, gy = world.cell_nearest.shape[-4:-2]
-    ix = jnp.clip((x / world.cell_size).astype(jnp.int32), 0, gx - 1)
-    iy = jnp.clip((y / world.cell_size).astype(jnp.int32), 0, gy - 1)
+    ix, iy = worlds.cell_index(world, x, y)
     near = jax.vmap(lambda i, j: worlds.nearest_obstacles(world, i, j))(ix, iy)  # (N, 2, 5)
     ax, ay, r = near[..., 0], near[..., 1], near[..., 4]
     ex, ey = near[..., 2] - ax, near[..., 3] - ay

@@ -79,10 +79,7 @@ def to_frame(x, y, pose: jnp.ndarray):
 def local_obstacles(world, pose: jnp.ndarray, ped_xy: jnp.ndarray, ped_radius, others=None) -> Local:
     """The obstacles the sensor at `pose` may see, in its frame, pedestrian last; `others` (N, 3)
     x, y, radius (the crowd, `jaxnav.crowd`) between the map's circles and the pedestrian."""
-    gx, gy = world.cell_segments.shape[-4:-2]
-    ix = jnp.clip((pose[0] / world.cell_size).astype(jnp.int32), 0, gx - 1)
-    iy = jnp.clip((pose[1] / world.cell_size).astype(jnp.int32), 0, gy - 1)
-    seg, circ = worlds.cells(world, ix, iy)  # (K, 4), (Kc, 3)
+    seg, circ = worlds.cells(world, *worlds.cell_index(world, pose[0], pose[1]))  # (K, 4), (Kc, 3)
     if others is not None:
         circ = jnp.concatenate([circ, others])
     return to_local(seg, circ, pose, ped_xy, ped_radius)

@@ -32,16 +32,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import crowd, flags, lidar, pedestrian, robot, seeds
-from jaxnav.baseline import make_baseline
+from jaxnav import baseline, crowd, flags, lidar, pedestrian, robot, seeds
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import EnvConfig, Params, Sim, _on_map, _walk_speed, make_env
-from jaxnav.policies import make_pd_policy
+from jaxnav.policies import make_pd_policy, toward
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes
 from jaxnav.rollout import episodes as run_episodes
 from jaxnav.scenario import ScenarioError
-from jaxnav.world import cells
+from jaxnav.world import cell_index, cells
 
 
 @struct.dataclass
@@ -68,15 +67,17 @@ class OracleConfig:
 BIG = 1e4  # a manoeuvre that breaks a rule costs this, more the sooner it does
 
 
-def person_ahead(params: Params, config: EnvConfig, sim: Sim, horizon: int, behind: float = 0.0):
-    """The followed person's next `horizon` positions (H, 2) and whether they have reached the
-    route's end (H,): the scripted walk, stepped as `jaxnav.env.step` steps it; with `behind`
-    [m], the route's points that far behind them instead."""
+def person_ahead(params: Params, config: EnvConfig, sim: Sim, horizon: int) -> jnp.ndarray:
+    """The followed person's arc lengths (H,) [m] along the route over the next `horizon` steps:
+    the scripted walk, stepped as `jaxnav.env.step` steps it."""
     t = (sim.steps + jnp.arange(horizon)) * params.robot.dt
     speed = jax.vmap(lambda ti: _walk_speed(params, config, sim.walk, ti))(t)
-    s = sim.ped_s + jnp.cumsum(speed) * params.robot.dt - behind
-    ped = jax.vmap(lambda si: pedestrian.locate(params.world, si, 0.0, 1.0))(s)
-    return ped.xy, ped.at_end
+    return sim.ped_s + jnp.cumsum(speed) * params.robot.dt
+
+
+def _on_route(params: Params, s) -> pedestrian.Pedestrian:
+    """The route's points at arc lengths `s` (H,) (positions (H, 2), whether past its end (H,))."""
+    return jax.vmap(lambda si: pedestrian.locate(params.world, si, 0.0, 1.0))(s)
 
 
 FORECAST_STRIDE = 2  # control periods per step of the others' forecast (each a step of the crowd's model)
@@ -131,16 +132,13 @@ def pursuit(params: Params, oracle: OracleConfig, pose, person_xy, person_speed,
     return jnp.stack([v, jnp.clip(oracle.k_turn * bearing, -params.robot.w_max, params.robot.w_max)])
 
 
-def _toward(vel, target, params: Params):
-    """The action (2,) that moves the speeds `vel` toward `target` as far as one step allows."""
-    return jnp.clip((target - vel) / jnp.array([params.robot.dv_max, params.robot.dw_max]), -1.0, 1.0)
-
-
 def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> jnp.ndarray:
     """The oracle's action (2,) for one episode in state `sim` (vmap for a batch)."""
     params = _on_map(params, sim.world_id)
     h = oracle.horizon
-    ped_xy, at_end = person_ahead(params, config, sim, h)
+    s = person_ahead(params, config, sim, h)
+    ped = _on_route(params, s)
+    ped_xy, at_end = ped.xy, ped.at_end
     others = None if sim.crowd is None else crowd_ahead(params, sim, ped_xy, h)
     checks = jnp.arange(oracle.check_every - 1, h, oracle.check_every)  # (K,) step indices checked
     task, cam = params.task, params.camera
@@ -152,7 +150,7 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
                                jnp.sqrt(jnp.sum(jnp.diff(ped_xy, axis=0) ** 2, -1))]) / params.robot.dt
     before = jnp.concatenate([sim.ped_xy[None], ped_xy[:-1]])  # where the person is when each step's action is chosen
 
-    carrots = person_ahead(params, config, sim, h, behind=oracle.carrot)[0]
+    carrots = _on_route(params, s - oracle.carrot).xy
     carrots = jnp.concatenate([carrots[:1], carrots[:-1]])
 
     def drive(target, hold, then):
@@ -161,15 +159,13 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
             chase = jnp.where(then == 0, pursuit(params, oracle, pose, before[k], walking[k]),
                               pursuit(params, oracle, pose, before[k], walking[k], carrots[k]))
             aim = jnp.where(k < hold, target, chase)
-            vel = robot.apply_action(vel, _toward(vel, aim, params), params.robot)
+            vel = robot.apply_action(vel, toward(params, vel, aim), params.robot)
             pose = robot.integrate(pose, vel, params.robot.dt)
             return (pose, vel), (pose, aim)
 
         return jax.lax.scan(one, (sim.pose, sim.vel), jnp.arange(h))[1]  # (H, 3), (H, 2)
 
-    ix, iy = (jnp.clip((sim.pose[i] / params.world.cell_size).astype(jnp.int32), 0, params.world.cell_segments.shape[-4 + i] - 1)
-              for i in (0, 1))
-    segs, circs = cells(params.world, ix, iy)  # what the present cell sees: within sensor range of it
+    segs, circs = cells(params.world, *cell_index(params.world, sim.pose[0], sim.pose[1]))  # within sensor range of it
     if others is not None:
         body = jnp.full(others.shape[:2] + (1,), params.others.crowd_radius)
         crowd_circles = jnp.concatenate([others, body], -1)[checks]  # (K, N, 3)
@@ -205,7 +201,7 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
 
     targets, holds, then = _manoeuvres(oracle)
     costs, first_aim = jax.vmap(lambda *m: _judged(judge, drive(*m)))(targets, holds, then)
-    return _toward(sim.vel, first_aim[jnp.argmin(costs)], params)
+    return toward(params, sim.vel, first_aim[jnp.argmin(costs)])
 
 
 def _to_segments(p, segs):
@@ -291,8 +287,8 @@ def _controller(name: str, env_of):
         env = env_of(None if name == "pd" else GaussianDetector())
         return env, make_pd_policy(env.params)
     if name == "baseline":
-        env = env_of(None, track=True, sectors=8)
-        return env, make_baseline(env)
+        env = env_of(None, **baseline.OBSERVATION)
+        return env, baseline.make_baseline(env)
     from train.checkpoint import load_actor
 
     return env_of(None), load_actor(name)[0]
@@ -319,11 +315,10 @@ def main(argv=None) -> None:
     t0 = time.perf_counter()
     oracle_cause = episodes(env, key, args.episodes).cause
     won = oracle_cause == Cause.PATH_END
+    ends = {c.name.lower(): int(np.sum(oracle_cause == c)) for c in Cause if np.any(oracle_cause == c)}
     print(f"oracle on {args.scenario}, {args.crowd} others: {won.mean():.1%} of {args.episodes} "
-          f"({time.perf_counter() - t0:.0f} s); ends: "
-          + ", ".join(f"{c.name.lower()} {int(np.sum(oracle_cause == c))}" for c in Cause if np.any(oracle_cause == c)))
-    table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes,
-             "oracle": {c.name.lower(): int(np.sum(oracle_cause == c)) for c in Cause if np.any(oracle_cause == c)},
+          f"({time.perf_counter() - t0:.0f} s); ends: " + ", ".join(f"{c} {n}" for c, n in ends.items()))
+    table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes, "oracle": ends,
              "controllers": {}, "oracle_causes": [Cause(int(c)).name.lower() for c in oracle_cause]}
     width = max(len("controller"), *(len(name) for name in controllers))
     print(f"  {'controller':<{width}} {'cause':<17} {'failed':>7} {'oracle wins':>12}")

@@ -74,8 +74,13 @@ def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     push = jnp.where(ahead & (d_obs < gains.d_safe), gains.d_safe - d_obs, 0.0)
     w_target = w_target - gains.k_avoid * push * jnp.sign(theta_obs)
     v_target = v_target * (1.0 - jnp.clip(push / gains.d_safe, 0.0, 1.0))
-    action = jnp.stack([(v_target - v) / params.robot.dv_max, (w_target - w) / params.robot.dw_max])
-    return jnp.clip(action, -1.0, 1.0)
+    return toward(params, obs[:2], jnp.stack([v_target, w_target]))
+
+
+def toward(params, vel: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
+    """The normalised action (2,) that moves the speeds `vel` (2,) v, w toward `target` (2,) as far
+    as one control period's increments allow."""
+    return jnp.clip((target - vel) / jnp.array([params.robot.dv_max, params.robot.dw_max]), -1.0, 1.0)
 
 
 def make_pd_policy(params, gains: PDGains | None = None):

@@ -70,13 +70,13 @@ class TrackState(NamedTuple):
     by_bearing: object  # () int, boxes taken by their bearing only since one was last taken whole
 
 
-def _measured(xp, geo: Geometry, x_box, d_ped):
+def _measured(geo: Geometry, x_box, d_ped):
     """The person's centre (x, y) [m] in the robot's frame from a box column and its depth."""
     x = d_ped + geo.ped_radius
     return x, x * (geo.cx - x_box) / geo.fx
 
 
-def _meas_cov(xp, tp: TrackParams, geo: Geometry, x, d_ped):
+def _meas_cov(tp: TrackParams, geo: Geometry, x, d_ped):
     sd = tp.depth_floor + geo.depth_noise_2m * (d_ped / 2.0) ** 2
     sy = x * tp.box_sigma_px / geo.fx
     return sd * sd, sy * sy
@@ -84,8 +84,8 @@ def _meas_cov(xp, tp: TrackParams, geo: Geometry, x, d_ped):
 
 def init(xp, tp: TrackParams, geo: Geometry, x_box, d_ped) -> TrackState:
     """A track starting at the box (`x_box` px, `d_ped` m), standing still as far as it knows."""
-    x, y = _measured(xp, geo, x_box, d_ped)
-    vx, vy = _meas_cov(xp, tp, geo, x, d_ped)
+    x, y = _measured(geo, x_box, d_ped)
+    vx, vy = _meas_cov(tp, geo, x, d_ped)
     s2 = tp.init_speed_sigma ** 2
     zero = 0.0 * x
     cov = xp.stack([xp.stack([vx, zero, zero, zero]), xp.stack([zero, vy, zero, zero]),
@@ -118,8 +118,8 @@ def update(xp, tp: TrackParams, geo: Geometry, state: TrackState, detected, x_bo
     (see the module docstring). Returns the new state and how the box was taken: 2 whole,
     1 by its bearing, 0 not (or none), 3 a restart."""
     m, p = state.mean, state.cov
-    zx, zy = _measured(xp, geo, x_box, d_ped)
-    rx, ry = _meas_cov(xp, tp, geo, zx, d_ped)
+    zx, zy = _measured(geo, x_box, d_ped)
+    rx, ry = _meas_cov(tp, geo, zx, d_ped)
     # Whole: z = (x, y), H = [I 0].
     s00, s01, s11 = p[0, 0] + rx, p[0, 1], p[1, 1] + ry
     det = s00 * s11 - s01 * s01

@@ -231,6 +231,14 @@ def pick(world: World, index) -> World:
                          size=world.size[index], index=index)
 
 
+def cell_index(world: World, x, y) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The grid cell (ix, iy) int32 holding the point (x, y) [m] (arrays of any shape; clipped to the grid)."""
+    gx, gy = world.cell_segments.shape[-4:-2]
+    ix = jnp.clip((x / world.cell_size).astype(jnp.int32), 0, gx - 1)
+    iy = jnp.clip((y / world.cell_size).astype(jnp.int32), 0, gy - 1)
+    return ix, iy
+
+
 def cells(world: World, ix, iy) -> tuple[jnp.ndarray, jnp.ndarray]:
     """The segments (K, 4) and circles (Kc, 3) of grid cell (ix, iy)."""
     if world.index is None:

@@ -15,7 +15,7 @@ import time
 import jax
 import numpy as np
 
-from jaxnav import flags, seeds
+from jaxnav import baseline, flags, seeds
 from jaxnav.env import MAX_CROWD, FollowEnv, make_env
 from jaxnav.flags import integer, require
 from jaxnav.policies import PDGains, make_pd_policy
@@ -179,7 +179,7 @@ class EvaluateConfig:
 
 def main(argv=None) -> None:
     args = flags.parse(EvaluateConfig, argv, "python -m train.evaluate", __doc__.splitlines()[0])
-    observation = {"track": True, "sectors": 8} if args.policy == "baseline" else {}
+    observation = baseline.OBSERVATION if args.policy == "baseline" else {}
     try:
         env = make_env(args.scenario, crowd=args.crowd, **observation)
     except ScenarioError as e:
@@ -187,9 +187,7 @@ def main(argv=None) -> None:
     except ValueError as e:
         sys.exit(f"error: {e}")
     if args.policy == "baseline":
-        from jaxnav.baseline import make_baseline
-
-        policy, name, paper = make_baseline(env), "baseline", None
+        policy, name, paper = baseline.make_baseline(env), "baseline", None
     elif args.policy == "pd":
         try:
             gains = PDGains.load(args.gains) if args.gains else PDGains()
