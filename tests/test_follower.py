@@ -91,26 +91,28 @@ def test_track_jax_and_numpy_agree():
 
 
 def test_sectors_match_a_dense_scan():
-    env = make_env("heldout", crowd=3)
+    env = make_env("procedural:1000000-1000016", crowd=3)  # held-out maps, with others about
     fov = env.params.lidar.lidar_fov
-    count = 8
-    states = OneEpisode(env, 16).reset(jax.random.key(3)).pipeline_state
-    for i in range(16):
-        sim = jax.tree.map(lambda x: x[i], states)
-        world = env.params.world
+    count, beams = 8, 4001
+    edges = np.linspace(-fov / 2, fov / 2, count + 1)
+    angles = jnp.asarray(np.stack([np.linspace(edges[j], edges[j + 1], beams) for j in range(count)]).ravel())
+    directions = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
+
+    @jax.jit
+    @jax.vmap
+    def both(sim):
         from jaxnav.world import pick
 
-        local = lidar.local_obstacles(pick(world, sim.world_id), sim.pose, sim.ped_xy, 0.25,
+        local = lidar.local_obstacles(pick(env.params.world, sim.world_id), sim.pose, sim.ped_xy, 0.25,
                                       jnp.concatenate([sim.crowd.xy, jnp.full((3, 1), 0.25)], -1))
-        got = np.asarray(lidar.sectors(local, fov, count))
-        edges = np.linspace(-fov / 2, fov / 2, count + 1)
-        for j in range(count):
-            angles = np.linspace(edges[j], edges[j + 1], 4001)
-            dense = np.asarray(lidar.scan(local, jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1))).min()
-            if np.isinf(dense):
-                assert np.isinf(got[j])
-            else:
-                assert got[j] <= dense + 1e-4 and dense - got[j] < 5e-3, (i, j, got[j], dense)
+        return lidar.sectors(local, fov, count), lidar.scan(local, directions).reshape(count, beams).min(-1)
+
+    got, dense = (np.asarray(x) for x in both(OneEpisode(env, 16).reset(jax.random.key(3)).pipeline_state))
+    for i, j in np.ndindex(got.shape):
+        if np.isinf(dense[i, j]):
+            assert np.isinf(got[i, j])
+        else:
+            assert got[i, j] <= dense[i, j] + 1e-4 and dense[i, j] - got[i, j] < 5e-3, (i, j, got[i, j], dense[i, j])
 
 
 def test_stacked_observation_restarts_with_the_episode():
