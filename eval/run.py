@@ -27,7 +27,7 @@ from eval import camera as cam
 from eval import loop, plots, report
 from eval.config import EvalConfig
 from jaxnav.detection import ExternalDetector, NoiseModelError, load_noise_model
-from jaxnav.env import default_detector, make_env
+from jaxnav.env import EnvConfig, default_detector, make_env, observation_of
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
@@ -64,6 +64,9 @@ def load_controllers(config: EvalConfig, params, digests: dict | None = None, na
                 out[name], weights, settings = load_actor(getattr(config, name))
             except CheckpointError as e:
                 raise CheckpointError(f"{name}: {e}") from e
+            if settings["observation"] != observation_of(EnvConfig()):
+                raise CheckpointError(f"{name}: {getattr(config, name)} reads {settings['observation']}; the loop runs "
+                                      f"actors of the paper's six numbers (train.ddpg --no-track --sectors 0)")
             digest = _digest(settings, *(np.asarray(x).tobytes() for x in jax.tree.leaves(weights)))
         if digests is not None:
             digests[name] = digest

@@ -36,6 +36,7 @@ from jaxnav.world import path_rows
 LOOKAHEAD_M = 1.5  # m ahead on the lane that a person steers toward
 SPEED_CAP = 1.3  # a person walks at most this times its desired speed (Helbing and Molnar)
 SEPARATION_ITERATIONS = 2  # rounds of moving overlapping bodies apart per step
+PARK_M = 1000.0  # m: those absent this episode stand apart at (-PARK_M - 10 k, -PARK_M), out of every sensor's reach
 _TINY = 1e-6
 
 
@@ -78,6 +79,7 @@ class Crowd(NamedTuple):
     lane: jnp.ndarray  # (N,) m, lateral offset from the route (left positive)
     speed: jnp.ndarray  # (N,) m/s, desired speed v0
     gait_phase: jnp.ndarray  # (N,) rad, for the renderer
+    present: jnp.ndarray | None = None  # (N,) bool, walks this episode (EnvConfig.crowd_min); None: all do
 
 
 def _lane_point(world, s, lane):
@@ -239,10 +241,22 @@ def step(world, crowd: Crowd, params, others_xy: jnp.ndarray) -> Crowd:
     s = crowd.s + crowd.direction * ahead * dt
     turn = ((s >= world.path_length) & (crowd.direction > 0)) | ((s <= 0.0) & (crowd.direction < 0))
     walked = jnp.sqrt(vx * vx + vy * vy) * dt
-    return crowd._replace(xy=jnp.stack([nx, ny], -1), velocity=jnp.stack([vx, vy], -1),
+    return park(crowd._replace(xy=jnp.stack([nx, ny], -1), velocity=jnp.stack([vx, vy], -1),
                           s=jnp.clip(s, 0.0, world.path_length),
                           direction=jnp.where(turn, -crowd.direction, crowd.direction),
-                          gait_phase=(crowd.gait_phase + 2 * jnp.pi * walked / params.person.ped_stride) % (2 * jnp.pi))
+                          gait_phase=(crowd.gait_phase + 2 * jnp.pi * walked / params.person.ped_stride) % (2 * jnp.pi)))
+
+
+def park(crowd: Crowd) -> Crowd:
+    """The crowd with those not `present` standing still far off the map, 10 m apart: out of
+    every sensor's range, too far for any force or overlap (an episode of fewer others than
+    `EnvConfig.crowd`, with the same shapes)."""
+    if crowd.present is None:
+        return crowd
+    n = crowd.xy.shape[0]
+    parked = jnp.stack([-PARK_M - 10.0 * jnp.arange(n), jnp.full(n, -PARK_M)], -1)
+    here = crowd.present[:, None]
+    return crowd._replace(xy=jnp.where(here, crowd.xy, parked), velocity=jnp.where(here, crowd.velocity, 0.0))
 
 
 def circles(crowd: Crowd, radius) -> jnp.ndarray:

@@ -70,6 +70,9 @@ class EnvConfig:
     band: str = "true"  # which distance ends an episode outside [d_ped_min, d_ped_max]: "true" or "measured"
     motion: str = "constant"  # the pedestrian's speed: "constant" (ped_speed, the paper) or "varied" (per episode)
     crowd: int = 0  # other pedestrians in every episode (jaxnav.crowd); 0: the paper's one person
+    # A mixture of crowd sizes: each episode draws how many of the `crowd` walk, uniformly from
+    # crowd_min to crowd (the rest stand far off the map: `crowd.park`); None: all of them.
+    crowd_min: int | None = None
     # The observation: the paper's six numbers (OBS_NAMES), then what these add (`obs_names`).
     track: bool = False  # the followed person's track (jaxnav.track): its FEATURES, and association by its column
     sectors: int = 0  # the LIDAR's closest return in this many equal sectors of its field of view, right to left
@@ -84,6 +87,10 @@ class EnvConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= most:
                 raise ValueError(f"{name}: expected an integer in [0, {most}] ({what}), got {value!r}")
+        if self.crowd_min is not None and (isinstance(self.crowd_min, bool) or not isinstance(self.crowd_min, int)
+                                           or not 0 <= self.crowd_min <= self.crowd):
+            raise ValueError(f"crowd_min: expected None or an integer in [0, crowd = {self.crowd}] (the fewest others "
+                             f"of an episode), got {self.crowd_min!r}")
         if isinstance(self.stack, bool) or not isinstance(self.stack, int) or not 1 <= self.stack <= MAX_STACK:
             raise ValueError(f"stack: expected an integer in [1, {MAX_STACK}] (observations stacked), got {self.stack!r}")
         if not isinstance(self.track, bool):
@@ -98,6 +105,14 @@ class EnvConfig:
             raise ValueError(f"lidar_mode: expected 'nearest' or 'scan', got {self.lidar_mode!r}")
         if not isinstance(self.num_beams, int) or self.num_beams < 2:
             raise ValueError(f"num_beams: expected an integer >= 2, got {self.num_beams!r}")
+
+
+OBSERVATION_FIELDS = ("track", "sectors", "stack")  # the EnvConfig fields that say what the observation holds
+
+
+def observation_of(config: EnvConfig) -> dict:
+    """The `make_env` options of `config`'s observation (what an actor that reads it was trained on)."""
+    return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
 
 
 def obs_names(config: EnvConfig) -> tuple[str, ...]:
@@ -160,6 +175,8 @@ def _sense_target(params: Params, pose, vel, ped: pedestrian.Pedestrian,
         return local, target, None
     vx, vy = others.velocity[:, 0], others.velocity[:, 1]
     views = camera.observe_crowd(params, local, others.xy.shape[0], vel, jnp.stack([c * vx + s * vy, c * vy - s * vx], -1))
+    if others.present is not None:
+        views = views._replace(visible=views.visible & others.present)
     return (local, *camera.crowding(target, views))
 
 
@@ -202,6 +219,8 @@ def person_gap(params: Params, sim: Sim) -> jnp.ndarray:
     if sim.crowd is None:
         return jnp.asarray(jnp.inf, jnp.float32)
     d = jnp.sqrt(jnp.sum((sim.crowd.xy - sim.pose[:2]) ** 2, -1))
+    if sim.crowd.present is not None:
+        d = jnp.where(sim.crowd.present, d, jnp.inf)
     return jnp.min(d) - params.others.crowd_radius - params.robot.robot_radius
 
 
@@ -353,6 +372,9 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
         clear = (s0 - params.start.start_distance[1] - 1.0, s0 + 1.0)  # the robot's and the person's stretch
         others = crowd.init(params.world, jax.random.fold_in(key_start, 3), config.crowd, params,
                             jnp.stack([ped.xy, pose[:2]]), clear)
+        if config.crowd_min is not None:
+            count = jax.random.randint(jax.random.fold_in(key_start, 4), (), config.crowd_min, config.crowd + 1)
+            others = crowd.park(others._replace(present=jnp.arange(config.crowd) < count))
     sensed = observe(params, config, pose, vel, ped, None, params.detector.initial(), key_obs, others)
     obs, history = _stacked(config, sensed.obs, None)
     zero = jnp.zeros((), jnp.int32)
@@ -426,6 +448,11 @@ class FollowEnv(brax_base.Env):
     def obs_names(self) -> tuple[str, ...]:
         """What each entry of the observation is (`jaxnav.env.obs_names`)."""
         return obs_names(self._config)
+
+    @property
+    def observation(self) -> dict:
+        """The `make_env` options of this observation (`jaxnav.env.observation_of`)."""
+        return observation_of(self._config)
 
     @property
     def action_size(self) -> int:

@@ -291,7 +291,8 @@ def _controller(name: str, env_of):
         return env, baseline.make_baseline(env)
     from train.checkpoint import load_actor
 
-    return env_of(None), load_actor(name)[0]
+    policy, _, settings = load_actor(name)
+    return env_of(None, **settings["observation"]), policy
 
 
 def main(argv=None) -> None:

@@ -259,3 +259,38 @@ def test_a_bad_crowd_start_names_the_field(tmp_path, starts, crowd, match):
     path.write_text(json.dumps({**data, "crowd": crowd, "crowd_starts": starts}))
     with pytest.raises(ScenarioError, match=match):
         read_scenario(str(path))
+
+
+def test_a_mixture_of_crowd_sizes_draws_each_count_and_hides_those_absent():
+    """crowd=4, crowd_min=1: each episode draws 1 to 4 others (all four counts over 256 starts);
+    those absent stand still off the map, are never boxed nor hit, and leave person_gap to those
+    present."""
+    from jaxnav.env import person_gap
+
+    env = make_env("procedural:2", crowd=4, crowd_min=1, detector=GaussianDetector())
+    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(4), 256))
+    present = np.asarray(state.pipeline_state.crowd.present)
+    assert np.array_equal(present, np.sort(present, axis=1)[:, ::-1])  # the first `count` walk
+    assert set(present.sum(1)) == {1, 2, 3, 4}
+
+    def body(st, _):
+        st = jax.vmap(env.step)(st, jax.vmap(follower)(st.obs))
+        gap = jax.vmap(lambda s: person_gap(env.params, s))(st.pipeline_state)
+        return st, (st.pipeline_state.crowd.xy, st.pipeline_state.pose, st.pipeline_state.box_on, gap)
+
+    _, out = jax.jit(lambda s: jax.lax.scan(body, s, None, 60))(state)
+    xy, pose, box_on, gap = (np.asarray(x) for x in out)
+    parked = np.asarray(state.pipeline_state.crowd.xy)[~present]
+    assert np.all(parked < -crowd.PARK_M + 1) and np.all(xy[:, ~present] == parked)
+    on = box_on > 0  # boxed someone else: always one who walks
+    assert on.any() and present[np.broadcast_to(np.arange(256), box_on.shape)[on], box_on[on] - 1].all()
+    d = np.linalg.norm(xy - pose[:, :, None, :2], axis=-1) + np.where(present, 0.0, np.inf)[None]
+    radii = env.params.others.crowd_radius + env.params.robot.robot_radius
+    np.testing.assert_allclose(gap, d.min(-1) - radii, rtol=1e-5, atol=1e-4)
+
+
+@pytest.mark.parametrize("crowd_min, match", [(5, r"crowd_min: expected None or an integer in \[0, crowd = 4\]"),
+                                              (-1, "crowd_min: expected None"), (True, "crowd_min: expected None")])
+def test_a_bad_crowd_mixture_names_the_field(crowd_min, match):
+    with pytest.raises(ValueError, match=match):
+        make_env("paper", crowd=4, crowd_min=crowd_min)

@@ -19,8 +19,10 @@ from train import ddpg
 from train.checkpoint import load_actor
 from train.config import DDPGConfig
 
+# The paper's task: one person, the six numbers (the main job's default trains among others, on more).
+PAPER = dict(crowd=0, final_crowds=(0,), track=False, sectors=0)
 # A run small enough for a test: 3 calls of 10 steps of 16 envs, checkpoints after every call.
-TINY = dict(scenario="paper", final_scenario="", init_actor="random", num_envs=16, shards=2, steps_per_call=10,
+TINY = dict(PAPER, scenario="paper", final_scenario="", init_actor="random", num_envs=16, shards=2, steps_per_call=10,
             updates_per_step=2, batch_size=16,
             buffer_size=2000, learning_starts=64, total_env_steps=480, critic_warmup=5, eval_episodes=4,
             eval_every=320, checkpoint_every=160, final_episodes=0)
@@ -58,6 +60,11 @@ def _params(path):
     ("ou_theta", (0.2,), "ou_theta: expected two finite numbers"),
     ("learning_starts", 10**7, "learning_starts: expected at most buffer_size"),
     ("actor_lr", float("nan"), "actor_lr: expected a positive number"),
+    ("crowd_min", 9, r"crowd_min: expected at most crowd \(8\)"),
+    ("final_crowds", (4, 4), r"final_crowds: expected each number once"),
+    ("final_crowds", (), r"final_crowds: expected one or more numbers of others in \[0, 64\]"),
+    ("sectors", 65, r"sectors: expected an integer in \[0, 64\]"),
+    ("stack", 0, r"stack: expected an integer in \[1, 32\]"),
     ("anchor", -0.1, "anchor: expected a non-negative number"),
 ])
 def test_bad_config_names_the_field(field, value, match):
@@ -192,7 +199,7 @@ def test_tensorboard_holds_the_metrics_rows(whole, tmp_path):
     rows = [json.loads(x) for x in (whole / "metrics.jsonl").read_text().splitlines()]
     scalars = read_scalars(whole / "tensorboard")
     assert scalars["critic_loss"] == [(r["env_steps"], pytest.approx(r["critic_loss"])) for r in rows]
-    assert [s for s, _ in scalars["eval/success_rate"]] == [r["env_steps"] for r in rows if "eval" in r]
+    assert [s for s, _ in scalars["eval/0/success_rate"]] == [r["env_steps"] for r in rows if "eval" in r]
     off = _tiny(tmp_path, "off", tensorboard=False)
     ddpg.train(off, log=lambda line: None)
     assert not (tmp_path / "off" / "tensorboard").exists()
@@ -311,12 +318,12 @@ def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
     from train.evaluate import evaluate
 
     config = DDPGConfig(out=str(tmp_path / "default"), scenario="paper", final_scenario="", anchor=0.0,
-                        total_env_steps=2_048_000, eval_every=2_048_000, final_episodes=0)
+                        total_env_steps=2_048_000, eval_every=2_048_000, final_episodes=0, **PAPER)
     ddpg.train(config, log=lambda line: None)
     rows = [json.loads(x) for x in (tmp_path / "default" / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 8 and all(np.isfinite([r["critic_loss"], r["actor_loss"], r["q"]]).all() for r in rows)
     bc = evaluate(env, load_actor(tmp_path / "default" / "bc")[0], config.eval_episodes, purpose="selection")
-    assert rows[-1]["eval"]["success_rate"] >= bc["success_rate"], (rows[-1]["eval"], bc)
+    assert rows[-1]["eval"]["0"]["success_rate"] >= bc["success_rate"], (rows[-1]["eval"], bc)
 
 
 def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie_or_hold_the_pds():
@@ -334,6 +341,19 @@ def test_the_kept_actor_is_chosen_by_return_when_success_rates_tie_or_hold_the_p
     assert not _better(late, early)  # without the reference: success first
     assert _better({"success_rate": 0.84, "mean_return": 0.0}, {"success_rate": 0.80, "mean_return": 9e4}, pd)
     assert _better({"success_rate": 0.80, "mean_return": 0.0}, {"success_rate": 0.70, "mean_return": 9e4}, pd)
+
+
+def test_the_kept_actor_holds_the_pds_success_at_every_crowd_size_then_has_the_higher_return():
+    from train.ddpg import kept_better
+
+    def at(*pairs):
+        return {k: {"success_rate": s, "mean_return": r} for k, (s, r) in zip(("0", "4"), pairs)}
+
+    pd = at((0.88, 8000.0), (0.36, 3700.0))
+    holds, richer = at((0.88, 9000.0), (0.36, 4000.0)), at((0.89, 12000.0), (0.34, 5000.0))  # 2 points short at 4
+    assert kept_better(holds, richer, pd) and not kept_better(richer, holds, pd)
+    assert kept_better(at((0.88, 9000.0), (0.355, 4100.0)), holds, pd)  # within the tie: return decides
+    assert kept_better(at((0.90, 0.0), (0.30, 0.0)), at((0.80, 9e4), (0.30, 9e4)), pd)  # neither holds: success first
 
 
 @pytest.mark.parametrize("overrides, terminal", [({"time_limit": 0.5}, False), ({"d_ped_max": 1.2}, True)],
@@ -356,3 +376,20 @@ def test_the_replay_bootstraps_on_time_limits_only_and_the_noise_restarts_with_e
     assert np.all(shards.envs.state.pipeline_state.steps == 0)  # every env restarted at the 10th step
     assert np.all(shards.noise == 0.0) and np.all(shards.ret == 0.0)
 
+
+
+def test_the_default_run_trains_among_others_and_compares_at_each_crowd_size(tmp_path):
+    """The main job's form, tiny: a crowd mixture, the track and the sectors; the actor saved with
+    its observation; the final comparison with the PD and the baseline per crowd size, and the
+    verdict 'beats PD' only where both are beaten at each."""
+    config = _tiny(tmp_path, "default", crowd=2, crowd_min=0, final_crowds=(0, 2), track=True, sectors=8,
+                   final_episodes=4)
+    lines = []
+    report = ddpg.train(config, log=lines.append)
+    settings = json.loads((tmp_path / "default" / "actor" / "network.json").read_text())
+    assert settings["observation"] == {"track": True, "sectors": 8, "stack": 1} and len(settings["obs_names"]) == 19
+    assert set(report["beats"]) == {"0", "2"} and set(report["final"]["2"]) == {"PD", "baseline", "DDPG"}
+    assert report["beats_pd"] == all(v["PD"] and v["baseline"] for v in report["beats"].values())
+    verdict = f"beats PD: {'yes' if report['beats_pd'] else 'no'} (the PD and the baseline at each of 0, 2 others)"
+    assert verdict in [line.strip() for line in lines]
+    assert any(line.strip() == "among 2 others:" for line in lines)

@@ -136,7 +136,7 @@ def test_the_matrix_command_checks_its_policies_before_work(capsys, tmp_path):
     with pytest.raises(SystemExit) as exit_info:
         matrix.main(["--policy", f"rl={tmp_path / 'nowhere'}"])
     assert "--policy rl:" in str(exit_info.value.code) and "not a checkpoint" in str(exit_info.value.code)
-    results = matrix.run(matrix.parse_policies(["pd=pd"]), {"procedural:0-2": make_env("procedural:0-2")}, 8, 0,
+    results = matrix.run(matrix.parse_policies(["pd=pd"]), {"procedural:0-2": {(): make_env("procedural:0-2")}}, 8, 0,
                          log=lambda line: None)
     assert results["pd"]["procedural:0-2"]["episodes"] == 8
 

@@ -17,12 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxnav.env import make_env
+from jaxnav.env import MAX_CROWD, OBS_NAMES, EnvConfig, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.scenario import ScenarioError
 from jaxnav import flags, seeds
 from train.checkpoint import save_actor
+from train.config import env_options, observation
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
 from train.scalars import Scalars
@@ -39,6 +40,17 @@ class BCConfig:
     (procedural: the 64 training maps; heldout: 100 others; procedural:LOW-HIGH), one per episode."""
     pd_gains: str = ""
     """The expert's gains: a JSON file of python -m train.pd ('' for the built-in gains)."""
+    crowd: int = 0
+    """The most other pedestrians of an expert episode (jaxnav.crowd); 0: the paper's one person."""
+    crowd_min: int = 0
+    """The fewest: each expert episode draws how many walk, uniformly from crowd_min to crowd."""
+    track: bool = False
+    """The actor observes the followed person's track (jaxnav.track) after the paper's six numbers
+    (and, among others, the PD's box is associated by the track's column)."""
+    sectors: int = 0
+    """...and the LIDAR's nearest return in this many sectors."""
+    stack: int = 1
+    """...and the last `stack` observations, newest first."""
     expert_episodes: int = 1000
     """PD episodes from random starts (the expert stream); the successful ones are the data."""
     seed: int = 0
@@ -71,11 +83,16 @@ class BCConfig:
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
+        flags.integer("crowd", self.crowd, 0)
+        flags.integer("crowd_min", self.crowd_min, 0)
+        flags.require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
+        flags.require("crowd_min", self.crowd_min, self.crowd_min <= self.crowd, f"at most crowd ({self.crowd})")
+        EnvConfig(**observation(self))  # ValueError naming track, sectors or stack
         flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
 
 def expert_data(env, teacher, key: jax.Array, num_episodes: int):
-    """The teacher's successful episodes: (obs (S, 6), actions (S, 2), episode id (S,)), stats."""
+    """The teacher's successful episodes: (obs (S, observation size), actions (S, 2), episode id (S,)), stats."""
     episodes = run_episodes(env, teacher, key, num_episodes)
     keep = episodes.cause == Cause.PATH_END
     alive = episodes.alive & keep[None, :]
@@ -85,8 +102,9 @@ def expert_data(env, teacher, key: jax.Array, num_episodes: int):
     return obs, actions, episode, {"episodes": num_episodes, "kept": int(keep.sum()), "steps": int(len(obs))}
 
 
-def fit(obs, actions, episode, config: BCConfig, log=print):
-    """Fits the actor by MSE (paper Eq. 4), split by episode, early-stopped on validation loss.
+def fit(obs, actions, episode, config: BCConfig, log=print, obs_names=OBS_NAMES):
+    """Fits the actor (reading `obs_names`) by MSE (paper Eq. 4), split by episode, early-stopped
+    on validation loss.
 
     Returns: (best params, history: list of dicts per epoch).
     """
@@ -100,7 +118,7 @@ def fit(obs, actions, episode, config: BCConfig, log=print):
         raise ValueError("fit: too few episodes to hold some out for validation")
     x_train, y_train = jnp.asarray(obs[~is_val]), jnp.asarray(actions[~is_val])
     x_val, y_val = jnp.asarray(obs[is_val]), jnp.asarray(actions[is_val])
-    actor = Actor(tuple(config.hidden))
+    actor = Actor(tuple(config.hidden), tuple(obs_names))
     params = actor.init(key_init, x_train[:1])
     optimiser = optax.adam(config.learning_rate)
     opt_state = optimiser.init(params)
@@ -146,7 +164,7 @@ def fit(obs, actions, episode, config: BCConfig, log=print):
 def train(config: BCConfig, log=print) -> dict:
     """Expert data, fit, evaluation, checkpoint: the whole of `python -m train.bc`."""
     t_start = time.perf_counter()
-    env = make_env(config.scenario)
+    env = make_env(config.scenario, **env_options(config))
     gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
     teacher = make_pd_policy(env.params, gains)
     obs, actions, episode, stats = expert_data(env, teacher, seeds.stream(config.seed, "expert"),
@@ -156,10 +174,11 @@ def train(config: BCConfig, log=print) -> dict:
         raise RuntimeError(f"train.bc: {stats['kept']} of {stats['episodes']} expert episodes succeeded with the PD "
                            f"gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn from")
     t_data = time.perf_counter() - t_start
-    params, history = fit(obs, actions, episode, config, log)
+    params, history = fit(obs, actions, episode, config, log, env.obs_names)
     t_fit = time.perf_counter() - t_start - t_data
-    out = save_actor(config.out, params, tuple(config.hidden), {"trained_by": "train.bc"})
-    actor = Actor(tuple(config.hidden))
+    out = save_actor(config.out, params, tuple(config.hidden), {"trained_by": "train.bc", "crowd": config.crowd},
+                     env.observation)
+    actor = Actor(tuple(config.hidden), env.obs_names)
     metrics = evaluate(env, lambda o, k: actor.apply(params, o), config.eval_episodes, seed=0)
     log(format_report(metrics, "BC", "IL"))
     result = {

@@ -116,13 +116,15 @@ def measure_learner(repeats: int, scenario: str = "procedural") -> dict:
     """Seconds of one call of train.ddpg's default learner: collection alone, and the whole call."""
     from jaxnav import seeds
     from jaxnav.env import make_env
-    from train.config import DDPGConfig
+    from train.config import DDPGConfig, env_options
     from train.learner import make_learner
 
     base = DDPGConfig(scenario=scenario)
     config = dataclasses.replace(base, learning_starts=base.env_steps_per_call)  # prefill = one call's steps
-    learner = make_learner(config, make_env(scenario), distributed.mesh(config.shards), HIDDEN)
-    state = learner.init(seeds.stream(0, "training"), Actor(HIDDEN).init(jax.random.key(1), jnp.zeros(6)))
+    env = make_env(scenario, **env_options(config))  # the main job's crowd mixture and observation
+    learner = make_learner(config, env, distributed.mesh(config.shards), HIDDEN)
+    state = learner.init(seeds.stream(0, "training"),
+                         Actor(HIDDEN, env.obs_names).init(jax.random.key(1), jnp.zeros(len(env.obs_names))))
     best = {"collect": float("inf"), "call": float("inf")}
     for i in range(repeats + 1):  # the first of each compiles
         t0 = time.perf_counter()

@@ -16,6 +16,7 @@ import time
 import jax
 import orbax.checkpoint as ocp
 
+from jaxnav.env import OBSERVATION_FIELDS, EnvConfig, obs_names, observation_of
 from train.networks import Actor
 
 
@@ -31,14 +32,19 @@ def _checkpointer() -> ocp.StandardCheckpointer:
         primary_host=me, active_processes={me} if jax.process_count() > 1 else None))
 
 
-def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra: dict | None = None) -> pathlib.Path:
-    """Writes `path/params` (orbax) and `path/network.json`; returns the directory."""
+def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra: dict | None = None,
+               observation: dict | None = None) -> pathlib.Path:
+    """Writes `path/params` (orbax) and `path/network.json` (with `observation`: the `make_env`
+    options of what the actor reads, `jaxnav.env.observation_of`; None: the paper's six numbers);
+    returns the directory."""
     path = pathlib.Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
     checkpointer = _checkpointer()
     checkpointer.save(path / "params", params, force=True)
     checkpointer.wait_until_finished()
-    settings = {"network": "Actor", "hidden": list(hidden), **(extra or {})}
+    config = EnvConfig(**(observation or {}))
+    settings = {"network": "Actor", "hidden": list(hidden), "observation": observation_of(config),
+                "obs_names": list(obs_names(config)), **(extra or {})}
     (path / "network.json").write_text(json.dumps(settings, indent=1) + "\n")
     return path
 
@@ -79,7 +85,9 @@ def load_actor(path: str | pathlib.Path):
     """The actor and its params from a checkpoint directory.
 
     Returns:
-      (policy, params, settings): policy(obs (6,), key) -> action (2,).
+      (policy, params, settings): policy(obs, key) -> action (2,), obs as the env with
+      `settings["observation"]` (`make_env(..., **settings["observation"])`) makes it; an actor
+      saved before the observation had options reads the paper's six numbers.
     Raises:
       CheckpointError: naming the path, if it is missing, incomplete or corrupt.
     """
@@ -94,10 +102,14 @@ def load_actor(path: str | pathlib.Path):
             raise ValueError(f"hidden: expected positive layer widths, got {settings['hidden']!r}")
         if settings.get("network") != "Actor":
             raise ValueError(f"unknown network {settings.get('network')!r}")
+        observation = settings.setdefault("observation", observation_of(EnvConfig()))
+        if not isinstance(observation, dict) or set(observation) - set(OBSERVATION_FIELDS):
+            raise ValueError(f"observation: expected the options {', '.join(OBSERVATION_FIELDS)}, got {observation!r}")
+        names = obs_names(EnvConfig(**observation))
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{settings_file}: corrupt network settings ({e})") from e
-    actor = Actor(hidden)
-    template = actor.init(jax.random.key(0), jax.numpy.zeros(6))
+    actor = Actor(hidden, names)
+    template = actor.init(jax.random.key(0), jax.numpy.zeros(len(names)))
     with _quiet_on_failure():
         checkpointer = _checkpointer()
         try:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from jaxnav.env import MAX_CROWD
+from jaxnav.env import MAX_CROWD, OBSERVATION_FIELDS, EnvConfig
 from jaxnav.flags import finite, integer, output_dir, require
 
 PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
@@ -35,6 +35,26 @@ def check_placement(config) -> None:
                                                             "--coordinator auto)" if config.coordinator else ""))
 
 
+def observation(config) -> dict:
+    """The `make_env` options of what a run's actor reads (its track, sectors and stack fields)."""
+    return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
+
+
+def env_options(config) -> dict:
+    """The `make_env` options of a run's training episodes (train.ddpg's, train.bc's): its crowd
+    mixture and its actor's observation."""
+    mixed = config.crowd_min < config.crowd
+    return {"crowd": config.crowd, "crowd_min": config.crowd_min if mixed else None, **observation(config)}
+
+
+def as_saved_before(saved: dict) -> dict:
+    """A run's saved config with the fields added since given the values it ran with: all its
+    `crowd` others in every episode, its final comparison with them, the paper's observation."""
+    crowd = saved.get("crowd", 0)
+    return {"crowd": crowd, "crowd_min": crowd, "final_crowds": [crowd], "track": False, "sectors": 0, "stack": 1,
+            **saved}
+
+
 def differing_field(a: dict, b: dict, skip: tuple[str, ...] = ()) -> str | None:
     """The first field (in sorted order) whose value differs between configs `a` and `b` (as
     JSON dicts), `skip` apart; None if they agree."""
@@ -55,10 +75,22 @@ class DDPGConfig:
     final_scenario: str = "heldout"
     """Where the final comparison runs ('' for the training scenario): by default the 100 held-out
     maps, never trained on."""
-    crowd: int = 0
-    """Other pedestrians walking in every training episode and in the final comparison
-    (jaxnav.crowd: they block the LIDAR, hide the person, are detected, and the robot's box is
-    the one it associates); 0: the paper's one person. The BC actor is cloned without them."""
+    crowd: int = 8
+    """The most other pedestrians of a training episode (jaxnav.crowd: they block the LIDAR, hide
+    the person, are detected, and the robot's box is the one it associates); 0: the paper's one
+    person alone."""
+    crowd_min: int = 0
+    """The fewest: each training episode (and the BC teacher's) draws how many walk, uniformly
+    from crowd_min to crowd (EnvConfig.crowd_min); crowd_min = crowd: that many in every one."""
+    final_crowds: tuple[int, ...] = (0, 4, 8)
+    """The final comparison runs once with each of these many others."""
+    track: bool = True
+    """The actor observes the followed person's track (jaxnav.track) after the paper's six
+    numbers, and the association among a crowd is by the track's predicted column."""
+    sectors: int = 8
+    """...and the LIDAR's nearest return in this many sectors (0: none)."""
+    stack: int = 1
+    """...and the last `stack` observations, newest first (1: the current one alone)."""
     pd_gains: str = ""
     """The PD expert's gains (BC's teacher and the reference): a JSON file of python -m train.pd,
     '' for the built-in gains."""
@@ -194,6 +226,13 @@ class DDPGConfig:
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
         require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
+        require("crowd_min", self.crowd_min, self.crowd_min <= self.crowd, f"at most crowd ({self.crowd})")
+        EnvConfig(**observation(self))  # ValueError naming track, sectors or stack
+        crowds = self.final_crowds
+        require("final_crowds", crowds, isinstance(crowds, tuple) and len(crowds) > 0 and all(
+            isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= MAX_CROWD for k in crowds),
+            f"one or more numbers of others in [0, {MAX_CROWD}]")
+        require("final_crowds", crowds, len(set(crowds)) == len(crowds), "each number once (it is repeated)")
         check_placement(self)
         require("shards", self.shards, self.shards % self.num_processes == 0,
                 f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")

@@ -22,21 +22,20 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from jaxnav.env import make_env
+from jaxnav.env import EnvConfig, make_env, obs_names
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
-from jaxnav import flags, seeds
+from jaxnav import baseline, flags, seeds
 from train import distributed
 from train.distributed import ClusterError
 from train.checkpoint import CheckpointError, load_actor, save_actor
-from train.config import PLACEMENT, DDPGConfig, differing_field
+from train.config import PLACEMENT, DDPGConfig, as_saved_before, differing_field, env_options, observation
 from train.evaluate import evaluate
 from train.learner import make_learner
 from train.scalars import Scalars
 from train.networks import Actor
 
 HIDDEN = (30, 30)
-_ACTOR = Actor(HIDDEN)
 
 
 class RunError(RuntimeError):
@@ -47,21 +46,26 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
     """The actor params the run starts from (paper: the BC actor), and where they came from."""
     if config.init_actor == "random":
         key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
-        return _ACTOR.init(key, jnp.zeros(6)), "random"
+        names = obs_names(EnvConfig(**observation(config)))
+        return Actor(HIDDEN, names).init(key, jnp.zeros(len(names))), "random"
     path = _initial_path(config, out)
     if config.init_actor == "bc" and not (path / "network.json").is_file():
         from train.bc import BCConfig
         from train.bc import train as train_bc
 
         log(f"init_actor: no BC actor in {path}; training one (python -m train.bc --out {path})")
-        train_bc(BCConfig(out=str(path), scenario=config.scenario, pd_gains=config.pd_gains, seed=config.seed),
-                 log=log)
+        train_bc(BCConfig(out=str(path), scenario=config.scenario, pd_gains=config.pd_gains, seed=config.seed,
+                          crowd=config.crowd, crowd_min=config.crowd_min, **observation(config)), log=log)
     try:
         _, params, settings = load_actor(path)
     except CheckpointError as e:
         raise CheckpointError(f"init_actor: {e}") from e
     if tuple(settings["hidden"]) != HIDDEN:
         raise CheckpointError(f"init_actor: {path} has hidden layers {settings['hidden']}, expected {list(HIDDEN)}")
+    if settings["observation"] != observation(config):
+        raise CheckpointError(f"init_actor: {path} reads the observation {settings['observation']}, this run's is "
+                              f"{observation(config)} (--track, --sectors, --stack); choose another --out or "
+                              f"--init-actor")
     return params, str(path)
 
 
@@ -86,7 +90,7 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
         except (OSError, ValueError) as e:
             raise RunError(f"resume: cannot read {saved} ({e})") from e
         now = _config_json(config)
-        before = flags.with_defaults(DDPGConfig, before)
+        before = flags.with_defaults(DDPGConfig, as_saved_before(before))
         name = differing_field(before, now, ("resume",) + PLACEMENT)
         if name is not None:
             raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
@@ -96,11 +100,6 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
 
 def _config_json(config: DDPGConfig) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(config)))
-
-
-def _apply_actor(params, obs, key):
-    """The actor as a params-taking policy: periodic evaluations share one compiled run."""
-    return _ACTOR.apply(params, obs)
 
 
 def _brief(metrics: dict) -> dict:
@@ -138,6 +137,28 @@ def _better(a: dict, b: dict, reference: dict | None = None) -> bool:
     return a["mean_return"] > b["mean_return"]
 
 
+def kept_better(a: dict, b: dict, reference: dict) -> bool:
+    """Which selection evaluation keeps its actor, each a dict crowd size -> figures (the final
+    comparison's sizes): one that holds the PD's success rate (`reference`, within SUCCESS_TIE) at
+    every size beats one that does not; between two that do, the higher return summed over the
+    sizes wins (the verdict of the final comparison: success at least the PD's at each size,
+    then return); between two that do not, `_better` on the means over the sizes."""
+    holds_a, holds_b = (all(x[k]["success_rate"] >= reference[k]["success_rate"] - SUCCESS_TIE for k in reference)
+                        for x in (a, b))
+    if holds_a != holds_b:
+        return holds_a
+    if holds_a:
+        return sum(a[k]["mean_return"] for k in a) > sum(b[k]["mean_return"] for k in b)
+    mean = lambda x: {m: sum(x[k][m] for k in x) / len(x) for m in ("success_rate", "mean_return")}  # noqa: E731
+    return _better(mean(a), mean(b))
+
+
+def _sizes(ev: dict) -> str:
+    """Selection figures per crowd size, for the log."""
+    return ", ".join(f"{'alone' if k == '0' else k + ' others'} {r['success_rate']:.1%} {r['mean_return']:.0f}"
+                     for k, r in ev.items())
+
+
 def _bar(fraction: float, width: int = 24) -> str:
     done = int(round(width * min(max(fraction, 0.0), 1.0)))
     return "[" + "#" * done + "." * (width - done) + "]"
@@ -163,8 +184,8 @@ def train(config: DDPGConfig, log=print) -> dict:
         problem = str(e)
     distributed.agree(config, problem)  # every process the same flags, none with a problem
     mesh = distributed.mesh(config.shards)
-    env = make_env(config.scenario, crowd=config.crowd)
-    final_env = make_env(config.final_scenario, crowd=config.crowd) if config.final_scenario else env
+    env = make_env(config.scenario, **env_options(config))
+    final_envs = _final_envs(config)
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
@@ -172,10 +193,22 @@ def train(config: DDPGConfig, log=print) -> dict:
         (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
 
     learner = make_learner(config, env, mesh, HIDDEN)
+
+    def apply_actor(params, obs, key):
+        """The actor as a params-taking policy: periodic evaluations share one compiled run."""
+        return learner.actor.apply(params, obs)
+
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    pd_reference = _brief(evaluate(env, pd, config.eval_episodes, config.seed, purpose="selection")) if primary else None
+    selection_envs = {str(k): make_env(config.scenario, crowd=k, **observation(config)) for k in config.final_crowds}
+
+    def select(policy, params=None) -> dict:
+        """The selection evaluation at each crowd size of the final comparison."""
+        return {k: _brief(evaluate(e, policy, config.eval_episodes, config.seed, purpose="selection", params=params))
+                for k, e in selection_envs.items()}
+
+    pd_reference = select(pd) if primary else None
 
     if config.resume:
         step = manager.latest_step()
@@ -186,6 +219,9 @@ def train(config: DDPGConfig, log=print) -> dict:
             raise CheckpointError(f"{out / 'checkpoints' / str(step)}: cannot restore the run "
                                   f"({type(e).__name__}: {e})") from e
         state, host = restored.state, dict(restored.host)
+        if host["best"] is not None and "eval" not in host["best"]:  # saved before selection per crowd size
+            host["best"] = {"call": host["best"]["call"], "env_steps": host["best"]["env_steps"],
+                            "eval": {str(config.crowd): _brief(host["best"])}}
         if primary:
             lines = metrics_file.read_text().splitlines()[: host["metrics_lines"]] if metrics_file.exists() else []
             metrics_file.write_text("".join(line + "\n" for line in lines))
@@ -201,10 +237,7 @@ def train(config: DDPGConfig, log=print) -> dict:
             f"{processes} ({jax.devices()[0].platform}), actor from {actor_source}; "
             f"prefilled {int(state.env_steps):,} transitions")
     if primary:
-        log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): "
-            f"success {pd_reference['success_rate']:.1%}, return {pd_reference['mean_return']:.0f}, "
-            f"mean |e_x| {pd_reference['mean_abs_e_x_px']:.2f} px, "
-            f"mean |e_d| {pd_reference['mean_abs_e_d_m']:.4f} m")
+        log(f"PD on the {config.eval_episodes} selection episodes (seed {config.seed}): {_sizes(pd_reference)}")
 
     scalars = Scalars(out / "tensorboard", config.tensorboard and primary, purge_step=int(state.env_steps) if config.resume else None)
     eval_calls, checkpoint_calls = config.every(config.eval_every), config.every(config.checkpoint_every)
@@ -237,18 +270,17 @@ def train(config: DDPGConfig, log=print) -> dict:
                 f"critic {row['critic_loss']:.4f}  Q {row['q']:7.2f}  "
                 f"episodes {row['episodes']:4d} success {row['train_success_rate'] or 0:.0%}  {elapsed:5.0f} s")
         if primary and (call % eval_calls == 0 or call == config.num_calls):
-            ev = _brief(evaluate(env, _apply_actor, config.eval_episodes, config.seed, purpose="selection",
-                                 params=jax.device_get(state.agent.actor)))
+            ev = select(apply_actor, jax.device_get(state.agent.actor))
             row["eval"] = ev
-            line += (f"  | eval success {ev['success_rate']:.1%} return {ev['mean_return']:.0f} "
-                     f"|e_x| {ev['mean_abs_e_x_px']:.2f} px "
-                     f"|e_d| {ev['mean_abs_e_d_m']:.4f} m")
-            if host["best"] is None or _better(ev, host["best"], pd_reference):
+            line += f"  | eval {_sizes(ev)}"
+            if host["best"] is None or kept_better(ev, host["best"]["eval"], pd_reference):
                 save_actor(out / "actor", jax.device_get(state.agent.actor), HIDDEN,
-                           {"trained_by": "train.ddpg", "call": call, "env_steps": env_steps, "eval": ev})
-                host["best"] = {"call": call, "env_steps": env_steps, **ev}
+                           {"trained_by": "train.ddpg", "call": call, "env_steps": env_steps, "eval": ev,
+                            "crowd": config.crowd},
+                           env.observation)
+                host["best"] = {"call": call, "env_steps": env_steps, "eval": ev}
                 line += "  (kept)"
-            if host["beat_pd"] is None and beats(ev, pd_reference):
+            if host["beat_pd"] is None and all(beats(ev[k], pd_reference[k]) for k in ev):
                 host["beat_pd"] = {"call": call, "env_steps": env_steps, "elapsed_s": round(elapsed, 1)}
                 line += "  beats PD"
         log(line)
@@ -264,8 +296,10 @@ def train(config: DDPGConfig, log=print) -> dict:
     report = {}
     if primary:
         save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
-                   {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps)})
-        report = _final_report(config, final_env, pd, out, host, actor_source, log)
+                   {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps),
+                    "crowd": config.crowd},
+                   env.observation)
+        report = _final_report(config, final_envs, out, host, actor_source, log)
     distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
     return report
 
@@ -276,35 +310,66 @@ def _save(manager, state, host) -> None:
     manager.wait_until_finished()
 
 
-def _final_report(config: DDPGConfig, env, pd, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
-    """The kept actor beside the PD and the initial (BC) actor on the final evaluation episodes
-    (on `config.final_scenario`, by default the held-out maps)."""
+def _final_envs(config: DDPGConfig) -> dict:
+    """Crowd size -> (the actor's env, the baseline's) of the final comparison: the actor's
+    observation, and jaxnav.baseline's where it differs (None where the comparison is skipped)."""
+    if config.final_episodes == 0:
+        return {}
+    where = config.final_scenario or config.scenario
+    envs = {}
+    for k in config.final_crowds:
+        mine = make_env(where, crowd=k, **observation(config))
+        envs[k] = (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
+                   else make_env(where, crowd=k, **baseline.OBSERVATION))
+    return envs
+
+
+def _crowd_name(k: int) -> str:
+    return "alone" if k == 0 else f"among {k} others"
+
+
+def _final_report(config: DDPGConfig, envs: dict, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
+    """The kept actor beside the PD, the baseline and the initial (BC) actor on the final
+    evaluation episodes (on `config.final_scenario`, by default the held-out maps), once per
+    crowd size of `config.final_crowds`. It beats the PD where it beats both the PD and the
+    baseline (`beats`) at every one of them."""
     report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
               "training_s": round(host["elapsed_s"], 1)}
     if config.final_episodes == 0:
         (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         return report
     policy, _, _ = load_actor(out / "actor")
-    controllers = {"PD": pd}
-    if actor_source != "random":
-        controllers["BC" if config.init_actor == "bc" else "initial actor"] = load_actor(actor_source)[0]
-    controllers["DDPG" if not config.twin_critics else "TD3"] = policy
-    results = {name: evaluate(env, p, config.final_episodes, seed=0) for name, p in controllers.items()}
+    initial = None if actor_source == "random" else load_actor(actor_source)[0]
+    rl_name = "DDPG" if not config.twin_critics else "TD3"
     where = config.final_scenario or config.scenario
-    log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0):")
+    log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0) per crowd size:")
     log(f"  {'controller':<14}{'success':>9}{'return':>10}{'mean |e_x| px':>15}{'mean |e_d| m':>14}"
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
-    for name, r in results.items():
-        log(f"  {name:<14}{r['success_rate']:>9.1%}{r['mean_return']:>10.0f}{r['mean_abs_e_x_px']:>15.3f}"
-            f"{r['mean_abs_e_d_m']:>14.4f}"
-            f"{r['rms_e_x_px']:>12.3f}{r['rms_e_d_m']:>11.4f}")
-    rl = results[list(controllers)[-1]]
-    verdict = {name: beats(rl, r) for name, r in results.items() if r is not rl}
-    log("  " + ", ".join(f"beats {name}: {'yes' if v else 'no'}" for name, v in verdict.items()))
+    finals, verdicts = {}, {}
+    gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
+    for k, (env, baseline_env) in envs.items():
+        controllers = {"PD": (env, make_pd_policy(env.params, gains)),
+                       "baseline": (baseline_env, baseline.make_baseline(baseline_env))}
+        if initial is not None:
+            controllers["BC" if config.init_actor == "bc" else "initial actor"] = (env, initial)
+        controllers[rl_name] = (env, policy)
+        results = {name: evaluate(e, p, config.final_episodes, seed=0) for name, (e, p) in controllers.items()}
+        log(f"  {_crowd_name(k)}:")
+        for name, r in results.items():
+            log(f"  {name:<14}{r['success_rate']:>9.1%}{r['mean_return']:>10.0f}{r['mean_abs_e_x_px']:>15.3f}"
+                f"{r['mean_abs_e_d_m']:>14.4f}{r['rms_e_x_px']:>12.3f}{r['rms_e_d_m']:>11.4f}")
+        rl = results[rl_name]
+        verdicts[k] = {name: beats(rl, r) for name, r in results.items() if name != rl_name}
+        log("    " + ", ".join(f"beats {name}: {'yes' if v else 'no'}" for name, v in verdicts[k].items()))
+        finals[k] = results
+    overall = all(v["PD"] and v["baseline"] for v in verdicts.values())
+    sizes = ", ".join(map(str, config.final_crowds))
+    log(f"  beats PD: {'yes' if overall else 'no'} (the PD and the baseline at each of {sizes} others)")
     if host["beat_pd"]:
         b = host["beat_pd"]
         log(f"  first beat the PD (periodic evaluation) at {b['env_steps']:,} env-steps, {b['elapsed_s']:.0f} s")
-    report.update(beats=verdict, final=results)
+    report.update(beats_pd=overall, beats={str(k): v for k, v in verdicts.items()},
+                  final={str(k): r for k, r in finals.items()})
     (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
     return report
 

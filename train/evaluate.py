@@ -179,7 +179,15 @@ class EvaluateConfig:
 
 def main(argv=None) -> None:
     args = flags.parse(EvaluateConfig, argv, "python -m train.evaluate", __doc__.splitlines()[0])
-    observation = baseline.OBSERVATION if args.policy == "baseline" else {}
+    observation, actor = baseline.OBSERVATION if args.policy == "baseline" else {}, None
+    if args.policy not in ("pd", "baseline"):
+        from train.checkpoint import CheckpointError, load_actor
+
+        try:
+            actor = load_actor(args.policy)
+        except CheckpointError as e:
+            sys.exit(f"error: --policy: expected 'pd', 'baseline' or a checkpoint directory: {e}")
+        observation = actor[2]["observation"]  # the env gives the actor what it was trained to read
     try:
         env = make_env(args.scenario, crowd=args.crowd, **observation)
     except ScenarioError as e:
@@ -195,12 +203,7 @@ def main(argv=None) -> None:
             sys.exit(f"error: --gains: {e}")
         policy, name, paper = make_pd_policy(env.params, gains), "PD", "PD"
     else:
-        from train.checkpoint import CheckpointError, load_actor
-
-        try:
-            policy, _, settings = load_actor(args.policy)
-        except CheckpointError as e:
-            sys.exit(f"error: --policy: expected 'pd' or a checkpoint directory: {e}")
+        policy, _, settings = actor
         name = f"checkpoint {args.policy}"
         paper = "IL" if settings.get("trained_by") == "train.bc" else "RL"
     t0 = time.perf_counter()

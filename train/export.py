@@ -1,20 +1,24 @@
 """A trained actor for the robot, without JAX: `python -m train.export CHECKPOINT --onnx FILE --numpy FILE`.
 
-The actor maps the observation (v_r m/s, w_r rad/s, x_box px, d_ped m, d_obs m, theta_obs rad)
-to a normalised action (a_v, a_w) in [-1, 1]; the robot adds the increments (0.2 a_v m/s,
-0.5 a_w rad/s) to its velocity command each 0.1 s control step, then clips v to [0, 1] m/s and
-w to [-0.5, 0.5] rad/s (`jaxnav.robot.apply_action`).
+The actor maps the observation (the paper's six: v_r m/s, w_r rad/s, x_box px, d_ped m, d_obs m,
+theta_obs rad; then, as it was trained, the person's track, the LIDAR's sectors and the earlier
+observations) to a normalised action (a_v, a_w) in [-1, 1]; the robot adds the increments
+(0.2 a_v m/s, 0.5 a_w rad/s) to its velocity command each 0.1 s control step, then clips v to
+[0, 1] m/s and w to [-0.5, 0.5] rad/s (`jaxnav.robot.apply_action`).
 
 - `--onnx FILE`: the network as an ONNX graph (opset 17: Sub, Div, Gemm, Relu, Tanh), input
-  "obs" (N, 6) float32, output "action" (N, 2); onnxruntime, OpenCV's dnn and TensorRT run it.
-- `--numpy FILE`: an .npz of the weights and the input scaling; `actor_forward(weights, obs)`
-  below runs it with NumPy alone (copy the function to the robot; it imports nothing else).
+  "obs" (N, readings) float32, output "action" (N, 2); onnxruntime, OpenCV's dnn and TensorRT run it.
+- `--numpy FILE`: an .npz of the weights, the input scaling and `spec` (`robot_spec`: what the
+  observation holds and how to build it); `train.onboard` (NumPy alone: copy it and
+  jaxnav/track.py to the robot) builds the observation from the robot's readings and runs the
+  actor (`actor_forward`).
 Files are written to a temporary name first and renamed, so a failed export leaves nothing.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import pathlib
 import sys
@@ -22,6 +26,7 @@ import sys
 import numpy as np
 
 from jaxnav import extras
+from train.onboard import actor_forward  # noqa: F401  (the robot's copy lives in train.onboard)
 
 OPSET = 17
 
@@ -41,32 +46,6 @@ def actor_weights(params, offset, scale) -> dict[str, np.ndarray]:
     return out
 
 
-OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # jaxnav.OBS_NAMES, kept here for the robot
-
-
-def actor_forward(weights, obs):
-    """The actor in NumPy: obs (..., 6) -> action (..., 2) in [-1, 1] (ReLU hidden layers, tanh out).
-
-    Raises:
-      ValueError: a NaN or infinite reading, named: a bad sensor value must not become a motor
-        command (the robot's loop stops the robot instead, as docs/interop.md shows).
-    """
-    obs = np.asarray(obs, np.float32)
-    if obs.shape[-1:] != (len(OBS_NAMES),):
-        raise ValueError(f"obs: expected (..., 6) readings {', '.join(OBS_NAMES)}, got shape {obs.shape}")
-    bad = ~np.isfinite(obs)
-    if bad.any():
-        i = int(np.argwhere(bad)[0][-1])
-        raise ValueError(f"obs: expected finite readings, got {obs[..., i].ravel()[bad[..., i].ravel()][0]} "
-                         f"in {OBS_NAMES[i]}")
-    x = (obs - weights["obs_offset"]) / weights["obs_scale"]
-    n = sum(1 for k in weights if k.startswith("w"))
-    for i in range(n):
-        x = x @ weights[f"w{i}"] + weights[f"b{i}"]
-        x = np.tanh(x) if i == n - 1 else np.maximum(x, 0.0)
-    return x
-
-
 def onnx_model(weights: dict):
     """The actor as an onnx ModelProto."""
     onnx = extras.load("onnx", __name__)
@@ -84,7 +63,7 @@ def onnx_model(weights: dict):
         nodes.append(helper.make_node("Tanh" if last else "Relu", [f"z{i}"], ["action" if last else f"h{i + 1}"]))
     graph = helper.make_graph(
         nodes, "jaxnav_actor",
-        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", 6])],
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", weights["w0"].shape[0]])],
         [helper.make_tensor_value_info("action", TensorProto.FLOAT, ["batch", 2])], inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="jaxnav")
     model.ir_version = 8
@@ -106,21 +85,42 @@ def _write(path: pathlib.Path, write) -> None:
             tmp.unlink()
 
 
+def robot_spec(settings: dict) -> dict:
+    """What the robot needs beside the weights to build the actor's observation (`train.onboard`),
+    from the checkpoint's `settings` (network.json): the readings, the track's parameters and
+    geometry, the LIDAR's field of view and range, and the association (its gate, applied when the
+    actor was trained among others)."""
+    from jaxnav.env import make_env, track_geometry
+
+    env = make_env("paper", **settings["observation"])
+    params = env.params
+    return {"obs_names": list(env.obs_names), "observation": env.observation,
+            "tracking": dataclasses.asdict(params.tracking), "geometry": track_geometry(params)._asdict(),
+            "lidar_fov": params.lidar.lidar_fov, "lidar_range_min": params.lidar.lidar_range_min,
+            "lidar_range_max": params.lidar.lidar_range_max, "width_px": params.camera.davis.width,
+            "associate": settings.get("crowd", 0) > 0, "gate_px": params.others.assoc_gate_px,
+            "gate_growth_px": params.others.assoc_gate_growth_px}
+
+
 def export(checkpoint, onnx_path=None, numpy_path=None) -> dict:
-    """Writes the actor of `checkpoint` as ONNX and/or NumPy; returns the weights."""
+    """Writes the actor of `checkpoint` as ONNX and/or NumPy (with the `robot_spec` of its
+    observation as `spec`); returns the weights."""
     from train.checkpoint import CheckpointError, load_actor
-    from train.networks import OBS_OFFSET, OBS_SCALE
+    from train.networks import scales
 
     try:
         _, params, settings = load_actor(checkpoint)
     except CheckpointError as e:
         raise ExportError(f"{checkpoint}: not an actor checkpoint ({e})") from e
-    weights = actor_weights(params, OBS_OFFSET, OBS_SCALE)
-    if weights["w0"].shape[0] != 6 or weights[f"w{len(settings['hidden'])}"].shape[1] != 2:
-        raise ExportError(f"{checkpoint}: not a 6-input, 2-output actor")
+    spec = robot_spec(settings)
+    weights = actor_weights(params, *scales(spec["obs_names"]))
+    size = len(spec["obs_names"])
+    if weights["w0"].shape[0] != size or weights[f"w{len(settings['hidden'])}"].shape[1] != 2:
+        raise ExportError(f"{checkpoint}: not a {size}-input, 2-output actor")
     if onnx_path:
         onnx = extras.load("onnx", __name__)
         _write(pathlib.Path(onnx_path), lambda tmp: onnx.save(onnx_model(weights), str(tmp)))
+    weights["spec"] = np.array(json.dumps(spec))
     if numpy_path:
         def save(tmp):
             with open(tmp, "wb") as f:

@@ -87,12 +87,13 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
     """The jitted learner for `config` on `env`, its shards spread over `mesh` (axis "env", as
     `jaxnav.parallel.env_mesh(config.shards)` makes it)."""
     num_devices = mesh.devices.size
+    obs_size = len(env.obs_names)
     if config.shards % num_devices:
         raise ValueError(f"shards: expected a multiple of the device count ({num_devices}), got {config.shards}")
     envs_per_shard = config.num_envs // config.shards
     rows_per_shard = config.batch_size // config.shards
     num_critics = 2 if config.twin_critics else 1
-    actor, critic = Actor(tuple(hidden)), Critic(tuple(hidden))
+    actor, critic = Actor(tuple(hidden), env.obs_names), Critic(tuple(hidden), env.obs_names)
     actor_optimiser, critic_optimiser = optax.adam(config.actor_lr), optax.adam(config.critic_lr)
     batched = AutoReset(env, envs_per_shard)
     mu, theta, sigma = (jnp.asarray(p) for p in (config.ou_mu, config.ou_theta, config.ou_sigma))
@@ -216,7 +217,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     def init(key: jax.Array, actor_params) -> State:
         key_critic, key_envs = jax.random.split(key)
-        obs, act = jnp.zeros((1, 6)), jnp.zeros((1, 2))
+        obs, act = jnp.zeros((1, obs_size)), jnp.zeros((1, 2))
         critic_params = jax.vmap(lambda k: critic.init(k, obs, act))(jax.random.split(key_critic, num_critics))
         agent = Agent(actor_params, critic_params, actor_params, critic_params,
                       actor_optimiser.init(actor_params), critic_optimiser.init(critic_params),
@@ -225,12 +226,12 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         def one_shard(key):
             key_reset, key_own = jax.random.split(key)
             return Shard(batched.reset(key_reset), jnp.zeros((envs_per_shard, 2)), jnp.zeros(envs_per_shard),
-                         replay.init(config.buffer_size // config.shards), key_own)
+                         replay.init(config.buffer_size // config.shards, obs_size), key_own)
 
         shards = jax.vmap(one_shard)(jax.random.split(key_envs, config.shards))
         return State(agent, shards, jnp.zeros((), jnp.int32))
 
-    template = jax.eval_shape(init, jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(6)))
+    template = jax.eval_shape(init, jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
     shardings = State(
         agent=jax.tree.map(lambda _: NamedSharding(mesh, replicated), template.agent),
         shards=jax.tree.map(lambda _: NamedSharding(mesh, shard_spec), template.shards),

@@ -35,28 +35,31 @@ def split_policy(item: str) -> tuple[str, str]:
 
 
 def parse_policies(items: list[str]) -> dict:
-    """NAME=pd or NAME=DIR -> name -> policy (obs, key) factory of an env's params; checkpoints read now."""
+    """NAME=pd or NAME=DIR -> name -> (policy (obs, key) factory of an env's params, the `make_env`
+    options of what it reads); checkpoints read now."""
     out = {}
     for item in items:
         name, source = split_policy(item)
         if source == "pd":
-            out[name] = lambda params: make_pd_policy(params)
+            out[name] = (lambda params: make_pd_policy(params)), {}
         else:
             try:
-                actor = load_actor(source)[0]
+                actor, _, settings = load_actor(source)
             except CheckpointError as e:
                 raise CheckpointError(f"--policy {name}: {e}") from e
-            out[name] = lambda params, actor=actor: actor
+            out[name] = (lambda params, actor=actor: actor), settings["observation"]
     return out
 
 
 def run(policies: dict, envs: dict, episodes: int, seed: int, log=print) -> dict:
-    """policy name -> scenario -> `train.evaluate` metrics, for envs (scenario -> env)."""
+    """policy name -> scenario -> `train.evaluate` metrics, for envs (scenario -> observation
+    options as a sorted tuple of items -> env: each policy runs on the env of what it reads)."""
     results = {}
-    for scenario, env in envs.items():
+    for scenario, by_observation in envs.items():
         log(f"{scenario}: {episodes} episodes per policy")
         log("  policy        success    return  mean |e_x| px  mean |e_d| m  following  wrong person  failures")
-        for name, make in policies.items():
+        for name, (make, observation) in policies.items():
+            env = by_observation[tuple(sorted(observation.items()))]
             m = evaluate(env, make(env.params), episodes, seed)
             results.setdefault(name, {})[scenario] = m
             failures = ", ".join(f"{c} {m['causes'][c]}" for c in FAILURES if m["causes"].get(c))
@@ -101,8 +104,9 @@ def main(argv=None) -> None:
     args = flags.parse(MatrixConfig, argv, "python -m train.matrix", __doc__.splitlines()[0])
     try:
         policies = parse_policies(args.policy)
-        envs = {scenario + (f"+{n}" if n else ""): make_env(scenario, crowd=n)  # all load before any work
-                for scenario in args.scenario for n in args.crowd}
+        observations = {tuple(sorted(o.items())) for _, o in policies.values()}
+        envs = {scenario + (f"+{n}" if n else ""): {o: make_env(scenario, crowd=n, **dict(o)) for o in observations}
+                for scenario in args.scenario for n in args.crowd}  # all load before any work
     except (CheckpointError, ScenarioError, ValueError) as e:
         sys.exit(f"error: {e}")
     results = run(policies, envs, args.episodes, args.seed)

@@ -8,40 +8,60 @@ from typing import Sequence
 import flax.linen as nn
 import jax.numpy as jnp
 
-# (obs - OBS_OFFSET) / OBS_SCALE maps each observation to about [-1, 1]:
-# v_r [0, 1] m/s, w_r [-0.5, 0.5] rad/s, x_box [0, 346] px, d_ped [1, 3] m, d_obs [0, 5.6] m,
-# theta_obs [-2.1, 2.1] rad.
-OBS_OFFSET = (0.5, 0.0, 173.0, 2.0, 2.8, 0.0)
-OBS_SCALE = (0.5, 0.5, 173.0, 1.0, 2.8, 2.1)
+from jaxnav.env import OBS_NAMES
+
+# (obs - offset) / scale maps each reading to about [-1, 1]: v_r [0, 1] m/s, w_r [-0.5, 0.5] rad/s,
+# x_box [0, 346] px, d_ped [1, 3] m, d_obs and each sector [0, 5.6] m, theta_obs [-2.1, 2.1] rad;
+# the track's range [0.5, 3.5] m, bearing [-0.5, 0.5] rad, range rate [-1, 1] m/s, sigma [0, 2] m,
+# time since a box [0, 2.5] s. A stacked reading (`name@-k`) is scaled as its newest.
+SCALES = {"v_r": (0.5, 0.5), "w_r": (0.0, 0.5), "x_box": (173.0, 173.0), "d_ped": (2.0, 1.0), "d_obs": (2.8, 2.8),
+          "theta_obs": (0.0, 2.1), "track_range": (2.0, 1.5), "track_bearing": (0.0, 0.5),
+          "track_range_rate": (0.0, 1.0), "track_sigma": (1.0, 1.0), "track_since": (1.25, 1.25), "sector": (2.8, 2.8)}
 
 
-def normalise(obs: jnp.ndarray) -> jnp.ndarray:
-    return (obs - jnp.asarray(OBS_OFFSET)) / jnp.asarray(OBS_SCALE)
+def scales(names) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(offsets, scales) of the readings `names` (`jaxnav.env.obs_names`)."""
+    pairs = []
+    for name in names:
+        base = name.split("@")[0]
+        pairs.append(SCALES["sector" if base.startswith("sector_") else base])
+    return tuple(o for o, _ in pairs), tuple(s for _, s in pairs)
+
+
+def normalise(obs: jnp.ndarray, names=OBS_NAMES) -> jnp.ndarray:
+    offset, scale = scales(names)
+    if obs.shape[-1] != len(names):
+        raise ValueError(f"obs: expected (..., {len(names)}) readings {', '.join(names)}, got shape {obs.shape}")
+    return (obs - jnp.asarray(offset)) / jnp.asarray(scale)
 
 
 class Actor(nn.Module):
-    """obs (..., 6) -> normalised action (..., 2) in [-1, 1]: ReLU hidden layers, tanh output (the
-    env scales it to the increments (0.2, 0.5): the paper's "modified tanh")."""
+    """obs (..., len(obs_names)) -> normalised action (..., 2) in [-1, 1]: ReLU hidden layers, tanh
+    output (the env scales it to the increments (0.2, 0.5): the paper's "modified tanh").
+    `obs_names`: what the observation holds (`env.obs_names`; by default the paper's six)."""
 
     hidden: Sequence[int] = (30, 30)
+    obs_names: tuple[str, ...] = OBS_NAMES
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
-        x = normalise(obs)
+        x = normalise(obs, self.obs_names)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         return jnp.tanh(nn.Dense(2)(x))
 
 
 class Critic(nn.Module):
-    """(obs (..., 6), action (..., 2)) -> Q (...,): the (6+2)-30-30-1 critic of paper Table 1 (the
-    paper's "2-D Q(s, a)" is a typo for this 1-D output). The action is the normalised one."""
+    """(obs (..., len(obs_names)), action (..., 2)) -> Q (...,): with the paper's six, the
+    (6+2)-30-30-1 critic of paper Table 1 (the paper's "2-D Q(s, a)" is a typo for this 1-D
+    output). The action is the normalised one."""
 
     hidden: Sequence[int] = (30, 30)
+    obs_names: tuple[str, ...] = OBS_NAMES
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
-        x = jnp.concatenate([normalise(obs), action], -1)
+        x = jnp.concatenate([normalise(obs, self.obs_names), action], -1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
         return nn.Dense(1)(x)[..., 0]
