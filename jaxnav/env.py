@@ -486,6 +486,15 @@ def _check_detector(detector, crowd_size: int) -> None:
                          "each a candidate of the association")
 
 
+def _check_crowd(config: EnvConfig, maps, detector) -> None:
+    """ScenarioError: a crowd that does not fit one of `maps`' routes; ValueError: a detection
+    model that cannot box it."""
+    if config.crowd:
+        for s in maps:
+            check_crowd(s, config.crowd)
+    _check_detector(detector, config.crowd)
+
+
 def _groups(overrides: dict, scenario: Scenario) -> dict:
     """Each parameter group: passed whole, or the default with the scenario's walking speed and
     start; then its fields given flat on top, and its range checks."""
@@ -534,11 +543,8 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     first = maps[0]
     config_values.setdefault("crowd", first.crowd)
     config = EnvConfig(**config_values)
-    if config.crowd:
-        for s in maps:
-            check_crowd(s, config.crowd)
     detector = overrides["detector"] if "detector" in overrides else default_detector()
-    _check_detector(detector, config.crowd)
+    _check_crowd(config, maps, detector)
     groups = _groups(overrides, first)
     start_overrides = [name for name in _START if name in overrides]
     if start_overrides or "start" in overrides:  # the scenario file's start checks, on the start as overridden
@@ -557,3 +563,15 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
         world = build_world(first, sensor_radius=sensor_radius)
     params = Params(world=world, detector=detector, **groups)
     return FollowEnv(params, config, maps if is_pool else first)
+
+
+def with_config(env: FollowEnv, **changes) -> FollowEnv:
+    """`env` with some `EnvConfig` fields changed (its crowd, its observation), on the same maps
+    with the same parameters: `make_env`'s result for those fields without building the maps
+    again (seconds for a pool). Raises as `make_env` does for the fields given."""
+    unknown = sorted(set(changes) - _CONFIG_FIELDS)
+    if unknown:
+        raise TypeError(f"with_config: unknown EnvConfig field {unknown[0]!r}; known: {', '.join(sorted(_CONFIG_FIELDS))}")
+    config = dataclasses.replace(env.config, **changes)
+    _check_crowd(config, env.scenario if isinstance(env.scenario, tuple) else (env.scenario,), env.params.detector)
+    return FollowEnv(env.params, config, env.scenario)

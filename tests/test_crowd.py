@@ -294,3 +294,23 @@ def test_a_mixture_of_crowd_sizes_draws_each_count_and_hides_those_absent():
 def test_a_bad_crowd_mixture_names_the_field(crowd_min, match):
     with pytest.raises(ValueError, match=match):
         make_env("paper", crowd=4, crowd_min=crowd_min)
+
+
+def test_with_config_is_make_envs_env_on_the_same_maps():
+    """`jaxnav.env.with_config` changes the crowd or the observation without building the maps
+    again: the same config and parameters as `make_env` with those fields, the same checks."""
+    from jaxnav.env import with_config
+
+    base = make_env("procedural:0-3", track=True, sectors=8)
+    other = with_config(base, crowd=4, crowd_min=1, stack=2)
+    fresh = make_env("procedural:0-3", crowd=4, crowd_min=1, track=True, sectors=8, stack=2)
+    assert other.config == fresh.config and other.params.world is base.params.world
+    for a, b in zip(jax.tree.leaves(other.params), jax.tree.leaves(fresh.params), strict=True):
+        np.testing.assert_array_equal(a, b)
+    room = make_env(ROOM)
+    with pytest.raises(ScenarioError, match="30 other pedestrians do not fit the 18.0 m route of 'room'"):
+        with_config(room, crowd=30)
+    with pytest.raises(ValueError, match=r"detector: with a crowd, expected ExternalDetector\(boxes=M\)"):
+        with_config(make_env(ROOM, detector=ExternalDetector()), crowd=2)
+    with pytest.raises(TypeError, match="with_config: unknown EnvConfig field 'lidar_noise'"):
+        with_config(room, lidar_noise=0.0)

@@ -17,13 +17,13 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxnav.env import MAX_CROWD, OBS_NAMES, EnvConfig, make_env
+from jaxnav.env import OBS_NAMES, make_env
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.scenario import ScenarioError
 from jaxnav import flags, seeds
 from train.checkpoint import save_actor
-from train.config import env_options, observation
+from train.config import check_env_options, env_options
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
 from train.scalars import Scalars
@@ -83,11 +83,7 @@ class BCConfig:
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
-        flags.integer("crowd", self.crowd, 0)
-        flags.integer("crowd_min", self.crowd_min, 0)
-        flags.require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
-        flags.require("crowd_min", self.crowd_min, self.crowd_min <= self.crowd, f"at most crowd ({self.crowd})")
-        EnvConfig(**observation(self))  # ValueError naming track, sectors or stack
+        check_env_options(self)
         flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
 

@@ -47,6 +47,17 @@ def env_options(config) -> dict:
     return {"crowd": config.crowd, "crowd_min": config.crowd_min if mixed else None, **observation(config)}
 
 
+def check_env_options(config) -> None:
+    """ValueError naming the field unless a run's crowd mixture and observation fields (train.ddpg's,
+    train.bc's) make sense: crowd in [0, MAX_CROWD], crowd_min in [0, crowd], the observation's
+    as `EnvConfig` checks them."""
+    for name in ("crowd", "crowd_min"):
+        integer(name, getattr(config, name), 0)
+    require("crowd", config.crowd, config.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
+    require("crowd_min", config.crowd_min, config.crowd_min <= config.crowd, f"at most crowd ({config.crowd})")
+    EnvConfig(**observation(config))
+
+
 def as_saved_before(saved: dict) -> dict:
     """A run's saved config with the fields added since given the values it ran with: all its
     `crowd` others in every episode, its final comparison with them, the paper's observation."""
@@ -202,7 +213,7 @@ class DDPGConfig:
                     "checkpoint_every")
         for name in positive:
             integer(name, getattr(self, name), 1)
-        for name in ("learning_starts", "final_episodes", "critic_warmup", "crowd"):
+        for name in ("learning_starts", "final_episodes", "critic_warmup"):
             integer(name, getattr(self, name), 0)
         for name in ("actor_lr", "critic_lr", "reward_scale"):
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) > 0,
@@ -225,9 +236,7 @@ class DDPGConfig:
                  f"at least num_envs ({self.num_envs})")
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
-        require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
-        require("crowd_min", self.crowd_min, self.crowd_min <= self.crowd, f"at most crowd ({self.crowd})")
-        EnvConfig(**observation(self))  # ValueError naming track, sectors or stack
+        check_env_options(self)
         crowds = self.final_crowds
         require("final_crowds", crowds, isinstance(crowds, tuple) and len(crowds) > 0 and all(
             isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= MAX_CROWD for k in crowds),

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from jaxnav.env import EnvConfig, make_env, obs_names
+from jaxnav.env import EnvConfig, make_env, obs_names, with_config
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
 from jaxnav import baseline, flags, seeds
@@ -185,7 +185,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     distributed.agree(config, problem)  # every process the same flags, none with a problem
     mesh = distributed.mesh(config.shards)
     env = make_env(config.scenario, **env_options(config))
-    final_envs = _final_envs(config)
+    final_envs = _final_envs(config, env)
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
@@ -201,7 +201,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    selection_envs = {str(k): make_env(config.scenario, crowd=k, **observation(config)) for k in config.final_crowds}
+    selection_envs = {str(k): with_config(env, crowd=k, crowd_min=None) for k in config.final_crowds}
 
     def select(policy, params=None) -> dict:
         """The selection evaluation at each crowd size of the final comparison."""
@@ -299,7 +299,7 @@ def train(config: DDPGConfig, log=print) -> dict:
                    {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps),
                     "crowd": config.crowd},
                    env.observation)
-        report = _final_report(config, final_envs, out, host, actor_source, log)
+        report = _final_report(config, final_envs, pd, out, host, actor_source, log)
     distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
     return report
 
@@ -310,17 +310,18 @@ def _save(manager, state, host) -> None:
     manager.wait_until_finished()
 
 
-def _final_envs(config: DDPGConfig) -> dict:
+def _final_envs(config: DDPGConfig, env) -> dict:
     """Crowd size -> (the actor's env, the baseline's) of the final comparison: the actor's
-    observation, and jaxnav.baseline's where it differs (None where the comparison is skipped)."""
+    observation, and jaxnav.baseline's where it differs; the maps of `config.final_scenario`
+    built once (the training `env`'s with ''); {} where the comparison is skipped."""
     if config.final_episodes == 0:
         return {}
-    where = config.final_scenario or config.scenario
+    base = make_env(config.final_scenario, **observation(config)) if config.final_scenario else env
     envs = {}
     for k in config.final_crowds:
-        mine = make_env(where, crowd=k, **observation(config))
+        mine = with_config(base, crowd=k, crowd_min=None)
         envs[k] = (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
-                   else make_env(where, crowd=k, **baseline.OBSERVATION))
+                   else with_config(mine, stack=1, **baseline.OBSERVATION))
     return envs
 
 
@@ -328,7 +329,7 @@ def _crowd_name(k: int) -> str:
     return "alone" if k == 0 else f"among {k} others"
 
 
-def _final_report(config: DDPGConfig, envs: dict, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
+def _final_report(config: DDPGConfig, envs: dict, pd, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
     """The kept actor beside the PD, the baseline and the initial (BC) actor on the final
     evaluation episodes (on `config.final_scenario`, by default the held-out maps), once per
     crowd size of `config.final_crowds`. It beats the PD where it beats both the PD and the
@@ -346,9 +347,8 @@ def _final_report(config: DDPGConfig, envs: dict, out: pathlib.Path, host: dict,
     log(f"  {'controller':<14}{'success':>9}{'return':>10}{'mean |e_x| px':>15}{'mean |e_d| m':>14}"
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
     finals, verdicts = {}, {}
-    gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
     for k, (env, baseline_env) in envs.items():
-        controllers = {"PD": (env, make_pd_policy(env.params, gains)),
+        controllers = {"PD": (env, pd),
                        "baseline": (baseline_env, baseline.make_baseline(baseline_env))}
         if initial is not None:
             controllers["BC" if config.init_actor == "bc" else "initial actor"] = (env, initial)

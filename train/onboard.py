@@ -76,6 +76,9 @@ class Follower:
         if "geometry" not in self.spec:
             raise ValueError("weights: expected an export of train.export (with its spec), got one without; "
                              "export the actor again")
+        tracked = self.spec["observation"]["track"]
+        self.tracking = track.TrackParams(**self.spec["tracking"]) if tracked else None
+        self.geometry = track.Geometry(**self.spec["geometry"]) if tracked else None
         self.reset()
 
     def reset(self) -> None:
@@ -95,8 +98,7 @@ class Follower:
         readings = [v, w, *(x for box in boxes for x in box), *np.ravel(scan)]
         if not np.all(np.isfinite(np.asarray(readings, np.float64))):
             raise ValueError("observe: expected finite speeds, boxes and scan readings, got a NaN or infinite one")
-        tp = track.TrackParams(**spec["tracking"]) if observation["track"] else None
-        geo = track.Geometry(**spec["geometry"]) if observation["track"] else None
+        tp, geo = self.tracking, self.geometry
         predicted = None
         if tp is not None and self.state is not None:
             predicted = track.predict(np, tp, geo, self.state, v, w)
@@ -127,7 +129,7 @@ class Follower:
         obs = np.concatenate(parts).astype(np.float32)
         earlier = self.history or [obs] * (observation["stack"] - 1)
         self.history = ([obs] + earlier)[: observation["stack"] - 1]
-        return np.concatenate([obs, *earlier[: observation["stack"] - 1]])
+        return np.concatenate([obs, *earlier])
 
     def act(self, obs) -> np.ndarray:
         """The normalised action (a_v, a_w) in [-1, 1] (`train.export.actor_forward`)."""
