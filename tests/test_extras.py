@@ -46,7 +46,8 @@ traj = jaxnav.rollout(env, follower, jax.random.key(0), num_envs=4, num_steps=20
 config = DDPGConfig(out={str(tmp_path / "run")!r}, scenario="paper", final_scenario="", init_actor="random",
                     num_envs=16, shards=2, steps_per_call=10, updates_per_step=2, batch_size=16, buffer_size=2000,
                     learning_starts=64, total_env_steps=480, critic_warmup=5, eval_episodes=4, eval_every=320,
-                    checkpoint_every=160, final_episodes=0, tensorboard=False, crowd=0, track=False, sectors=0)
+                    checkpoint_every=160, final_episodes=0, tensorboard=False, crowd=0, final_crowds=(0,),
+                    track=False, sectors=0)
 ddpg.train(config, log=lambda line: None)
 loaded = sorted(m for m in sys.modules if m.split(".")[0] in {sorted(extras.EXTRAS)!r})
 print(json.dumps({{"obs": list(traj.obs.shape), "loaded": loaded}}))
