@@ -38,6 +38,7 @@ from jaxnav.noise import fit as noise_fit
 
 SEED_BASE = 10**9  # sequence seeds start here: the data set's clip seeds are below 10**8
 WEIGHTS = pathlib.Path(__file__).parent / "weights" / "yolov5s_sae.pt"
+SHIPPED_PLOT = pathlib.Path(__file__).parents[1] / "docs" / "noise_model.png"  # the shipped model's validation plot
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,8 +59,8 @@ class DistillConfig:
     """Score threshold of a detection."""
     out: str = str(detection.DEFAULT_NOISE_MODEL)
     """Noise-model file to write (its card goes beside it as README.md)."""
-    plot: str = "docs/noise_model.png"
-    """Validation plot."""
+    plot: str = ""
+    """Validation plot; '' beside OUT as NAME.png (docs/noise_model.png for the shipped model)."""
     seed: int = 0
     """Seeds the sequences and the model's validation draws."""
     threads: int = 2
@@ -108,9 +109,22 @@ class DistillConfig:
         elif len(paths) != 1:
             raise ValueError(f"records: expected one file to render into (a list only with --refit), got {self.records!r}")
         flags.output_file("out", self.out, (".json",), self.overwrite)
-        flags.output_file("plot", self.plot, (".png",))
+        card = pathlib.Path(self.out).parent / "README.md"
+        flags.require("out", self.out, self.overwrite or not card.exists() or pathlib.Path(self.out).exists(),
+                      f"a directory without a README.md (the card written beside OUT would replace {card}; "
+                      f"pass --overwrite to replace it)")
+        flags.output_file("plot", self.plot_path, (".png",), self.overwrite)
         if not self.refit:
             flags.output_file("records", self.records, (".npz",))
+
+    @property
+    def plot_path(self) -> str:
+        """`plot`, or where '' puts it."""
+        if self.plot:
+            return self.plot
+        if pathlib.Path(self.out).resolve() == pathlib.Path(detection.DEFAULT_NOISE_MODEL).resolve():
+            return str(SHIPPED_PLOT)
+        return str(pathlib.Path(self.out).with_suffix(".png"))
 
     @property
     def record_paths(self) -> list[pathlib.Path]:
@@ -382,6 +396,7 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
                             **records._asdict())
         sources = [{"file": str(path), "sequences": config.sequences, "command": command, "info": timing}]
     fit_rows, val_rows = np.flatnonzero(~held), np.flatnonzero(held)
+    noise_fit.check_enough(noise_fit.subset(records, fit_rows), len(val_rows), config.records)
     fields = noise_fit.fit(noise_fit.subset(records, fit_rows), config.edges, latency_s=config.latency_ms * 1e-3)
     report = noise_fit.validate(fields, noise_fit.subset(records, val_rows), jax.random.key(config.seed))
     lines = summary_lines(fields, report, noise_fit.subset(records, fit_rows))
@@ -402,8 +417,8 @@ def distill(config: DistillConfig, command: str, log=print) -> dict:
     detection.load_noise_model(tmp)  # what is written must load
     tmp.replace(out)
     (out.parent / "README.md").write_text(card_text(fields, config, lines, report, command))
-    plot(report, pathlib.Path(config.plot))
-    log(f"wrote {out}, its card {out.parent / 'README.md'} and {config.plot}")
+    plot(report, pathlib.Path(config.plot_path))
+    log(f"wrote {out}, its card {out.parent / 'README.md'} and {config.plot_path}")
     return fields
 
 

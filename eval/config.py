@@ -7,9 +7,9 @@ import pathlib
 
 from jaxnav.eventcam import dvs
 from eval.camera import HISTORIES, WINDOWS
-from jaxnav.maps import pool_seeds
+from jaxnav.maps import file_crowd, pool_seeds
 from jaxnav.env import MAX_CROWD
-from jaxnav.flags import choices, finite, integer, items, output_dir, require
+from jaxnav.flags import choices, distinct, finite, integer, items, output_dir, require
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
 WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
@@ -24,11 +24,23 @@ def check_latency(name: str, value) -> None:
     require(name, value, finite(value) and (value >= 0 or value == -1.0) and value < 60, "-1 or a number in [0, 60)")
 
 
+def map_dir(spec: str) -> str:
+    """The directory name of map `spec` in a run's OUT (with several maps)."""
+    return pathlib.Path(spec).stem if spec.endswith(".json") else spec.replace(":", "_")
+
+
 def check_maps(name: str, text: str) -> None:
-    """ValueError naming `name` unless `text` lists distinct single maps, comma-separated."""
+    """ValueError naming `name` unless `text` lists distinct single maps, comma-separated, each
+    with a directory name (`map_dir`) of its own."""
     maps = items(text)
-    require(name, text, bool(maps) and all(pool_seeds(m) is None for m in maps) and len(set(maps)) == len(maps),
+    require(name, text, bool(maps) and all(pool_seeds(m) is None for m in maps),
             "a comma-separated list of maps (paper, procedural:SEED or JSON paths), no pool")
+    distinct(name, text, maps)
+    dirs = [map_dir(m) for m in maps]
+    for i, d in enumerate(dirs):
+        if d in dirs[:i]:
+            raise ValueError(f"{name}: {maps[dirs.index(d)]} and {maps[i]} would share the directory OUT/{d}; "
+                             f"give the files distinct names")
 
 
 def check_controllers(config, actors) -> None:
@@ -41,6 +53,11 @@ def check_controllers(config, actors) -> None:
             require(name, str(path), (path / "network.json").is_file(), "an actor checkpoint directory (with network.json)")
     if config.pd_gains:
         require("pd_gains", config.pd_gains, pathlib.Path(config.pd_gains).is_file(), "an existing JSON file")
+
+
+def crowd_on(crowd: int, spec: str) -> int:
+    """`crowd` others on map `spec`; -1: the map's own (a scenario file's "crowd", else 0)."""
+    return crowd if crowd >= 0 else (file_crowd(spec) or 0)
 
 
 class ControllersOnMaps:
@@ -68,10 +85,11 @@ class EvalConfig(ControllersOnMaps):
     scenario: str = "paper"
     """Comma-separated maps, run in turn: paper, procedural:SEED (e.g. the held-out maps
     procedural:1000000 ...) or scenario JSON paths; with several, each gets its own directory in OUT."""
-    crowd: int = 0
+    crowd: int = -1
     """Others walking in every episode (jaxnav.crowd), drawn by the renderer each with its own look
     and gait; the detector's boxes (up to crowd + 2 per step) are all candidates of the robot's
-    association, and the video shows whom its box is on."""
+    association, and the video shows whom its box is on. -1: each map's own (a scenario file's
+    "crowd", else 0)."""
     motion: str = "auto"
     """The walk: constant (the map's speed), varied (a speed profile per episode, never above
     ped_speed_max) or auto (varied on procedural maps, constant on the others)."""
@@ -141,7 +159,7 @@ class EvalConfig(ControllersOnMaps):
             integer(name, getattr(self, name), 1)
         integer("seed", self.seed, 0)
         integer("max_steps", self.max_steps, 0)
-        integer("crowd", self.crowd, 0)
+        integer("crowd", self.crowd, -1)
         require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         require("image_size", self.image_size, self.image_size % 32 == 0, "a multiple of 32")
         require("score", self.score, finite(self.score) and 0 < self.score < 1, "a number in (0, 1)")
@@ -154,7 +172,12 @@ class EvalConfig(ControllersOnMaps):
         if self.loop_from:
             require("loop_from", self.loop_from, pathlib.Path(self.loop_from).is_dir(), "an earlier run's directory")
         if self.noise_model:
+            require("noise_model", self.noise_model, "noise-model" in modes,
+                    f"no file: it is read only with --detection noise-model (detection is {self.detection!r})")
             require("noise_model", self.noise_model, pathlib.Path(self.noise_model).is_file(), "an existing noise-model file")
+            from jaxnav.detection import load_noise_model  # NoiseModelError (a ValueError) naming the file
+
+            load_noise_model(self.noise_model)
         require("window", self.window, self.window in WINDOWS, f"one of {', '.join(WINDOWS)}")
         require("history", self.history, self.history in HISTORIES, f"one of {', '.join(HISTORIES)}")
         require("preset", self.preset, self.preset in dvs.PRESETS, f"one of {', '.join(dvs.PRESETS)}")
@@ -163,6 +186,10 @@ class EvalConfig(ControllersOnMaps):
         check_controllers(self, names)
         integer("resamples", self.resamples, 10)
         output_dir("out", self.out, ("summary.json",), self.overwrite)
+
+    def crowd_on(self, spec: str) -> int:
+        """Others on map `spec` (`crowd`, with -1 resolved: a scenario file's own)."""
+        return crowd_on(self.crowd, spec)
 
     def motion_on(self, spec: str) -> str:
         """The walk on map `spec` (`motion`, with auto resolved)."""

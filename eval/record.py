@@ -36,7 +36,7 @@ from jaxnav.noise import fit as noise_fit
 from eval import loop
 from eval import camera as cam
 from eval.config import (ACTORS, MAX_CROWD, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency,
-                         check_maps)
+                         check_maps, crowd_on)
 from eval.run import batched_policy, latency_s, load_controllers, make_detector
 from jaxnav import flags, seeds
 from jaxnav.detection import ExternalDetector
@@ -88,8 +88,8 @@ class RecordConfig(ControllersOnMaps):
     """The detector runtime's CPU threads."""
     latency_ms: float = -1.0
     """The read window ends this long before the control instant; -1: the shipped noise model's."""
-    crowd: int = 0
-    """Others walking in every episode (jaxnav.crowd); with some, the records of every person and box as well (python -m jaxnav.noise.crowd_fit)."""
+    crowd: int = -1
+    """Others walking in every episode (jaxnav.crowd); with some, the records of every person and box as well (python -m jaxnav.noise.crowd_fit). -1: the maps' own (a scenario file's "crowd", else 0; the same on every map)."""
     overwrite: bool = False
     """Replace OUT if it exists."""
 
@@ -101,8 +101,12 @@ class RecordConfig(ControllersOnMaps):
             integer(name, getattr(self, name), 1)
         integer("max_steps", self.max_steps, self.chunk)
         integer("seed", self.seed, 0)
-        integer("crowd", self.crowd, 0)
+        integer("crowd", self.crowd, -1)
         require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
+        own = {spec: crowd_on(self.crowd, spec) for spec in self.scenarios}
+        require("crowd", self.crowd, len(set(own.values())) == 1, "a number of others for every map (the maps' own "
+                f"differ: {', '.join(f'{k} {v}' for k, v in own.items())}; the records of all must have one shape)")
+        object.__setattr__(self, "crowd", next(iter(own.values())))  # frozen: resolved once, as it is built
         require("motion", self.motion, self.motion in ("varied", "constant"), "varied or constant")
         require("explore_sigma", self.explore_sigma, len(self.explore_sigma) == 2
                 and all(finite(x) and x >= 0 for x in self.explore_sigma), "two non-negative numbers")

@@ -25,7 +25,7 @@ import numpy as np
 
 from eval import camera as cam
 from eval import loop, plots, report
-from eval.config import EvalConfig
+from eval.config import EvalConfig, map_dir
 from jaxnav.detection import ExternalDetector, NoiseModelError, load_noise_model
 from jaxnav.env import EnvConfig, default_detector, make_env, observation_of
 from jaxnav.policies import PDGains, make_pd_policy
@@ -83,15 +83,18 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
     name -> metrics with "_episodes", and that run's timing."""
     try:
         saved = json.loads((source / "summary.json").read_text())
+        why = flags.not_npz(source / "loop_episodes.npz")
+        if why:
+            raise ValueError(f"loop_episodes.npz: {why}")
         with np.load(source / "loop_episodes.npz", allow_pickle=False) as stored:
             arrays = dict(stored)
     except (OSError, ValueError) as e:
         raise LoopRunError(f"loop_from: {source}: not a python -m eval run with the detector in the loop ({e})") from None
     theirs = flags.with_defaults(EvalConfig, saved["config"])
     for field in SAME:
-        if theirs.get(field) != getattr(config, field):
-            raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with "
-                               f"{getattr(config, field)!r}")
+        mine = env.config.crowd if field == "crowd" else getattr(config, field)
+        if theirs.get(field) != mine:
+            raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with {mine!r}")
     if theirs.get("scenario") != spec or theirs.get("motion") != env.config.motion:
         raise LoopRunError(f"loop_from: {source} ran on {theirs.get('scenario')} ({theirs.get('motion')} walks), "
                            f"not {spec} ({env.config.motion} walks)")
@@ -218,19 +221,15 @@ def _public(m: dict) -> dict:
     return {k: v for k, v in m.items() if not k.startswith("_")}
 
 
-def slug(spec: str) -> str:
-    """A directory name for map `spec`."""
-    return pathlib.Path(spec).stem if spec.endswith(".json") else spec.replace(":", "_")
-
-
 def evaluate(config: EvalConfig, log=print) -> dict:
     """The whole of `python -m eval`; returns what summary.json holds (for several maps:
     {"config", "maps": {spec: that map's summary}}, each map's files in OUT/<map>)."""
     envs = {}
     for spec in config.scenarios:  # every map, checkpoint and model read before any work
         try:
-            envs[spec] = make_env(spec, detector=ExternalDetector(boxes=config.crowd + 2 if config.crowd else 0),
-                                  motion=config.motion_on(spec), crowd=config.crowd)
+            crowd = config.crowd_on(spec)
+            envs[spec] = make_env(spec, detector=ExternalDetector(boxes=crowd + 2 if crowd else 0),
+                                  motion=config.motion_on(spec), crowd=crowd)
         except (ScenarioError, OSError, ValueError) as e:
             raise ScenarioError(f"scenario: {spec}: {e}") from e
     digests = {}
@@ -242,7 +241,7 @@ def evaluate(config: EvalConfig, log=print) -> dict:
     reused = {}  # spec -> (results, timing) of --loop-from, every source read before any work
     if config.loop_from and "yolo" in config.detection_modes:
         for spec, env in envs.items():
-            source = pathlib.Path(config.loop_from) / ("" if one else slug(spec))
+            source = pathlib.Path(config.loop_from) / ("" if one else map_dir(spec))
             reused[spec] = reused_loop(config, source, spec, env, digests)
             log(f"from {source}: {', '.join(reused[spec][0]) or 'no controller'} (the same settings and controllers)")
     detector = make_detector(config) if "yolo" in config.detection_modes else None
@@ -253,7 +252,7 @@ def evaluate(config: EvalConfig, log=print) -> dict:
     maps = {}
     for spec, env in envs.items():
         log(f"== {spec} ({env.config.motion} walks)")
-        maps[spec] = evaluate_map(config, spec, env, policies, digests, detector, noise, out / slug(spec),
+        maps[spec] = evaluate_map(config, spec, env, policies, digests, detector, noise, out / map_dir(spec),
                                   reused.get(spec), log)
     summary = {"config": dataclasses.asdict(config), "maps": maps}
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
@@ -267,7 +266,8 @@ def evaluate_map(config: EvalConfig, spec: str, env, policies: dict, digests: di
     `reused` (`reused_loop`'s results and timing of an earlier run), those controllers are taken
     from it instead of running again."""
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"config": {**dataclasses.asdict(config), "scenario": spec, "motion": env.config.motion},
+    summary = {"config": {**dataclasses.asdict(config), "scenario": spec, "motion": env.config.motion,
+                          "crowd": env.config.crowd},
                "digests": digests, "controllers": {}, "noise_model": {}}
     loop_results = {}
     if "yolo" in config.detection_modes:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 
 def need(group, name: str, ok: bool, expected: str) -> None:
@@ -36,3 +37,12 @@ def fields(group, *, pairs=(), skip=(), positive=(), non_negative=(), fractions=
         need(group, name, getattr(group, name) >= 0, "a number >= 0")
     for name in fractions:
         need(group, name, 0 <= getattr(group, name) <= 1, "a number in [0, 1]")
+
+
+def counts(**values) -> tuple[int, ...]:
+    """The positive integers `values` (NumPy's too) as Python ints, in order; ValueError naming
+    the first that is not one."""
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+    return tuple(int(v) for v in values.values())

@@ -37,6 +37,8 @@ LOOKAHEAD_M = 1.5  # m ahead on the lane that a person steers toward
 SPEED_CAP = 1.3  # a person walks at most this times its desired speed (Helbing and Molnar)
 SEPARATION_ITERATIONS = 2  # rounds of moving overlapping bodies apart per step
 PARK_M = 1000.0  # m: those absent this episode stand apart at (-PARK_M - 10 k, -PARK_M), out of every sensor's reach
+MAX_BODY_M = 1.0  # m, the largest body radius accepted (each map's route is checked too: jaxnav.scenario.check_crowd)
+MAX_LANE_M = 2.0  # m, the widest lane offset accepted
 _TINY = 1e-6
 
 
@@ -67,6 +69,8 @@ class CrowdParams:
         lo, hi = self.crowd_speed_range
         checks.need(self, "crowd_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")
         checks.need(self, "sf_view", self.sf_view <= 2 * math.pi, "at most 2 pi rad")
+        checks.need(self, "crowd_radius", self.crowd_radius <= MAX_BODY_M, f"at most {MAX_BODY_M:g} m (a person's body)")
+        checks.need(self, "crowd_lane", self.crowd_lane <= MAX_LANE_M, f"at most {MAX_LANE_M:g} m beside the route")
 
 
 class Crowd(NamedTuple):

@@ -12,6 +12,7 @@ import dataclasses
 import functools
 import io
 import math
+import numbers
 from typing import Any
 
 import jax
@@ -21,7 +22,7 @@ from flax import struct
 from jaxnav import camera, crowd, lidar, pedestrian, reward, robot, start, track
 from jaxnav.detection import DEFAULT_NOISE_MODEL, ExternalDetector, GaussianDetector, TableDetector, load_noise_model
 from jaxnav.maps import resolve
-from jaxnav.scenario import Scenario, ScenarioError, StartRegion, check_crowd, check_route
+from jaxnav.scenario import MAX_CROWD, Scenario, ScenarioError, StartRegion, check_crowd, check_route
 from jaxnav.start import sample_start
 from jaxnav.world import World, build_world, pick, pooled, stack_worlds
 
@@ -33,7 +34,6 @@ jax.tree_util.register_dataclass(track.TrackParams, data_fields=[f.name for f in
                                  meta_fields=[])
 
 OBS_NAMES = ("v_r", "w_r", "x_box", "d_ped", "d_obs", "theta_obs")  # m/s, rad/s, px, m, m, rad: the paper's six
-MAX_CROWD = 64  # other pedestrians at most (EnvConfig.crowd)
 MAX_SECTORS = 64  # LIDAR sectors at most (EnvConfig.sectors)
 MAX_STACK = 32  # observations stacked at most (EnvConfig.stack)
 
@@ -83,6 +83,10 @@ class EnvConfig:
     association: str = "box"
 
     def __post_init__(self):
+        for name in ("num_beams", "crowd", "crowd_min", "sectors", "stack"):  # NumPy's integers as Python's
+            value = getattr(self, name)
+            if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+                object.__setattr__(self, name, int(value))
         for name, most, what in (("crowd", MAX_CROWD, "other pedestrians"), ("sectors", MAX_SECTORS, "LIDAR sectors")):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= most:
@@ -386,7 +390,12 @@ def reset(params: Params, config: EnvConfig, key: jax.Array) -> brax_base.State:
 
 
 def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.ndarray) -> brax_base.State:
-    """One control period: apply the action, move robot and pedestrian, sense, reward, terminate."""
+    """One control period: apply the action, move robot and pedestrian, sense, reward, terminate.
+    The action is (2,), normalised (robot.apply_action: NaN counts as 0, values outside [-1, 1]
+    are clipped); any other shape is a ValueError when the step is traced."""
+    if jnp.shape(action) != (2,):
+        raise ValueError(f"action: expected shape (2,) (the normalised v and w increments of one env), "
+                         f"got shape {jnp.shape(action)}")
     sim = state.pipeline_state
     params = _on_map(params, sim.world_id)
     key, key_obs = jax.random.split(sim.key)
@@ -486,12 +495,12 @@ def _check_detector(detector, crowd_size: int) -> None:
                          "each a candidate of the association")
 
 
-def _check_crowd(config: EnvConfig, maps, detector) -> None:
-    """ScenarioError: a crowd that does not fit one of `maps`' routes; ValueError: a detection
-    model that cannot box it."""
+def _check_crowd(config: EnvConfig, maps, detector, others: crowd.CrowdParams) -> None:
+    """ScenarioError: a crowd (of `others`' bodies) that does not fit one of `maps`' routes;
+    ValueError: a detection model that cannot box it."""
     if config.crowd:
         for s in maps:
-            check_crowd(s, config.crowd)
+            check_crowd(s, config.crowd, others.crowd_radius)
     _check_detector(detector, config.crowd)
 
 
@@ -544,8 +553,8 @@ def make_env(scenario: str | Scenario = "paper", **overrides) -> FollowEnv:
     config_values.setdefault("crowd", first.crowd)
     config = EnvConfig(**config_values)
     detector = overrides["detector"] if "detector" in overrides else default_detector()
-    _check_crowd(config, maps, detector)
     groups = _groups(overrides, first)
+    _check_crowd(config, maps, detector, groups["others"])
     start_overrides = [name for name in _START if name in overrides]
     if start_overrides or "start" in overrides:  # the scenario file's start checks, on the start as overridden
         region = StartRegion(**{field: tuple(float(x) for x in getattr(groups["start"], name))
@@ -573,5 +582,6 @@ def with_config(env: FollowEnv, **changes) -> FollowEnv:
     if unknown:
         raise TypeError(f"with_config: unknown EnvConfig field {unknown[0]!r}; known: {', '.join(sorted(_CONFIG_FIELDS))}")
     config = dataclasses.replace(env.config, **changes)
-    _check_crowd(config, env.scenario if isinstance(env.scenario, tuple) else (env.scenario,), env.params.detector)
+    _check_crowd(config, env.scenario if isinstance(env.scenario, tuple) else (env.scenario,), env.params.detector,
+                 env.params.others)
     return FollowEnv(env.params, config, env.scenario)

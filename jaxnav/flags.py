@@ -121,8 +121,14 @@ def items(text: str) -> tuple[str, ...]:
 def choices(name: str, text: str, allowed) -> None:
     """ValueError naming `name` unless `text` lists distinct items of `allowed`, comma-separated."""
     got = items(text)
-    require(name, text, bool(got) and all(x in allowed for x in got) and len(set(got)) == len(got),
-            f"a comma-separated list of {', '.join(allowed)}")
+    require(name, text, bool(got) and all(x in allowed for x in got), f"a comma-separated list of {', '.join(allowed)}")
+    distinct(name, text, got)
+
+
+def distinct(name: str, text: str, got) -> None:
+    """ValueError naming `name` and the first item `got` lists twice."""
+    twice = [x for i, x in enumerate(got) if x in got[:i]]
+    require(name, text, not twice, f"each item once ({twice[0]!r} is repeated)" if twice else "")
 
 
 def integer(name: str, value, minimum: int) -> None:
@@ -185,3 +191,14 @@ def output_file(name: str, path: str, suffixes: tuple[str, ...] = (), overwrite:
     else:
         _can_create(name, p)
 
+
+
+def not_npz(path) -> str:
+    """Why `path` is not a NumPy .npz archive ('' when it begins as one): NumPy would call any
+    other file, a text file too, pickled data it refuses to load."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    return "" if head == b"PK\x03\x04" else "not a NumPy .npz archive (it does not begin as a zip file)"

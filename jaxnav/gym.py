@@ -30,7 +30,7 @@ try:
 except ImportError as e:
     raise extras.missing(e, __name__) from None
 
-from jaxnav import flags
+from jaxnav import checks, flags
 from jaxnav.env import FollowEnv, make_env
 from jaxnav.flags import integer
 from jaxnav.reward import Cause
@@ -66,6 +66,7 @@ class FollowVectorEnv(gymnasium.vector.VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int, scenario="paper", env: FollowEnv | None = None, **overrides):
+        (num_envs,) = checks.counts(num_envs=num_envs)
         self.env = env or make_env(scenario, **overrides)
         self.num_envs = num_envs
         self.single_observation_space, self.single_action_space = spaces(self.env.params)

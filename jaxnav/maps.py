@@ -54,3 +54,15 @@ def resolve(spec: str | pathlib.Path | Scenario) -> tuple[tuple[Scenario, ...], 
     if seeds is not None:
         return tuple(generate(seed) for seed in seeds), True
     return (load_scenario(spec),), False
+
+
+def file_crowd(spec) -> int | None:
+    """How many others a scenario JSON file `spec` walks (its "crowd", 0 where it has none); None
+    for any other spec. The commands' rule: a file's crowd unless --crowd is given.
+
+    Raises:
+      ScenarioError: a bad file, named.
+    """
+    if isinstance(spec, (str, pathlib.Path)) and str(spec).endswith(".json"):
+        return read_scenario(spec).crowd
+    return None

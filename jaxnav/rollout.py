@@ -17,6 +17,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxnav import checks
 from jaxnav.env import person_gap
 from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset, OneEpisode
@@ -73,7 +74,7 @@ def rollout(env, policy: Policy, key: jax.Array, num_envs: int, num_steps: int, 
       key: PRNG key.
       num_envs, num_steps: batch size and number of steps.
     """
-    _counts(num_envs=num_envs, num_steps=num_steps)
+    num_envs, num_steps = checks.counts(num_envs=num_envs, num_steps=num_steps)
     return Trajectory(*_compiled(_rollout, env, policy, params is not None, num_envs, num_steps)(params, key))
 
 
@@ -83,7 +84,7 @@ def episodes(env, policy: Policy, key: jax.Array, num_episodes: int, num_steps: 
     `num_steps` steps (an episode that ends earlier is frozen; see `Episodes`). With
     `reads="state"` the policy is (params, sim, key) -> action and reads the episode's true
     state (`jaxnav.env.Sim`) instead of the observation: for oracles (`jaxnav.oracle`)."""
-    _counts(num_episodes=num_episodes, num_steps=num_steps)
+    num_episodes, num_steps = checks.counts(num_episodes=num_episodes, num_steps=num_steps)
     if reads not in ("obs", "state"):
         raise ValueError(f"reads: expected 'obs' or 'state', got {reads!r}")
     if reads == "state":
@@ -95,22 +96,25 @@ def episodes(env, policy: Policy, key: jax.Array, num_episodes: int, num_steps: 
     return Episodes(*_compiled(make, env, policy, params is not None, num_episodes, num_steps)(params, key))
 
 
-def _counts(**values) -> None:
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name}: expected a positive integer, got {value!r}")
-
-
 @functools.lru_cache(maxsize=16)
 def _compiled(make, env, policy, takes_params: bool, num_envs: int, num_steps: int):
     """The jitted run, kept so that a second call with the same arguments does not retrace."""
     if not takes_params:
         policy = functools.partial(_without_params, policy)
-    return make(env, policy, num_envs, num_steps)
+    return make(env, functools.partial(_checked, policy), num_envs, num_steps)
 
 
 def _without_params(policy, params, obs, key):
     return policy(obs, key)
+
+
+def _checked(policy, params, seen, key):
+    """`policy`'s action, refused when it is not (2,) (found when the run is traced)."""
+    action = policy(params, seen, key)
+    if jnp.shape(action) != (2,):
+        raise ValueError(f"policy: expected an action of shape (2,) (normalised v and w) for one observation, "
+                         f"got shape {jnp.shape(action)}")
+    return action
 
 
 def _rollout(env, policy, num_envs: int, num_steps: int):

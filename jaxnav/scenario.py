@@ -72,6 +72,7 @@ def paper_scenario() -> Scenario:
 
 BUILTIN = {"paper": paper_scenario}
 MAX_WALK_SPEED = 3.0  # m/s: a brisk run; a faster "walk" is a typo
+MAX_CROWD = 64  # other pedestrians at most (EnvConfig.crowd, a scenario's "crowd")
 CROWD_SPACING_M = 1.0  # m of route per other pedestrian at most: a longer crowd does not fit
 CROWD_RADIUS = 0.25  # m, another's body (jaxnav.env.Params.crowd_radius's default): a start nearer a wall is in it
 MAX_AREA_M2 = 62_500  # m^2: 250 x 250 m, 250,000 cells of the 0.5 m obstacle grid (jaxnav.world)
@@ -190,8 +191,9 @@ def scenario_from_dict(data: Any) -> Scenario:
     if start.distance[0] <= 0:
         raise ScenarioError(f"field 'start.distance': must be positive, got {start.distance}")
     count = data.get("crowd", 0)
-    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
-        raise ScenarioError(f"field 'crowd': expected a number of other pedestrians (an integer >= 0), got {count!r}")
+    if isinstance(count, bool) or not isinstance(count, int) or not 0 <= count <= MAX_CROWD:
+        raise ScenarioError(f"field 'crowd': expected a number of other pedestrians (an integer in [0, {MAX_CROWD}]), "
+                            f"got {count!r}")
     scenario = Scenario(
         name=data["name"], size=size, walls=walls, boxes=boxes, circles=circles, path=path,
         corner_radius=corner_radius, speed=speed, start=start, crowd=count,
@@ -202,13 +204,16 @@ def scenario_from_dict(data: Any) -> Scenario:
     return scenario
 
 
-def check_crowd(scenario: Scenario, count: int) -> None:
-    """`count` others must fit the route: at most one per CROWD_SPACING_M of it (they start along
-    its lanes, jaxnav.crowd), and the scenario's `crowd_starts` (at most `count` of them) must lie
-    in the map, clear of walls and obstacles by a body's radius, each with a direction of 1 or -1.
+def check_crowd(scenario: Scenario, count: int, radius: float = CROWD_RADIUS) -> None:
+    """`count` others of body `radius` [m] must fit the route: at most one per CROWD_SPACING_M of
+    it (they start along its lanes, jaxnav.crowd), a body no wider than the route's narrowest gap
+    to a wall (a route is only kept ROUTE_CLEARANCE clear), and the scenario's `crowd_starts` (at
+    most `count` of them) must lie in the map, clear of walls and obstacles by a body's radius and
+    of each other by two, each with a direction of 1 or -1.
 
     Raises:
-      ScenarioError: naming the field, 'crowd' (the count and the room there is) or 'crowd_starts[i]'.
+      ScenarioError: naming the field, 'crowd' (the count and the room there is), 'crowd_radius'
+        or 'crowd_starts[i]'.
     """
     xy, _, ds = smooth_path(np.asarray(scenario.path, np.float64), scenario.corner_radius, 0.05)
     length = ds * (len(xy) - 1)
@@ -216,6 +221,11 @@ def check_crowd(scenario: Scenario, count: int) -> None:
     if count > room:
         raise ScenarioError(f"field 'crowd': {count} other pedestrians do not fit the {length:.1f} m route of "
                             f"'{scenario.name}' (at most {room}: one per {CROWD_SPACING_M:g} m)")
+    if count and radius > ROUTE_CLEARANCE:  # the route is only promised ROUTE_CLEARANCE: measure it
+        narrowest = float(np.min(clearance(scenario, xy)))
+        if radius > narrowest:
+            raise ScenarioError(f"crowd_radius: expected a body that fits the route of '{scenario.name}' (at most "
+                                f"its narrowest gap to a wall, {narrowest:.2f} m), got {radius:g} m")
     starts = scenario.crowd_starts
     if len(starts) > count:
         raise ScenarioError(f"field 'crowd_starts': {len(starts)} starts for a crowd of {count} (field 'crowd')")
@@ -228,9 +238,14 @@ def check_crowd(scenario: Scenario, count: int) -> None:
         if not (0 <= x <= w and 0 <= y <= h):
             raise ScenarioError(f"{where} is outside the {w:g} x {h:g} m map")
         gap = float(clearance(scenario, np.array([x, y]))[0])
-        if gap < CROWD_RADIUS:
+        if gap < radius:
             raise ScenarioError(f"{where} is inside an obstacle" if gap < 0 else
-                                f"{where} is {gap:.2f} m from a wall or obstacle; a person needs {CROWD_RADIUS} m")
+                                f"{where} is {gap:.2f} m from a wall or obstacle; a person needs {radius:g} m")
+        for j in range(i):
+            apart = math.hypot(x - starts[j][0], y - starts[j][1])
+            if apart < 2 * radius:
+                raise ScenarioError(f"{where} is {apart:.2f} m from crowd_starts[{j}]; two people need "
+                                    f"{2 * radius:g} m between their centres")
 
 
 # ----------------------------------------------------------------------------------------------

@@ -2,9 +2,11 @@
 errors before work that name the input. docs/errors.md lists what each input gets."""
 
 import copy
+import dataclasses
 import json
 import os
 import pathlib
+import re
 import time
 
 import jax
@@ -287,3 +289,268 @@ def test_output_checks_name_the_field_and_accept_what_can_be_written(tmp_path):
     (tmp_path / "old.json").write_text("{}")
     with pytest.raises(ValueError, match="json: expected a new file"):
         flags.output_file("json", str(tmp_path / "old.json"), (".json",), overwrite=False)
+
+
+# -- the surfaces since (issue 36) -------------------------------------------------------------
+
+def test_two_crowd_starts_on_one_spot_are_refused():
+    data = paper_scenario().to_json()
+    data.update(crowd=2, crowd_starts=[[10, 4, 1], [10, 4, 1]])
+    with pytest.raises(ScenarioError, match=r"crowd_starts\[1\]': \(10, 4\) is 0.00 m from crowd_starts\[0\]"):
+        scenario_from_dict(data)
+    with pytest.raises(ScenarioError, match=r"crowd_starts\[1\]': \(10, 4.3\) is 0.30 m from crowd_starts\[0\]"):
+        jaxnav.make_env(dataclasses.replace(paper_scenario(), crowd=2, crowd_starts=((10, 4, 1), (10, 4.3, 1))))
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(crowd_radius=50.0), r"crowd_radius: expected at most 1 m \(a person's body\), got 50.0"),
+    (dict(crowd_lane=5.0), "crowd_lane: expected at most 2 m beside the route, got 5.0"),
+])
+def test_crowd_parameters_that_send_the_others_off_the_map_are_refused(changes, match):
+    with pytest.raises(ValueError, match=match):
+        jaxnav.make_env("paper", crowd=2, **changes)
+
+
+def test_a_body_wider_than_a_maps_route_is_refused_naming_the_map():
+    data = paper_scenario().to_json()
+    narrow = scenario_from_dict({**data, "name": "narrow", "circles": data["circles"] + [[18.6, 6.0, 0.5]],
+                                 "start": {**data["start"], "path_fraction": [0.0, 0.05]}})
+    jaxnav.make_env(narrow, crowd=2, crowd_radius=0.3)
+    with pytest.raises(ScenarioError, match=r"crowd_radius: expected a body that fits the route of 'narrow' "
+                                            r"\(at most its narrowest gap to a wall, 0.40 m\), got 0.45 m"):
+        jaxnav.make_env(narrow, crowd=2, crowd_radius=0.45)
+
+
+@pytest.mark.parametrize("shape", [(1,), (3,), (), (2, 2)])
+def test_an_action_of_any_shape_but_2_is_refused_when_traced(shape):
+    env = jaxnav.make_env("paper")
+    with pytest.raises(ValueError, match=rf"policy: expected an action of shape \(2,\) .* got shape {re.escape(str(shape))}"):
+        jaxnav.rollout(env, lambda obs, key: jnp.zeros(shape), jax.random.key(0), num_envs=2, num_steps=3)
+    with pytest.raises(ValueError, match=rf"action: expected shape \(2,\) .* got shape {re.escape(str(shape))}"):
+        env.step(env.reset(jax.random.key(0)), jnp.zeros(shape))
+
+
+def test_exported_weights_that_are_not_an_actor_are_refused_naming_the_array():
+    from train.onboard import actor_forward
+
+    rng = np.random.default_rng(0)
+    good = {"obs_offset": np.zeros(6, np.float32), "obs_scale": np.ones(6, np.float32),
+            "w0": rng.normal(size=(6, 4)).astype(np.float32), "b0": np.zeros(4, np.float32),
+            "w1": rng.normal(size=(4, 2)).astype(np.float32), "b1": np.zeros(2, np.float32)}
+    assert actor_forward(good, np.ones(6)).shape == (2,)
+    nan = {**good, "w1": good["w1"].copy()}
+    nan["w1"][2, 1] = np.nan
+    for weights, match in [(nan, "weights: w1: expected finite numbers, got nan"),
+                           ({k: v for k, v in good.items() if k != "obs_scale"}, "weights: expected the arrays .* missing obs_scale"),
+                           ({**good, "w1": np.zeros((5, 2), np.float32)}, r"weights: w1: expected shape \(4, 2\), got \(5, 2\)"),
+                           ({**good, "w1": np.zeros((4, 3), np.float32)}, r"weights: w1: expected shape \(4, 2\), got \(4, 3\)"),
+                           ({**good, "obs_scale": np.zeros(6, np.float32)}, "obs_scale: expected no zero scale")]:
+        with pytest.raises(ValueError, match=match):
+            actor_forward(weights, np.ones(6))
+
+
+def _scenario_file(tmp_path, name="room.json", **fields) -> str:
+    path = tmp_path / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({**paper_scenario().to_json(), "name": path.stem, **fields}))
+    return str(path)
+
+
+def test_a_scenario_files_crowd_is_every_commands_unless_crowd_is_given(tmp_path):
+    from eval.config import EvalConfig
+    from train.bc import BCConfig
+    from train.config import DDPGConfig
+
+    path = _scenario_file(tmp_path, crowd=2)
+    assert DDPGConfig(scenario=path, out=str(tmp_path / "a")).crowd == 2
+    assert DDPGConfig(scenario=path, out=str(tmp_path / "b"), crowd=3).crowd == 3
+    assert DDPGConfig(out=str(tmp_path / "c")).crowd == 8  # the pool: the main job's mixture of up to 8
+    assert BCConfig(scenario=path, out=str(tmp_path / "d")).crowd == 2 and BCConfig(out=str(tmp_path / "e")).crowd == 0
+    config = EvalConfig(scenario=f"paper,{path}", detection="noise-model", out=str(tmp_path / "f"))
+    assert (config.crowd_on("paper"), config.crowd_on(path)) == (0, 2)
+    assert EvalConfig(scenario=path, crowd=0, detection="noise-model", out=str(tmp_path / "g")).crowd_on(path) == 0
+    assert jaxnav.make_env(path).config.crowd == 2
+
+
+@pytest.mark.parametrize("scenario, match", [
+    ("paper,paper", r"scenario: expected each item once \('paper' is repeated\)"),
+    ("{a},{b}", r"scenario: .*a/room.json and .*b/room.json would share the directory OUT/room"),
+])
+def test_eval_refuses_maps_that_would_share_a_directory(tmp_path, scenario, match):
+    from eval.config import EvalConfig
+
+    a, b = _scenario_file(tmp_path / "a"), _scenario_file(tmp_path / "b")
+    with pytest.raises(ValueError, match=match):
+        EvalConfig(scenario=scenario.format(a=a, b=b), detection="noise-model", out=str(tmp_path / "out"))
+    with pytest.raises(ValueError, match=r"controllers: expected each item once \('pd' is repeated\)"):
+        EvalConfig(controllers="pd,pd", detection="noise-model", out=str(tmp_path / "out"))
+
+
+def test_eval_refuses_a_noise_model_it_would_not_read_or_cannot(tmp_path):
+    from eval.config import EvalConfig
+
+    garbled = tmp_path / "model.json"
+    garbled.write_text("{not json")
+    with pytest.raises(ValueError, match="noise_model: expected no file: it is read only with --detection noise-model"):
+        EvalConfig(noise_model=str(garbled), detection="yolo", out=str(tmp_path / "a"))
+    with pytest.raises(detection.NoiseModelError, match="model.json"):
+        EvalConfig(noise_model=str(garbled), detection="noise-model", out=str(tmp_path / "b"))
+
+
+def _records_file(path, sequences: int, held=None, **changes):
+    """A distill records file of `sequences` sequences of 6 steps, the person always in view."""
+    from jaxnav.noise import fit as noise_fit
+
+    shape = (sequences, 6)
+    rng = np.random.default_rng(0)
+    detected = rng.uniform(size=shape) < 0.9
+    arrays = dict(visible=np.ones(shape, bool), x_true=np.full(shape, 170.0), offset=np.zeros(shape),
+                  range_m=np.full(shape, 2.0), image_speed=np.zeros(shape), walk_speed=np.full(shape, 0.7),
+                  behind=np.full(shape, np.inf), detected=detected,
+                  x_top=np.where(detected, 170.0 + rng.normal(0.0, 3.0, shape), np.nan), iou_top=np.full(shape, 0.8))
+    arrays.update(changes)
+    assert set(arrays) == set(noise_fit.Records._fields)
+    held = np.arange(sequences) % 5 == 0 if held is None else held
+    np.savez(path, held_out=held, timing="{}", command="test", **arrays)
+    return str(path)
+
+
+def test_a_refit_refuses_records_too_few_or_not_finite(tmp_path):
+    from detector import distill
+
+    def refit(records):
+        config = distill.DistillConfig(refit=True, records=records, out=str(tmp_path / "m" / "model.json"),
+                                       plot=str(tmp_path / "m" / "plot.png"), overwrite=True)
+        return distill.distill(config, "test", log=lambda line: None)
+
+    for sequences, held in [(2, np.zeros(2, bool)), (0, np.zeros(0, bool))]:
+        with pytest.raises(detection.NoiseModelError, match=rf"records: too few to fit in .*: {sequences} sequences "
+                                                            r"to fit, 0 held out"):
+            refit(_records_file(tmp_path / f"r{sequences}.npz", sequences, held))
+    nan = np.full((10, 6), 2.0)
+    nan[3, 4] = np.nan
+    with pytest.raises(detection.NoiseModelError, match=r"nan.npz: range_m: expected finite numbers, got nan at "
+                                                        r"sequence 3, step 4 \(1 such\)"):
+        refit(_records_file(tmp_path / "nan.npz", 10, range_m=nan))
+    (tmp_path / "text.npz").write_text("held_out,visible\n1,0\n")
+    with pytest.raises(detection.NoiseModelError, match="text.npz: not a readable records file .*not a NumPy .npz"):
+        refit(str(tmp_path / "text.npz"))
+    assert refit(_records_file(tmp_path / "ok.npz", 10))["card"]["fit_sequences"] == 8
+
+
+def test_a_refit_replaces_no_plot_or_card_unasked(tmp_path):
+    from detector import distill
+
+    records = _records_file(tmp_path / "r.npz", 10)
+    (tmp_path / "README.md").write_text("mine")
+    with pytest.raises(ValueError, match="out: expected a directory without a README.md"):
+        distill.DistillConfig(refit=True, records=records, out=str(tmp_path / "model.json"))
+    (tmp_path / "old.png").write_bytes(b"png")
+    with pytest.raises(ValueError, match="plot: expected a new file"):
+        distill.DistillConfig(refit=True, records=records, out=str(tmp_path / "d" / "model.json"),
+                              plot=str(tmp_path / "old.png"))
+    config = distill.DistillConfig(refit=True, records=records, out=str(tmp_path / "d" / "model.json"))
+    assert config.plot_path == str(tmp_path / "d" / "model.png")  # beside OUT, not in the working directory
+    assert distill.DistillConfig(refit=True, records=records, overwrite=True).plot_path == str(distill.SHIPPED_PLOT)
+
+
+def _crowd_records_file(path, sequences: int, **cut):
+    from jaxnav.noise import crowd_fit
+
+    s, t, p, m = sequences, 5, 2, 3
+    arrays = {name: np.zeros((s, t, p)) for name in crowd_fit.CrowdRecords._fields}
+    arrays.update(visible=np.ones((s, t, p), bool), apart=np.full((s, t, p), np.inf), boxes=np.full((s, t, m, 4), np.nan),
+                  boxes_on=np.full((s, t, m), -1), start_x=np.full(s, 170.0), start_unassociated=np.zeros(s, np.int32),
+                  box_on=np.zeros((s, t), np.int32))
+    arrays.update(cut)
+    np.savez(path, held_out=np.arange(s) % 5 == 0, command="test", **{f"crowd_{k}": v for k, v in arrays.items()})
+    return str(path)
+
+
+def test_the_crowd_fit_names_records_missing_short_or_cut(tmp_path):
+    from jaxnav.noise import crowd_fit
+
+    out = str(tmp_path / "model.json")
+    with pytest.raises(ValueError, match="records: expected one or more records files, comma-separated, got ''"):
+        crowd_fit.CrowdFitConfig(records="", out=out)
+    with pytest.raises(detection.NoiseModelError, match=r"records: expected sequences both to fit and to hold out .* "
+                                                        r"got 1 sequences, 1 held out"):
+        crowd_fit.run(crowd_fit.CrowdFitConfig(records=_crowd_records_file(tmp_path / "one.npz", 1), out=out),
+                      log=lambda line: None)
+    cut = _crowd_records_file(tmp_path / "cut.npz", 5, boxes=np.full((5, 2, 3, 4), np.nan))
+    with pytest.raises(detection.NoiseModelError, match=r"cut.npz: crowd_boxes: expected shape \(5, 5, 3, 4\) .*"
+                                                        r"got \(5, 2, 3, 4\)"):
+        crowd_fit.load([cut])
+    cut = _crowd_records_file(tmp_path / "cut2.npz", 5, box_on=np.zeros((5, 4), np.int32))
+    with pytest.raises(detection.NoiseModelError, match=r"cut2.npz: crowd_box_on: expected shape \(5, 5\)"):
+        crowd_fit.load([cut])
+
+
+def test_numpy_integers_count_and_repeated_counts_are_named(tmp_path):
+    from jaxnav.gym import FollowVectorEnv
+    from train.matrix import MatrixConfig
+
+    env = jaxnav.make_env("paper", crowd=np.int64(2))
+    assert type(env.config.crowd) is int and env.config.crowd == 2
+    traj = jaxnav.rollout(env, lambda obs, key: jnp.zeros(2), jax.random.key(0), num_envs=np.int64(2), num_steps=np.int32(3))
+    assert traj.obs.shape[:2] == (3, 2)
+    for bad in (-2, 2.5):
+        with pytest.raises(ValueError, match=f"num_envs: expected a positive integer, got {bad}"):
+            FollowVectorEnv(bad)
+    with pytest.raises(ValueError, match=r"crowd: expected each item once \(1 is repeated\)"):
+        MatrixConfig(policy=("pd=pd",), crowd=(1, 1))
+
+
+def test_a_long_route_cannot_carry_more_others_than_the_env_takes():
+    data = paper_scenario().to_json()
+    with pytest.raises(ScenarioError, match=r"field 'crowd': expected a number of other pedestrians \(an integer in "
+                                            r"\[0, 64\]\), got 100"):
+        scenario_from_dict({**data, "crowd": 100})
+
+
+def test_coordinator_auto_outside_a_cluster_says_what_to_give():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", "from train import distributed; distributed.join('auto')"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    assert "ClusterError: coordinator: 'auto' found no cluster that JAX detects" in out.stderr
+
+
+def test_sigterm_to_the_launcher_stops_its_processes(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    (tmp_path / "sleeper.py").write_text(
+        "import os, time\n"
+        "open(os.path.join(os.environ['PIDS'], str(os.getpid())), 'w').close()\n"
+        "time.sleep(120)\n")
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}", "PIDS": str(pids)}
+    launcher = subprocess.Popen([sys.executable, "-m", "train.launch", "--module", "sleeper", "--"], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(list(pids.iterdir())) < 2 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    children = [int(p.name) for p in pids.iterdir()]
+    assert len(children) == 2
+    launcher.send_signal(signal.SIGTERM)
+    _, err = launcher.communicate(timeout=60)
+    assert launcher.returncode == 128 + signal.SIGTERM
+    assert "train.launch: got SIGTERM; stopping the 2 processes" in err
+    for pid in children:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def test_a_bad_flag_through_the_launcher_is_one_usage_message():
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-m", "train.launch", "--", "--bogus", "3"], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 2 and out.stderr.count("usage:") == 1
+    assert "unrecognized arguments: --bogus 3" in out.stderr and "train.launch:" not in out.stderr

@@ -229,15 +229,25 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     saved.write_text(json.dumps(older))
     with pytest.raises(ddpg.RunError, match="crowd is 2 here but 0"):
         ddpg.train(dataclasses.replace(cut, resume=True, crowd=2), log=lambda line: None)
+    moved = tmp_path / "moved"  # a run directory moved elsewhere resumes there
+    (tmp_path / "cut").rename(moved)
+    cut = dataclasses.replace(cut, out=str(moved))
     lines = []
     ddpg.train(dataclasses.replace(cut, resume=True), log=lines.append)
     assert lines[0].startswith("resumed") and "call 2 of 3" in lines[0]
 
-    for a, b in zip(_params(whole / "final_actor"), _params(tmp_path / "cut" / "final_actor")):
+    for a, b in zip(_params(whole / "final_actor"), _params(moved / "final_actor")):
         np.testing.assert_array_equal(a, b)
     rows = lambda path: [json.loads(x) for x in (path / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
     keys = ("env_steps", "critic_loss", "actor_loss", "q", "episodes", "train_mean_return", "eval")
-    assert [[r.get(k) for k in keys] for r in rows(whole)] == [[r.get(k) for k in keys] for r in rows(tmp_path / "cut")]
+    assert [[r.get(k) for k in keys] for r in rows(whole)] == [[r.get(k) for k in keys] for r in rows(moved)]
+    # A damaged checkpoint is named in one line, without TensorStore's spec and tracebacks.
+    last = max((moved / "checkpoints").iterdir(), key=lambda d: int(d.name) if d.name.isdigit() else -1)
+    biggest = max((f for f in last.rglob("*") if f.is_file()), key=lambda f: f.stat().st_size)
+    biggest.write_bytes(biggest.read_bytes()[: biggest.stat().st_size // 2])
+    with pytest.raises(ddpg.CheckpointError, match=rf"{last}: cannot restore the run") as failure:
+        ddpg.train(dataclasses.replace(cut, resume=True), log=lambda line: None)
+    assert "\n" not in str(failure.value) and len(str(failure.value)) < 500
 
 
 @pytest.mark.slow  # 227 s in a suite run on 2026-12-18; the 2-process run below all-reduces over 2 devices too

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.xdist_group("eval")
     ({"window": "sliding"}, "window: expected one of time, count, adaptive"),
     ({"episodes": 0}, "episodes: expected a positive integer"),
     ({"scenario": "heldout"}, "scenario: expected a comma-separated list of maps .* no pool, got 'heldout'"),
-    ({"scenario": "paper,paper"}, "scenario: expected a comma-separated list of maps"),
+    ({"scenario": "paper,paper"}, r"scenario: expected each item once \(.paper. is repeated\)"),
     ({"motion": "brisk"}, "motion: expected one of auto, constant, varied"),
     ({"runtime": "tensorrt"}, "runtime: expected one of onnxruntime, torch"),
     ({"loop_from": "/no/such/run"}, "loop_from: expected an earlier run's directory"),

@@ -40,8 +40,9 @@ class BCConfig:
     (procedural: the 64 training maps; heldout: 100 others; procedural:LOW-HIGH), one per episode."""
     pd_gains: str = ""
     """The expert's gains: a JSON file of python -m train.pd ('' for the built-in gains)."""
-    crowd: int = 0
-    """The most other pedestrians of an expert episode (jaxnav.crowd); 0: the paper's one person."""
+    crowd: int = -1
+    """The most other pedestrians of an expert episode (jaxnav.crowd); 0: the paper's one person;
+    -1: a scenario file's own "crowd", 0 on any other scenario."""
     crowd_min: int = 0
     """The fewest: each expert episode draws how many walk, uniformly from crowd_min to crowd."""
     track: bool = False
@@ -83,7 +84,7 @@ class BCConfig:
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
-        check_env_options(self)
+        check_env_options(self, crowd=0)
         flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
 

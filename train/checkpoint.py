@@ -55,7 +55,7 @@ def _unretrieved(record) -> bool:
 
 
 @contextlib.contextmanager
-def _quiet_on_failure(grace_s: float = 0.5):
+def quiet_on_failure(grace_s: float = 0.5):
     """Holds back what is written to stderr (file descriptor 2) inside: replayed if the block
     succeeds, dropped if it raises. After a failed restore, tensorstore's threads print asyncio
     tracebacks ("Event loop is closed") for a moment, and orbax's failed tasks log "Task exception
@@ -110,7 +110,7 @@ def load_actor(path: str | pathlib.Path):
         raise CheckpointError(f"{settings_file}: corrupt network settings ({e})") from e
     actor = Actor(hidden, names)
     template = actor.init(jax.random.key(0), jax.numpy.zeros(len(names)))
-    with _quiet_on_failure():
+    with quiet_on_failure():
         checkpointer = _checkpointer()
         try:
             params = checkpointer.restore(path / "params", template)

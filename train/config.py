@@ -10,6 +10,7 @@ import dataclasses
 
 from jaxnav.env import MAX_CROWD, OBSERVATION_FIELDS, EnvConfig
 from jaxnav.flags import finite, integer, output_dir, require
+from jaxnav.maps import file_crowd
 
 PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
 """Fields that say where a run computes, not what: a run resumes, and its processes agree, whatever
@@ -47,10 +48,14 @@ def env_options(config) -> dict:
     return {"crowd": config.crowd, "crowd_min": config.crowd_min if mixed else None, **observation(config)}
 
 
-def check_env_options(config) -> None:
+def check_env_options(config, crowd: int) -> None:
     """ValueError naming the field unless a run's crowd mixture and observation fields (train.ddpg's,
     train.bc's) make sense: crowd in [0, MAX_CROWD], crowd_min in [0, crowd], the observation's
-    as `EnvConfig` checks them."""
+    as `EnvConfig` checks them. A crowd of -1 becomes the scenario file's (`jaxnav.maps.file_crowd`)
+    or, on any other scenario, `crowd`."""
+    if config.crowd == -1:
+        own = file_crowd(config.scenario)
+        object.__setattr__(config, "crowd", crowd if own is None else own)  # frozen: set once, as it is built
     for name in ("crowd", "crowd_min"):
         integer(name, getattr(config, name), 0)
     require("crowd", config.crowd, config.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
@@ -86,10 +91,10 @@ class DDPGConfig:
     final_scenario: str = "heldout"
     """Where the final comparison runs ('' for the training scenario): by default the 100 held-out
     maps, never trained on."""
-    crowd: int = 8
+    crowd: int = -1
     """The most other pedestrians of a training episode (jaxnav.crowd: they block the LIDAR, hide
     the person, are detected, and the robot's box is the one it associates); 0: the paper's one
-    person alone."""
+    person alone; -1: a scenario file's own "crowd", 8 on any other scenario (the main job's)."""
     crowd_min: int = 0
     """The fewest: each training episode (and the BC teacher's) draws how many walk, uniformly
     from crowd_min to crowd (EnvConfig.crowd_min); crowd_min = crowd: that many in every one."""
@@ -236,7 +241,7 @@ class DDPGConfig:
                  f"at least num_envs ({self.num_envs})")
         require("learning_starts", self.learning_starts, self.learning_starts <= self.buffer_size,
                  f"at most buffer_size ({self.buffer_size})")
-        check_env_options(self)
+        check_env_options(self, crowd=8)
         crowds = self.final_crowds
         require("final_crowds", crowds, isinstance(crowds, tuple) and len(crowds) > 0 and all(
             isinstance(k, int) and not isinstance(k, bool) and 0 <= k <= MAX_CROWD for k in crowds),

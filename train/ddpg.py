@@ -28,7 +28,7 @@ from jaxnav.scenario import ScenarioError
 from jaxnav import baseline, flags, seeds
 from train import distributed
 from train.distributed import ClusterError
-from train.checkpoint import CheckpointError, load_actor, save_actor
+from train.checkpoint import CheckpointError, load_actor, quiet_on_failure, save_actor
 from train.config import PLACEMENT, DDPGConfig, as_saved_before, differing_field, env_options, observation
 from train.evaluate import evaluate
 from train.learner import make_learner
@@ -91,7 +91,7 @@ def _check_run_dir(config: DDPGConfig, out: pathlib.Path) -> None:
             raise RunError(f"resume: cannot read {saved} ({e})") from e
         now = _config_json(config)
         before = flags.with_defaults(DDPGConfig, as_saved_before(before))
-        name = differing_field(before, now, ("resume",) + PLACEMENT)
+        name = differing_field(before, now, ("resume", "out") + PLACEMENT)  # a run directory may be moved
         if name is not None:
             raise RunError(f"resume: {name} is {now.get(name)!r} here but {before.get(name)!r} in {saved}")
     elif has_run:
@@ -213,11 +213,13 @@ def train(config: DDPGConfig, log=print) -> dict:
     if config.resume:
         step = manager.latest_step()
         try:
-            restored = manager.restore(step, args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(learner.abstract), host=ocp.args.JsonRestore()))
+            with quiet_on_failure():  # tensorstore's stray tracebacks after a failed read
+                restored = manager.restore(step, args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(learner.abstract), host=ocp.args.JsonRestore()))
         except Exception as e:  # orbax raises several kinds for missing or damaged files
+            reason = str(e).splitlines()[0][:200] if str(e) else ""  # not the TensorStore spec that follows
             raise CheckpointError(f"{out / 'checkpoints' / str(step)}: cannot restore the run "
-                                  f"({type(e).__name__}: {e})") from e
+                                  f"({type(e).__name__}: {reason})") from None
         state, host = restored.state, dict(restored.host)
         if host["best"] is not None and "eval" not in host["best"]:  # saved before selection per crowd size
             host["best"] = {"call": host["best"]["call"], "env_steps": host["best"]["env_steps"],
@@ -299,7 +301,7 @@ def train(config: DDPGConfig, log=print) -> dict:
                    {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps),
                     "crowd": config.crowd},
                    env.observation)
-        report = _final_report(config, final_envs, pd, out, host, actor_source, log)
+        report = _final_report(config, final_envs, pd, apply_actor, out, host, actor_source, log)
     distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
     return report
 
@@ -329,18 +331,20 @@ def _crowd_name(k: int) -> str:
     return "alone" if k == 0 else f"among {k} others"
 
 
-def _final_report(config: DDPGConfig, envs: dict, pd, out: pathlib.Path, host: dict, actor_source: str, log) -> dict:
+def _final_report(config: DDPGConfig, envs: dict, pd, apply_actor, out: pathlib.Path, host: dict, actor_source: str,
+                  log) -> dict:
     """The kept actor beside the PD, the baseline and the initial (BC) actor on the final
     evaluation episodes (on `config.final_scenario`, by default the held-out maps), once per
     crowd size of `config.final_crowds`. It beats the PD where it beats both the PD and the
-    baseline (`beats`) at every one of them."""
+    baseline (`beats`) at every one of them. The two actors (the learner's network,
+    `apply_actor(params, obs, key)`) share one compiled run per crowd size."""
     report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
               "training_s": round(host["elapsed_s"], 1)}
     if config.final_episodes == 0:
         (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         return report
-    policy, _, _ = load_actor(out / "actor")
-    initial = None if actor_source == "random" else load_actor(actor_source)[0]
+    kept = load_actor(out / "actor")[1]
+    initial = None if actor_source == "random" else load_actor(actor_source)[1]
     rl_name = "DDPG" if not config.twin_critics else "TD3"
     where = config.final_scenario or config.scenario
     log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0) per crowd size:")
@@ -348,12 +352,13 @@ def _final_report(config: DDPGConfig, envs: dict, pd, out: pathlib.Path, host: d
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
     finals, verdicts = {}, {}
     for k, (env, baseline_env) in envs.items():
-        controllers = {"PD": (env, pd),
-                       "baseline": (baseline_env, baseline.make_baseline(baseline_env))}
+        controllers = {"PD": (env, pd, None),
+                       "baseline": (baseline_env, baseline.make_baseline(baseline_env), None)}
         if initial is not None:
-            controllers["BC" if config.init_actor == "bc" else "initial actor"] = (env, initial)
-        controllers[rl_name] = (env, policy)
-        results = {name: evaluate(e, p, config.final_episodes, seed=0) for name, (e, p) in controllers.items()}
+            controllers["BC" if config.init_actor == "bc" else "initial actor"] = (env, apply_actor, initial)
+        controllers[rl_name] = (env, apply_actor, kept)
+        results = {name: evaluate(e, p, config.final_episodes, seed=0, params=a)
+                   for name, (e, p, a) in controllers.items()}
         log(f"  {_crowd_name(k)}:")
         for name, r in results.items():
             log(f"  {name:<14}{r['success_rate']:>9.1%}{r['mean_return']:>10.0f}{r['mean_abs_e_x_px']:>15.3f}"

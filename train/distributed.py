@@ -64,6 +64,12 @@ def join(coordinator: str, num_processes: int = 1, process_id: int = 0, timeout_
     try:
         jax.distributed.initialize(**options, initialization_timeout=timeout_s + 30, heartbeat_timeout_seconds=timeout_s,
                                    shutdown_timeout_seconds=timeout_s)
+    except ValueError as e:  # 'auto' outside a cluster: "coordinator_address should be defined"
+        if options:
+            raise
+        raise ClusterError(f"coordinator: 'auto' found no cluster that JAX detects (SLURM, Open MPI, Kubernetes, a "
+                           f"TPU pod; JAX: {e}); give process 0's HOST:PORT with --num-processes and --process-id, "
+                           f"or run python -m train.launch on one machine") from None
     finally:
         watchdog.cancel()
 

@@ -158,8 +158,8 @@ class EvaluateConfig:
     """With --policy pd: a PD gains JSON file (python -m train.pd --out); empty: the built-in gains."""
     scenario: str = "paper"
     """Built-in scenario name (paper), procedural:SEED, a scenario JSON path, or a pool of maps: procedural (the 64 training maps), heldout (100 others), procedural:LOW-HIGH."""
-    crowd: int = 0
-    """Other pedestrians walking in every episode (jaxnav.crowd)."""
+    crowd: int = -1
+    """Other pedestrians walking in every episode (jaxnav.crowd); -1: the scenario's own (a file's "crowd", else 0)."""
     episodes: int = 1000
     """Episodes, one per env (evaluation stream)."""
     seed: int = 0
@@ -170,7 +170,7 @@ class EvaluateConfig:
     def __post_init__(self):
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
-        integer("crowd", self.crowd, 0)
+        integer("crowd", self.crowd, -1)
         require("crowd", self.crowd, self.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
         require("gains", self.gains, not self.gains or self.policy == "pd", "no gains file unless --policy pd")
         if self.json:
@@ -189,7 +189,7 @@ def main(argv=None) -> None:
             sys.exit(f"error: --policy: expected 'pd', 'baseline' or a checkpoint directory: {e}")
         observation = actor[2]["observation"]  # the env gives the actor what it was trained to read
     try:
-        env = make_env(args.scenario, crowd=args.crowd, **observation)
+        env = make_env(args.scenario, **({} if args.crowd < 0 else {"crowd": args.crowd}), **observation)
     except ScenarioError as e:
         sys.exit(f"error: --scenario: {e}")
     except ValueError as e:

@@ -4,12 +4,16 @@ Starts `python -m train.ddpg ARGS` (or --module) once per process, each told the
 (127.0.0.1 and a free port), the process count and its number, as a cluster's launcher would
 (docs/training.md gives the recipe for several machines). Process 0's output is shown as it
 is, the others' with "[process N]" before each line. When one process fails, the launcher stops
-the others at once and ends with the failing process named and its exit status.
+the others at once and ends with the failing process named and its exit status; Ctrl-C, SIGTERM
+and SIGHUP stop them all as well. ARGS are checked once, before any process starts, where the
+module is one of this project's with a `parse_config(argv)` (train.ddpg is): a bad flag is one
+usage message, not one per process. (Another module is not imported here: its import may run it.)
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import signal
 import socket
 import subprocess
@@ -21,6 +25,16 @@ from jaxnav import flags
 from jaxnav.flags import integer, require
 
 GRACE_S = 10.0  # how long a stopped process gets to leave before it is killed
+PACKAGES = ("train", "jaxnav", "eval", "detector")  # this project's: importing a module of them runs nothing
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)  # besides Ctrl-C's SIGINT: the launcher stops every process
+
+
+class _Stopped(Exception):
+    """The launcher got one of STOP_SIGNALS."""
+
+
+def _raise_stopped(signum, frame):
+    raise _Stopped(signum)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,6 +85,22 @@ def launch(config: LaunchConfig, args: list[str], log=None) -> int:
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     port = config.port or free_port()
     procs, relays = [], []
+    previous = {s: signal.signal(s, _raise_stopped) for s in STOP_SIGNALS}
+    try:
+        return _run(config, args, port, procs, relays, log)
+    except _Stopped as e:  # only this process got it: the others are sent SIGINT, as Ctrl-C sends them
+        signum = e.args[0]
+        for s in STOP_SIGNALS:  # a second signal does not cut the stopping short
+            signal.signal(s, signal.SIG_IGN)
+        log(f"train.launch: got {signal.Signals(signum).name}; stopping the {len(procs)} processes")
+        _stop(procs)
+        return 128 + signum
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _run(config: LaunchConfig, args: list[str], port: int, procs: list, relays: list, log) -> int:
     for i in range(config.processes):
         command = [sys.executable, "-u", "-m", config.module, *args, "--coordinator", f"127.0.0.1:{port}",
                    "--num-processes", str(config.processes), "--process-id", str(i)]
@@ -127,7 +157,12 @@ def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     cut = argv.index("--") if "--" in argv else len(argv)
     config = flags.parse(LaunchConfig, argv[:cut], "python -m train.launch", __doc__.splitlines()[0])
-    sys.exit(launch(config, argv[cut + 1:]))
+    args = argv[cut + 1:]
+    ours = config.module.split(".")[0] in PACKAGES
+    parse = getattr(importlib.import_module(config.module), "parse_config", None) if ours else None
+    if parse is not None:
+        parse(args)  # a bad flag ends here, with the module's one usage message
+    sys.exit(launch(config, args))
 
 
 if __name__ == "__main__":

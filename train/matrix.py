@@ -77,9 +77,9 @@ class MatrixConfig:
     """Controllers as NAME=pd or NAME=CHECKPOINT_DIR, one or more."""
     scenario: tuple[str, ...] = ("paper", "heldout")
     """Scenarios or pools of maps (procedural, heldout, procedural:LOW-HIGH), one or more."""
-    crowd: tuple[int, ...] = (0,)
+    crowd: tuple[int, ...] = (-1,)
     """Others walking in each scenario's episodes (jaxnav.crowd), one or more counts: each scenario
-    runs once per count (named SCENARIO+N for N > 0)."""
+    runs once per count (named SCENARIO+N for N > 0); -1: the scenario's own (a file's "crowd", else 0)."""
     episodes: int = 1000
     """Episodes per policy and scenario (evaluation stream)."""
     seed: int = 0
@@ -94,8 +94,10 @@ class MatrixConfig:
         integer("episodes", self.episodes, 1)
         integer("seed", self.seed, 0)
         for n in self.crowd:
-            require("crowd", " ".join(map(str, self.crowd)), isinstance(n, int) and 0 <= n <= MAX_CROWD,
-                    f"counts of others in [0, {MAX_CROWD}]")
+            require("crowd", " ".join(map(str, self.crowd)), isinstance(n, int) and -1 <= n <= MAX_CROWD,
+                    f"counts of others in [0, {MAX_CROWD}] (or -1: each scenario's own)")
+        flags.distinct("crowd", " ".join(map(str, self.crowd)), list(self.crowd))
+        flags.distinct("scenario", " ".join(self.scenario), list(self.scenario))
         if self.json:
             flags.output_file("json", self.json, (".json",))
 
@@ -105,7 +107,8 @@ def main(argv=None) -> None:
     try:
         policies = parse_policies(args.policy)
         observations = {tuple(sorted(o.items())) for _, o in policies.values()}
-        envs = {scenario + (f"+{n}" if n else ""): {o: make_env(scenario, crowd=n, **dict(o)) for o in observations}
+        envs = {scenario + (f"+{n}" if n > 0 else ""): {o: make_env(scenario, **({} if n < 0 else {"crowd": n}), **dict(o))
+                                                        for o in observations}
                 for scenario in args.scenario for n in args.crowd}  # all load before any work
     except (CheckpointError, ScenarioError, ValueError) as e:
         sys.exit(f"error: {e}")

@@ -76,6 +76,7 @@ class Follower:
         if "geometry" not in self.spec:
             raise ValueError("weights: expected an export of train.export (with its spec), got one without; "
                              "export the actor again")
+        check_weights(weights, len(self.spec["obs_names"]))
         tracked = self.spec["observation"]["track"]
         self.tracking = track.TrackParams(**self.spec["tracking"]) if tracked else None
         self.geometry = track.Geometry(**self.spec["geometry"]) if tracked else None
@@ -136,15 +137,45 @@ class Follower:
         return actor_forward(self.weights, obs)
 
 
+def check_weights(weights, n: int) -> None:
+    """ValueError naming the array unless exported `weights` are an actor of `n` readings:
+    obs_offset and obs_scale (n,) (no zero scale), then layers w0, b0, w1, b1, ... whose shapes
+    chain from n to the 2 actions, every number finite (a NaN weight would be a NaN motor command)."""
+    layers = sum(1 for k in weights if k[:1] == "w" and k[1:].isdigit())
+    need = ["obs_offset", "obs_scale"] + [f"{p}{i}" for i in range(layers) for p in "wb"]
+    missing = [k for k in need if k not in weights]
+    if missing or not layers:
+        raise ValueError(f"weights: expected the arrays {', '.join(need if layers else need + ['w0', 'b0'])} "
+                         f"(python -m train.export --numpy), missing {', '.join(missing or ['w0', 'b0'])}")
+    width = n
+    for k in need:
+        a = np.asarray(weights[k])
+        i = int(k[1:]) if k[0] in "wb" else -1
+        out = a.shape[-1] if a.ndim else 0
+        want = {"obs_offset": (n,), "obs_scale": (n,), "w": (width, out), "b": (width,)}[k if i < 0 else k[0]]
+        if k[0] == "w" and i == layers - 1:
+            want = (width, 2)
+        if a.shape != want:
+            raise ValueError(f"weights: {k}: expected shape {want}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"weights: {k}: expected finite numbers, got {a.ravel()[~np.isfinite(a.ravel())][0]}")
+        if k[0] == "w":
+            width = out
+    if np.any(np.asarray(weights["obs_scale"]) == 0):
+        raise ValueError("weights: obs_scale: expected no zero scale")
+
+
 def actor_forward(weights, obs):
     """The actor in NumPy: obs (..., n) -> action (..., 2) in [-1, 1] (ReLU hidden layers, tanh
     out), n the exported actor's readings (`spec_of(weights)["obs_names"]`).
 
     Raises:
       ValueError: a NaN or infinite reading, named: a bad sensor value must not become a motor
-        command (the robot's loop stops the robot instead, as docs/interop.md shows).
+        command (the robot's loop stops the robot instead, as docs/interop.md shows); weights
+        that are not such an actor (`check_weights`), naming the array.
     """
     names = spec_of(weights)["obs_names"]
+    check_weights(weights, len(names))
     obs = np.asarray(obs, np.float32)
     if obs.shape[-1:] != (len(names),):
         raise ValueError(f"obs: expected (..., {len(names)}) readings {', '.join(names)}, got shape {obs.shape}")

@@ -83,14 +83,19 @@ def load(paths: list[str]) -> tuple[CrowdRecords, np.ndarray, list[str]]:
     is reported by path."""
     parts, held, commands = [], [], []
     for path in paths:
+        why = flags.not_npz(path)
+        if why:
+            raise detection.NoiseModelError(f"{path}: not a readable records file ({why})")
         try:
             with np.load(path, allow_pickle=False) as f:
                 missing = [k for k in CrowdRecords._fields if f"crowd_{k}" not in f]
                 if missing:
                     raise detection.NoiseModelError(f"{path}: no crowd records (crowd_{missing[0]} missing): record "
                                                     "them with python -m eval.record --crowd N")
-                parts.append(CrowdRecords(*(np.asarray(f[f"crowd_{k}"]) for k in CrowdRecords._fields)))
+                part = CrowdRecords(*(np.asarray(f[f"crowd_{k}"]) for k in CrowdRecords._fields))
                 held.append(np.asarray(f["held_out"], bool))
+                _check_shapes(path, part, held[-1])
+                parts.append(part)
                 commands.append(str(f["command"]))
         except (OSError, ValueError) as e:
             if isinstance(e, detection.NoiseModelError):
@@ -101,6 +106,22 @@ def load(paths: list[str]) -> tuple[CrowdRecords, np.ndarray, list[str]]:
         raise detection.NoiseModelError(f"records: {', '.join(paths)} differ in steps, boxes or people "
                                         f"({sorted(shapes)}); record them with the same --chunk and --crowd")
     return CrowdRecords(*(np.concatenate(x) for x in zip(*parts))), np.concatenate(held), commands
+
+
+def _check_shapes(path, records: CrowdRecords, held: np.ndarray) -> None:
+    """NoiseModelError naming the file and the array unless every array of one file's records
+    has the shape crowd_visible's (S, T, P) and crowd_boxes' M say (a file cut short or edited)."""
+    if records.visible.ndim != 3 or records.boxes.ndim != 4 or records.boxes.shape[-1] != 4:
+        raise detection.NoiseModelError(f"{path}: crowd_visible and crowd_boxes: expected shapes (S, T, P) and "
+                                        f"(S, T, M, 4), got {records.visible.shape} and {records.boxes.shape}")
+    (s, t, p), m = records.visible.shape, records.boxes.shape[2]
+    want = {"boxes": (s, t, m, 4), "boxes_on": (s, t, m), "start_x": (s,), "start_unassociated": (s,), "box_on": (s, t)}
+    for name, x in [*records._asdict().items(), ("held_out", held)]:
+        shape = want.get(name, (s,) if name == "held_out" else (s, t, p))
+        if x.shape != shape:
+            prefix = "" if name == "held_out" else "crowd_"
+            raise detection.NoiseModelError(f"{path}: {prefix}{name}: expected shape {shape} (S, T, P = {s}, {t}, {p} "
+                                            f"as crowd_visible's, M = {m} boxes), got {x.shape}")
 
 
 def select(records: CrowdRecords, rows: np.ndarray) -> CrowdRecords:
@@ -348,6 +369,7 @@ class CrowdFitConfig:
     """Replace OUT if it exists (the shipped file by default); without it an existing OUT is refused."""
 
     def __post_init__(self):
+        flags.require("records", self.records, bool(self.record_paths), "one or more records files, comma-separated")
         for path in self.record_paths:
             flags.require("records", self.records, pathlib.Path(path).is_file(), f"existing files (no {path})")
         flags.require("model", self.model, pathlib.Path(self.model).is_file(), "an existing noise-model file")
@@ -446,6 +468,11 @@ def run(config: CrowdFitConfig, command: str = "python -m jaxnav.noise.crowd_fit
     """The whole of `python -m jaxnav.noise.crowd_fit`; returns the validation report."""
     t0 = time.perf_counter()
     records, held, commands = load(config.record_paths)
+    if held.all() or not held.any():
+        raise detection.NoiseModelError(
+            f"records: expected sequences both to fit and to hold out (the held-out episodes validate), got "
+            f"{held.size} sequences, {int(held.sum())} held out in {config.records}; record more episodes "
+            f"(python -m eval.record --episodes N)")
     base = detection.load_noise_model(config.model)
     base_fields = json.loads(pathlib.Path(config.model).read_text())
     base_fields.pop("crowd", None)  # a crowd table already there is fitted again

@@ -34,7 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxnav import detection, stats
+from jaxnav import detection, flags, stats
 from jaxnav.camera import Target
 
 EDGES = {  # inner bin edges per axis of jaxnav.detection.AXES
@@ -336,6 +336,9 @@ def read_records(path: pathlib.Path) -> tuple[Records, np.ndarray, dict, str]:
     Raises:
       NoiseModelError: a file that is not such records, named with what is wrong.
     """
+    why = flags.not_npz(path)
+    if why:
+        raise detection.NoiseModelError(f"{path}: not a readable records file ({why})")
     try:
         with np.load(path, allow_pickle=False) as stored:
             saved = dict(stored)
@@ -356,7 +359,33 @@ def read_records(path: pathlib.Path) -> tuple[Records, np.ndarray, dict, str]:
     shape = records.visible.shape
     if len(shape) != 2 or any(np.shape(a) != shape for a in records) or held.shape != shape[:1]:
         raise detection.NoiseModelError(f"{path}: records of mismatched shapes (expected (S, T) arrays and (S,) held_out)")
+    for name in FINITE:
+        values = np.asarray(getattr(records, name), np.float64)
+        bad = np.isnan(values) if name == "behind" else ~np.isfinite(values)  # behind: inf where nothing is
+        if bad.any():
+            s, t = np.argwhere(bad)[0]
+            raise detection.NoiseModelError(f"{path}: {name}: expected finite numbers, got {values[s, t]} at "
+                                            f"sequence {s}, step {t} ({int(bad.sum())} such)")
     return records, held.astype(bool), info, command
+
+
+FINITE = ("x_true", "offset", "range_m", "image_speed", "walk_speed", "behind")  # the conditions: no NaN
+
+
+def check_enough(records: Records, held_out: int, where: str) -> None:
+    """NoiseModelError unless `records` (the sequences to fit) can be fitted and `held_out`
+    sequences validate them: at least one of each, and in the fitted ones at least one step with
+    the person in view after another step (what the chains are counted on). A bin needs no
+    samples of its own: it borrows PSEUDO_COUNT from its neighbours or from all bins pooled, but
+    the pool must hold something."""
+    sequences = records.visible.shape[0]
+    transitions = int(records.visible[:, 1:].sum()) if sequences else 0
+    if sequences == 0 or held_out == 0 or transitions == 0:
+        raise detection.NoiseModelError(
+            f"records: too few to fit in {where}: {sequences} sequences to fit, {held_out} held out, {transitions} "
+            f"steps in view after another step; expected at least one sequence of each (one in five is held out) and "
+            f"one such step (every bin borrows from all bins pooled where it and its neighbours have none); record "
+            f"more sequences")
 
 
 def subset(records: Records, rows: np.ndarray) -> Records:
