@@ -554,3 +554,17 @@ def test_a_bad_flag_through_the_launcher_is_one_usage_message():
                          timeout=120)
     assert out.returncode == 2 and out.stderr.count("usage:") == 1
     assert "unrecognized arguments: --bogus 3" in out.stderr and "train.launch:" not in out.stderr
+
+
+def test_a_text_file_where_records_or_loop_episodes_belong_is_not_called_pickled(tmp_path):
+    from eval import run
+    from jaxnav.noise import crowd_fit
+
+    text = tmp_path / "records.npz"
+    text.write_text("visible,boxes\n1,2\n")
+    with pytest.raises(detection.NoiseModelError, match="records.npz: not a readable records file .*not a NumPy .npz"):
+        crowd_fit.load([str(text)])
+    (tmp_path / "summary.json").write_text("{}")
+    (tmp_path / "loop_episodes.npz").write_text("pd.obs\n0\n")
+    with pytest.raises(run.LoopRunError, match="loop_episodes.npz: not a NumPy .npz archive"):
+        run.reused_loop(None, tmp_path, "paper", None, {})
