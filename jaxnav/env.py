@@ -114,8 +114,9 @@ class EnvConfig:
 OBSERVATION_FIELDS = ("track", "sectors", "stack")  # the EnvConfig fields that say what the observation holds
 
 
-def observation_of(config: EnvConfig) -> dict:
-    """The `make_env` options of `config`'s observation (what an actor that reads it was trained on)."""
+def observation_of(config) -> dict:
+    """The `make_env` options of `config`'s observation (what an actor that reads it was trained on):
+    of an `EnvConfig`, or of a run's config with the same fields (train.ddpg's, train.bc's)."""
     return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
 
 

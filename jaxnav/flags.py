@@ -192,7 +192,6 @@ def output_file(name: str, path: str, suffixes: tuple[str, ...] = (), overwrite:
         _can_create(name, p)
 
 
-
 def not_npz(path) -> str:
     """Why `path` is not a NumPy .npz archive ('' when it begins as one): NumPy would call any
     other file, a text file too, pickled data it refuses to load."""

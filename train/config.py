@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from jaxnav.env import MAX_CROWD, OBSERVATION_FIELDS, EnvConfig
+from jaxnav.env import MAX_CROWD, EnvConfig, observation_of
 from jaxnav.flags import finite, integer, output_dir, require
 from jaxnav.maps import file_crowd
 
@@ -36,16 +36,11 @@ def check_placement(config) -> None:
                                                             "--coordinator auto)" if config.coordinator else ""))
 
 
-def observation(config) -> dict:
-    """The `make_env` options of what a run's actor reads (its track, sectors and stack fields)."""
-    return {name: getattr(config, name) for name in OBSERVATION_FIELDS}
-
-
 def env_options(config) -> dict:
     """The `make_env` options of a run's training episodes (train.ddpg's, train.bc's): its crowd
     mixture and its actor's observation."""
     mixed = config.crowd_min < config.crowd
-    return {"crowd": config.crowd, "crowd_min": config.crowd_min if mixed else None, **observation(config)}
+    return {"crowd": config.crowd, "crowd_min": config.crowd_min if mixed else None, **observation_of(config)}
 
 
 def check_env_options(config, crowd: int) -> None:
@@ -60,7 +55,7 @@ def check_env_options(config, crowd: int) -> None:
         integer(name, getattr(config, name), 0)
     require("crowd", config.crowd, config.crowd <= MAX_CROWD, f"at most {MAX_CROWD} others")
     require("crowd_min", config.crowd_min, config.crowd_min <= config.crowd, f"at most crowd ({config.crowd})")
-    EnvConfig(**observation(config))
+    EnvConfig(**observation_of(config))
 
 
 def as_saved_before(saved: dict) -> dict:

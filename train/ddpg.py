@@ -22,14 +22,14 @@ import jax
 import jax.numpy as jnp
 import orbax.checkpoint as ocp
 
-from jaxnav.env import EnvConfig, make_env, obs_names, with_config
+from jaxnav.env import EnvConfig, make_env, obs_names, observation_of, with_config
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.scenario import ScenarioError
 from jaxnav import baseline, flags, seeds
 from train import distributed
 from train.distributed import ClusterError
 from train.checkpoint import CheckpointError, load_actor, quiet_on_failure, save_actor
-from train.config import PLACEMENT, DDPGConfig, as_saved_before, differing_field, env_options, observation
+from train.config import PLACEMENT, DDPGConfig, as_saved_before, differing_field, env_options
 from train.evaluate import evaluate
 from train.learner import make_learner
 from train.scalars import Scalars
@@ -46,7 +46,7 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
     """The actor params the run starts from (paper: the BC actor), and where they came from."""
     if config.init_actor == "random":
         key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
-        names = obs_names(EnvConfig(**observation(config)))
+        names = obs_names(EnvConfig(**observation_of(config)))
         return Actor(HIDDEN, names).init(key, jnp.zeros(len(names))), "random"
     path = _initial_path(config, out)
     if config.init_actor == "bc" and not (path / "network.json").is_file():
@@ -55,16 +55,16 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
 
         log(f"init_actor: no BC actor in {path}; training one (python -m train.bc --out {path})")
         train_bc(BCConfig(out=str(path), scenario=config.scenario, pd_gains=config.pd_gains, seed=config.seed,
-                          crowd=config.crowd, crowd_min=config.crowd_min, **observation(config)), log=log)
+                          crowd=config.crowd, crowd_min=config.crowd_min, **observation_of(config)), log=log)
     try:
         _, params, settings = load_actor(path)
     except CheckpointError as e:
         raise CheckpointError(f"init_actor: {e}") from e
     if tuple(settings["hidden"]) != HIDDEN:
         raise CheckpointError(f"init_actor: {path} has hidden layers {settings['hidden']}, expected {list(HIDDEN)}")
-    if settings["observation"] != observation(config):
+    if settings["observation"] != observation_of(config):
         raise CheckpointError(f"init_actor: {path} reads the observation {settings['observation']}, this run's is "
-                              f"{observation(config)} (--track, --sectors, --stack); choose another --out or "
+                              f"{observation_of(config)} (--track, --sectors, --stack); choose another --out or "
                               f"--init-actor")
     return params, str(path)
 
@@ -318,7 +318,7 @@ def _final_envs(config: DDPGConfig, env) -> dict:
     built once (the training `env`'s with ''); {} where the comparison is skipped."""
     if config.final_episodes == 0:
         return {}
-    base = make_env(config.final_scenario, **observation(config)) if config.final_scenario else env
+    base = make_env(config.final_scenario, **observation_of(config)) if config.final_scenario else env
     envs = {}
     for k in config.final_crowds:
         mine = with_config(base, crowd=k, crowd_min=None)
