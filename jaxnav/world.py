@@ -124,21 +124,27 @@ def build_world(
         scenario.size, segs_np, one_sided, circles_np, cell, sensor_radius
     )
     return World(
-        segments=jnp.asarray(segs_np, jnp.float32),
-        circles=jnp.asarray(circles_np, jnp.float32),
-        path_xy=jnp.asarray(xy, jnp.float32),
-        path_heading=jnp.asarray(heading, jnp.float32),
+        segments=_f32(segs_np),
+        circles=_f32(circles_np),
+        path_xy=_f32(xy),
+        path_heading=_f32(heading),
         path_ds=ds,
         path_length=ds * (len(xy) - 1),
         cell_size=float(cell),
         # Coordinates stored per cell (not indices): one contiguous block to gather per step.
-        cell_segments=jnp.asarray(segs_np[seg_grid], jnp.float32),
-        cell_circles=jnp.asarray(circles_np[circ_grid], jnp.float32),
-        cell_nearest=jnp.asarray(_nearest_obstacles(seg_grid.shape[:2], segs_np, circles_np, cell), jnp.float32),
-        size=jnp.asarray(scenario.size, jnp.float32),
-        noise_table=jnp.asarray(np.random.default_rng(seed).standard_normal(noise_table), jnp.float32),
-        crowd_starts=jnp.asarray(_crowd_starts(scenario.crowd_starts, xy, heading, ds), jnp.float32),
+        cell_segments=_f32(segs_np[seg_grid]),
+        cell_circles=_f32(circles_np[circ_grid]),
+        cell_nearest=_f32(_nearest_obstacles(seg_grid.shape[:2], segs_np, circles_np, cell)),
+        size=_f32(scenario.size),
+        noise_table=_f32(np.random.default_rng(seed).standard_normal(noise_table)),
+        crowd_starts=_f32(_crowd_starts(scenario.crowd_starts, xy, heading, ds)),
     )
+
+
+def _f32(x) -> jnp.ndarray:
+    """`x` as a float32 device array, converted on the host: jnp.asarray(x, jnp.float32) would
+    compile a conversion for each new shape (a pool's maps each have their own)."""
+    return jnp.asarray(np.asarray(x, np.float32))
 
 
 def _crowd_starts(starts, xy: np.ndarray, heading: np.ndarray, ds: float) -> np.ndarray:
