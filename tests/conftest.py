@@ -4,8 +4,10 @@ Most of the suite's time is XLA compiling; several tests compile the same progra
 stepped by the same policy, a training run and its resumption). jax's persistent compilation
 cache, in a temporary folder made for this run and shared by the xdist workers and the
 subprocesses the tests start, compiles each such program once. It starts empty and is removed at
-the end, so nothing carries over between runs. XLA also optimises less (backend level 0): the
-tests time nothing, and their programs compile about a third faster (the learner's 24 s -> 16 s).
+the end, so nothing carries over between runs. XLA also optimises less (backend level 0) and
+emits its CPU fusions the older way (no fusion emitters): the tests time nothing, and their
+programs compile about a third faster for each (the learner's 24 s -> 16 s at level 0; an
+evaluation among 2 others 4.5 s -> 2.8 s without the emitters).
 """
 
 import os
@@ -23,8 +25,10 @@ def pytest_configure(config):
         config._jax_cache_owner = True
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_backend_optimization_level" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_backend_optimization_level=0".strip()
+    for flag in ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false"):
+        if flag.split("=")[0] not in flags:
+            flags = f"{flags} {flag}".strip()
+    os.environ["XLA_FLAGS"] = flags
 
 
 def with_devices(count: int) -> dict:

@@ -327,7 +327,7 @@ def test_an_action_of_any_shape_but_2_is_refused_when_traced(shape):
     with pytest.raises(ValueError, match=rf"policy: expected an action of shape \(2,\) .* got shape {re.escape(str(shape))}"):
         jaxnav.rollout(env, lambda obs, key: jnp.zeros(shape), jax.random.key(0), num_envs=2, num_steps=3)
     with pytest.raises(ValueError, match=rf"action: expected shape \(2,\) .* got shape {re.escape(str(shape))}"):
-        env.step(env.reset(jax.random.key(0)), jnp.zeros(shape))
+        jax.jit(env.step)(jax.jit(env.reset)(jax.random.key(0)), jnp.zeros(shape))
 
 
 def test_exported_weights_that_are_not_an_actor_are_refused_naming_the_array():

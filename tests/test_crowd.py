@@ -74,7 +74,7 @@ def test_no_two_people_overlap_over_a_long_random_rollout():
         wall = jax.vmap(lambda xy: crowd._nearest_obstacle(params.world, xy[:, 0], xy[:, 1], radius)[0])(c.xy)
         return b, (d.min(), to_ped.min(), to_robot.min(), wall.min())
 
-    b = batch.reset(jax.random.key(3))
+    b = jax.jit(batch.reset)(jax.random.key(3))
     _, (people, ped, robot, wall) = jax.jit(lambda b: jax.lax.scan(one, b, None, length=1000))(b)
     assert float(people.min()) >= 2 * params.others.crowd_radius - 0.01  # within 1 cm over 4000 crowd-steps
     assert float(ped.min()) >= params.others.crowd_radius + params.person.ped_radius - 0.01
@@ -84,7 +84,7 @@ def test_no_two_people_overlap_over_a_long_random_rollout():
 
 def test_a_person_between_the_robot_and_the_target_hides_it_and_the_lidar_sees_them():
     env = make_env("paper", crowd=1, lidar_noise=0.0)
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     sim = state.pipeline_state
     ped = locate(env.params.world, sim.ped_s, sim.ped_v, env.params.person.ped_stride)
     between = 0.5 * (sim.pose[:2] + ped.xy)
@@ -107,7 +107,7 @@ def test_step_with_a_crowd_compiles_once():
     def step(state, action):
         return env.step(state, action)
 
-    state = env.reset(jax.random.key(1))
+    state = jax.jit(env.reset)(jax.random.key(1))
     for a in ([0.5, 0.0], [1.0, -1.0], [0.0, 0.3]):
         state = step(state, jnp.array(a))
     chex.clear_trace_counter()
@@ -188,11 +188,11 @@ def test_the_association_switches_to_someone_crossing_in_front_and_comes_back_la
 
 def test_walking_into_a_person_is_a_person_collision():
     env = make_env(OPEN, crowd=1, lidar_noise=0.0)
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     sim = state.pipeline_state
     front = sim.pose[:2] + 0.65 * jnp.array([jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])])
     state = state.replace(pipeline_state=sim.replace(crowd=sim.crowd._replace(xy=front[None], speed=jnp.zeros(1))))
-    after = env.step(state, jnp.array([1.0, 0.0]))
+    after = jax.jit(env.step)(state, jnp.array([1.0, 0.0]))
     assert int(after.pipeline_state.cause) == Cause.PERSON_COLLISION
     assert float(after.reward) == env.params.task.r_fail
 
@@ -200,24 +200,25 @@ def test_walking_into_a_person_is_a_person_collision():
 def test_the_crowd_as_the_camera_sees_it_matches_one_person_at_a_time():
     env = make_env("paper", crowd=8)
     params = env.params
-    state = env.reset(jax.random.key(5))
+    state = jax.jit(env.reset)(jax.random.key(5))
     sim = state.pipeline_state
     ped = locate(params.world, sim.ped_s, sim.ped_v, params.person.ped_stride)
     key = jax.random.key(1)
     heading = jnp.array([jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])])
+    sense = jax.jit(lambda people: _sense_target(params, sim.pose, sim.vel, ped, people)[0])
+    observe_crowd = jax.jit(lambda local, v: camera.observe_crowd(params, local, 8, sim.vel, v))
+    observe_target = jax.jit(lambda local, v: camera.observe_target(params, local, sim.vel, v))
     for k in range(4):  # people scattered in front of the robot, so that they hide each other
         key, key_xy, key_v = jax.random.split(key, 3)
         spread = jax.random.uniform(key_xy, (8, 2), minval=jnp.array([0.5, -1.5]), maxval=jnp.array([5.0, 1.5]))
         xy = sim.pose[:2] + spread[:, :1] * heading + spread[:, 1:] * jnp.array([-heading[1], heading[0]])
-        people = sim.crowd._replace(xy=xy, velocity=jax.random.normal(key_v, (8, 2)))
-        local, _, _ = _sense_target(params, sim.pose, sim.vel, ped, people)
+        local = sense(sim.crowd._replace(xy=xy, velocity=jax.random.normal(key_v, (8, 2))))
         v = jax.random.normal(key_v, (8, 2))
-        views = camera.observe_crowd(params, local, 8, sim.vel, v)
+        views = observe_crowd(local, v)
         first = local.cx.shape[0] - 9
         for i in range(8):  # the reference: other i swapped into the pedestrian's place
             swap = lambda a: a.at[first + i].set(a[-1]).at[-1].set(a[first + i])  # noqa: E731
-            one = camera.observe_target(params, local._replace(cx=swap(local.cx), cy=swap(local.cy),
-                                                               cr=swap(local.cr)), sim.vel, v[i])
+            one = observe_target(local._replace(cx=swap(local.cx), cy=swap(local.cy), cr=swap(local.cr)), v[i])
             for name, a, b in zip(one._fields, one, views):
                 np.testing.assert_allclose(np.asarray(b[i]), np.asarray(a), rtol=1e-5, atol=1e-4, err_msg=name)
         assert 0 < int(views.visible.sum()) < 8  # some hide others
@@ -227,11 +228,11 @@ def test_a_scenario_says_where_the_first_others_start_and_which_way_they_walk():
     import dataclasses
 
     scenario = dataclasses.replace(OPEN, crowd=2, crowd_starts=((16.5, 5.3, -1.0), (18.0, 4.6, 1.0)))
-    env = make_env(scenario)
-    third = make_env(scenario, crowd=3).reset(jax.random.key(0)).pipeline_state.crowd  # one more, at random
+    reset = jax.jit(make_env(scenario).reset)
+    third = jax.jit(make_env(scenario, crowd=3).reset)(jax.random.key(0)).pipeline_state.crowd  # one more, at random
     assert third.xy.shape == (3, 2) and float(jnp.min(jnp.linalg.norm(third.xy[2] - third.xy[:2], axis=-1))) >= 0.5
     for seed in range(3):
-        people = env.reset(jax.random.key(seed)).pipeline_state.crowd
+        people = reset(jax.random.key(seed)).pipeline_state.crowd
         np.testing.assert_allclose(np.asarray(people.xy[:2]), [[16.5, 5.3], [18.0, 4.6]], atol=1e-5)
         np.testing.assert_allclose(np.asarray(people.direction[:2]), [-1.0, 1.0])
         np.testing.assert_allclose(np.asarray(people.lane[:2]), [0.3, -0.4], atol=1e-4)  # beside the route y = 5
@@ -268,7 +269,7 @@ def test_a_mixture_of_crowd_sizes_draws_each_count_and_hides_those_absent():
     from jaxnav.env import person_gap
 
     env = make_env("procedural:2", crowd=4, crowd_min=1, detector=GaussianDetector())
-    state = jax.vmap(env.reset)(jax.random.split(jax.random.key(4), 256))
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(4), 256))
     present = np.asarray(state.pipeline_state.crowd.present)
     assert np.array_equal(present, np.sort(present, axis=1)[:, ::-1])  # the first `count` walk
     assert set(present.sum(1)) == {1, 2, 3, 4}

@@ -160,7 +160,7 @@ def test_the_markov_state_carries_across_steps_and_resets_with_the_episode(tmp_p
     # Never recovers once missed, never misses once detected: the episode's first miss decides all.
     model = _model(_table(p_stay=[[[[[1.0]]]]], p_recover=[[[[[0.0]]]]]), tmp_path)
     env = jaxnav.make_env(detector=model, lidar_noise=0.0)
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     assert bool(state.pipeline_state.tracker.detected)
     step = jax.jit(env.step)
     for _ in range(5):
@@ -171,7 +171,7 @@ def test_the_markov_state_carries_across_steps_and_resets_with_the_episode(tmp_p
     for _ in range(5):
         missing = step(missing, jnp.zeros(2))
         assert not bool(missing.pipeline_state.detected)
-    assert bool(env.reset(jax.random.key(1)).pipeline_state.tracker.detected)
+    assert bool(jax.jit(env.reset)(jax.random.key(1)).pipeline_state.tracker.detected)
 
 
 def test_the_depth_follows_a_box_that_misses_the_body(tmp_path):
@@ -201,7 +201,7 @@ def test_the_distill_command_writes_a_model_the_env_loads(tmp_path):
     assert "--sequences 5 --steps 3" in (out.parent / "README.md").read_text()
     assert any(line.startswith("populated bins") for line in said)
     env = jaxnav.make_env(detector=model)
-    assert env.step(env.reset(jax.random.key(0)), jnp.zeros(2)).obs.shape == (6,)
+    assert jax.jit(env.step)(jax.jit(env.reset)(jax.random.key(0)), jnp.zeros(2)).obs.shape == (6,)
     # --refit fits what the records file holds: a stand-in with known numbers put in its place.
     saved = dict(np.load(config.records, allow_pickle=False))
     stand_in = _stand_in(sequences=500)

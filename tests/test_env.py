@@ -14,7 +14,7 @@ from jaxnav.wrappers import Batch
 
 def test_brax_env_interface(env):
     assert env.observation_size == 6 and env.action_size == 2 and env.backend == "jax"
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     assert state.obs.shape == (6,) and state.reward.shape == () and float(state.done) == 0.0
     v, w, x_box, d_ped, d_obs, theta_obs = np.asarray(state.obs)
     assert v == 0.0 and w == 0.0 and 0 <= x_box <= 346 and 1.0 < d_ped < 3.0
@@ -27,7 +27,7 @@ def test_step_compiles_once(env):
     def step(state, action):
         return env.step(state, action)
 
-    state = env.reset(jax.random.key(1))
+    state = jax.jit(env.reset)(jax.random.key(1))
     for a in ([0.5, 0.0], [1.0, -1.0], [jnp.nan, 0.3]):
         state = step(state, jnp.array(a))
     chex.clear_trace_counter()
@@ -153,7 +153,7 @@ def test_a_detector_that_misses_half_the_time_holds_x_box_and_d_ped_and_counts_l
     env = jaxnav.make_env(detector=jaxnav.GaussianDetector(p_detect=0.5))
     pd = make_pd_policy(env.params)
     step = jax.jit(lambda state: env.step(state, pd(state.obs)))
-    state = env.reset(jax.random.key(1))
+    state = jax.jit(env.reset)(jax.random.key(1))
     misses, found = 0, 0
     for _ in range(100):
         before = np.asarray(state.obs)
@@ -216,9 +216,9 @@ def test_params_vmapped_over_a_batch_give_each_env_its_own_physics():
     key = jax.random.key(3)
     obs, ped_s = jax.jit(jax.vmap(run, in_axes=(axes, None)))(batch, key)
     for i, e in enumerate(envs):
-        alone = e.reset(key)
+        alone, step = jax.jit(e.reset)(key), jax.jit(e.step)
         for t in range(30):
-            alone = e.step(alone, jnp.array([1.0, 0.0]))
+            alone = step(alone, jnp.array([1.0, 0.0]))
             np.testing.assert_allclose(np.asarray(obs[i, t]), np.asarray(alone.obs), rtol=1e-5, atol=1e-4)
     np.testing.assert_allclose(np.asarray(obs[:, -1, 0]), [0.3, 0.6, 1.0], atol=1e-6)  # full throttle: v_max
     walked = np.asarray(ped_s[:, -1] - ped_s[:, 0])  # 29 steps of 0.1 s at each env's walking speed

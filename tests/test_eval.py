@@ -50,7 +50,7 @@ def test_a_missing_checkpoint_is_fine_when_its_controller_is_not_asked_for(tmp_p
 
 def test_external_detection_is_what_the_step_uses():
     env = make_env("paper", detector=ExternalDetector())
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     assert not bool(state.pipeline_state.detected)  # nothing given at the start: the truth is held
     held = np.asarray(state.obs[2:4])
     given = state.replace(pipeline_state=state.pipeline_state.replace(tracker=Given(jnp.array(True), jnp.array(100.0))))

@@ -107,7 +107,7 @@ def test_sectors_match_a_dense_scan():
                                       jnp.concatenate([sim.crowd.xy, jnp.full((3, 1), 0.25)], -1))
         return lidar.sectors(local, fov, count), lidar.scan(local, directions).reshape(count, beams).min(-1)
 
-    got, dense = (np.asarray(x) for x in both(OneEpisode(env, 16).reset(jax.random.key(3)).pipeline_state))
+    got, dense = (np.asarray(x) for x in both(jax.jit(OneEpisode(env, 16).reset)(jax.random.key(3)).pipeline_state))
     for i, j in np.ndindex(got.shape):
         if np.isinf(dense[i, j]):
             assert np.isinf(got[i, j])
@@ -120,10 +120,10 @@ def test_stacked_observation_restarts_with_the_episode():
     one = len(OBS_NAMES) + len(track.FEATURES) + 4
     assert env.observation_size == 3 * one and env.obs_names[one] == "v_r@-1"
     batch = AutoReset(env, 2)
-    b = batch.reset(jax.random.key(0))
+    b = jax.jit(batch.reset)(jax.random.key(0))
     first = np.asarray(b.state.obs)
     np.testing.assert_array_equal(first[:, one:2 * one], first[:, :one])
-    policy = jax.vmap(make_pd_policy(env.params))
+    policy = jax.jit(jax.vmap(make_pd_policy(env.params)))
     step = jax.jit(batch.step)
     previous = first
     for t in range(25):  # the time limit ends every episode at step 20
@@ -168,12 +168,12 @@ def test_baseline_stops_for_someone_close_ahead_and_not_for_someone_beside():
 
 def test_every_start_lets_the_person_reach_the_end_in_time():
     env = make_env("heldout")
-    states = OneEpisode(env, 512).reset(jax.random.key(1)).pipeline_state
+    states = jax.jit(OneEpisode(env, 512).reset)(jax.random.key(1)).pipeline_state
     reach = jax.vmap(lambda w: pedestrian.reach(w, env.params.task.time_limit - start.FINISH_S))(states.walk)
     remaining = env.params.world.path_length[states.world_id] - states.ped_s
     assert np.all(np.asarray(remaining) <= np.asarray(reach) + 1e-3)
     paper = make_env("paper")  # the paper's constant walk reaches every end: its starts are as drawn
-    s0 = OneEpisode(paper, 64).reset(jax.random.key(1)).pipeline_state.ped_s
+    s0 = jax.jit(OneEpisode(paper, 64).reset)(jax.random.key(1)).pipeline_state.ped_s
     assert float(np.max(s0)) < 0.61 * float(paper.params.world.path_length) + 2.5
 
 

@@ -172,7 +172,7 @@ def test_env_d_obs_and_theta_obs_are_the_closest_return_of_a_dense_reference_sca
 
 def test_scan_mode_reports_every_beam_and_its_minimum():
     env = jaxnav.make_env(lidar_mode="scan", lidar_noise=0.0, num_beams=181)
-    state = env.reset(jax.random.key(0))
+    state = jax.jit(env.reset)(jax.random.key(0))
     scan = np.asarray(state.info["scan"])
     assert scan.shape == (181,)
     assert (scan >= 0.02).all() and (scan <= 5.6).all()

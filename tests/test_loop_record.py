@@ -85,7 +85,7 @@ def test_crowd_records_fit_the_crowd_table_and_replay_the_loops_association(tmp_
     env = make_env("paper", crowd=2, detector=model)
     import jax
 
-    state = env.step(env.reset(jax.random.key(0)), np.zeros(2, np.float32))
+    state = jax.jit(env.step)(jax.jit(env.reset)(jax.random.key(0)), np.zeros(2, np.float32))
     assert np.isfinite(np.asarray(state.obs)).all()
     with pytest.raises(SystemExit):
         crowd_fit.main(["--records", str(out), "--out", str(model_out)])
