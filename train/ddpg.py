@@ -185,7 +185,8 @@ def train(config: DDPGConfig, log=print) -> dict:
     distributed.agree(config, problem)  # every process the same flags, none with a problem
     mesh = distributed.mesh(config.shards)
     env = make_env(config.scenario, **env_options(config))
-    final_envs = _final_envs(config, env)
+    per_crowd = {k: with_config(env, crowd=k, crowd_min=None) for k in config.final_crowds}  # the training maps'
+    final_envs = _final_envs(config, per_crowd)
     pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source = initial_actor(config, out, log)
@@ -201,7 +202,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    selection_envs = {str(k): with_config(env, crowd=k, crowd_min=None) for k in config.final_crowds}
+    selection_envs = {str(k): e for k, e in per_crowd.items()}
 
     def select(policy, params=None) -> dict:
         """The selection evaluation at each crowd size of the final comparison."""
@@ -312,16 +313,17 @@ def _save(manager, state, host) -> None:
     manager.wait_until_finished()
 
 
-def _final_envs(config: DDPGConfig, env) -> dict:
+def _final_envs(config: DDPGConfig, per_crowd: dict) -> dict:
     """Crowd size -> (the actor's env, the baseline's) of the final comparison: the actor's
     observation, and jaxnav.baseline's where it differs; the maps of `config.final_scenario`
-    built once (the training `env`'s with ''); {} where the comparison is skipped."""
+    built once, or with '' the training maps' envs `per_crowd` (the selection's, so that the
+    PD's and the actor's compiled runs are shared with it); {} where the comparison is skipped."""
     if config.final_episodes == 0:
         return {}
-    base = make_env(config.final_scenario, **observation_of(config)) if config.final_scenario else env
+    base = make_env(config.final_scenario, **observation_of(config)) if config.final_scenario else None
     envs = {}
     for k in config.final_crowds:
-        mine = with_config(base, crowd=k, crowd_min=None)
+        mine = with_config(base, crowd=k, crowd_min=None) if base is not None else per_crowd[k]
         envs[k] = (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
                    else with_config(mine, stack=1, **baseline.OBSERVATION))
     return envs
