@@ -91,7 +91,7 @@ def test_walking_profiles_are_reproducible_and_within_bounds():
 def test_the_paper_env_keeps_its_constant_walk():
     env = make_env("paper")
     state = jax.jit(env.reset)(jax.random.key(0))
-    after = env.step(state, jnp.zeros(2))
+    after = jax.jit(env.step)(state, jnp.zeros(2))
     assert float(after.pipeline_state.ped_s - state.pipeline_state.ped_s) == pytest.approx(0.07, abs=1e-6)
 
 

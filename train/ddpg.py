@@ -202,12 +202,11 @@ def train(config: DDPGConfig, log=print) -> dict:
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
-    selection_envs = {str(k): e for k, e in per_crowd.items()}
 
     def select(policy, params=None) -> dict:
         """The selection evaluation at each crowd size of the final comparison."""
-        return {k: _brief(evaluate(e, policy, config.eval_episodes, config.seed, purpose="selection", params=params))
-                for k, e in selection_envs.items()}
+        return {str(k): _brief(evaluate(e, policy, config.eval_episodes, config.seed, purpose="selection",
+                                        params=params)) for k, e in per_crowd.items()}
 
     pd_reference = select(pd) if primary else None
 
@@ -320,13 +319,11 @@ def _final_envs(config: DDPGConfig, per_crowd: dict) -> dict:
     PD's and the actor's compiled runs are shared with it); {} where the comparison is skipped."""
     if config.final_episodes == 0:
         return {}
-    base = make_env(config.final_scenario, **observation_of(config)) if config.final_scenario else None
-    envs = {}
-    for k in config.final_crowds:
-        mine = with_config(base, crowd=k, crowd_min=None) if base is not None else per_crowd[k]
-        envs[k] = (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
-                   else with_config(mine, stack=1, **baseline.OBSERVATION))
-    return envs
+    if config.final_scenario:
+        base = make_env(config.final_scenario, **observation_of(config))
+        per_crowd = {k: with_config(base, crowd=k, crowd_min=None) for k in config.final_crowds}
+    return {k: (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
+                else with_config(mine, stack=1, **baseline.OBSERVATION)) for k, mine in per_crowd.items()}
 
 
 def _crowd_name(k: int) -> str:
