@@ -1,4 +1,5 @@
-"""Policies of the 6-D observation: the PD expert (paper Sec. 4.5) and two demo policies.
+"""Policies of the 6-D observation: the PD expert (paper Sec. 4.5), the PD that eases off in turns,
+and two demo policies.
 
 A policy maps one observation (6,) and a key to a normalised action (2,) in [-1, 1]; batching is
 `jaxnav.rollout`'s. The PD expert reads the task's numbers (x_target, d_target, the focal length,
@@ -70,11 +71,16 @@ def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     e_x = x_box - params.task.x_target
     v_target = gains.v_ff + gains.kp_d * e_d - gains.kd_d * (v - gains.v_ff)
     w_target = -gains.kp_x * e_x - gains.kd_x * params.camera.davis.fx * w
+    return toward(params, obs[:2], _avoiding(gains, d_obs, theta_obs, v_target, w_target))
+
+
+def _avoiding(gains: PDGains, d_obs, theta_obs, v_target, w_target) -> jnp.ndarray:
+    """Target speeds (2,) after the PD's obstacle rule: the LIDAR's nearest return within
+    +-90 deg and closer than d_safe turns the robot away from it and slows it."""
     ahead = jnp.abs(theta_obs) < jnp.pi / 2
     push = jnp.where(ahead & (d_obs < gains.d_safe), gains.d_safe - d_obs, 0.0)
-    w_target = w_target - gains.k_avoid * push * jnp.sign(theta_obs)
-    v_target = v_target * (1.0 - jnp.clip(push / gains.d_safe, 0.0, 1.0))
-    return toward(params, obs[:2], jnp.stack([v_target, w_target]))
+    return jnp.stack([v_target * (1.0 - jnp.clip(push / gains.d_safe, 0.0, 1.0)),
+                      w_target - gains.k_avoid * push * jnp.sign(theta_obs)])
 
 
 def toward(params, vel: jnp.ndarray, target: jnp.ndarray) -> jnp.ndarray:
@@ -89,6 +95,49 @@ def make_pd_policy(params, gains: PDGains | None = None):
 
     def policy(obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:
         return pd_action(gains, params, obs)
+
+    return policy
+
+
+@struct.dataclass
+class EasedGains:
+    """The PD that eases off in turns (`eased_action`): the PD's gains and, while the robot
+    turns, a gentler speed law and a bound on the turn rate. Chosen on the training maps' tuning
+    stream (docs/training.md: A follower that eases off in turns)."""
+
+    pd: PDGains = PDGains()
+    v_turning: float = 0.7  # m/s, cruise speed while turning (the pedestrian's nominal pace)
+    kp_turning: float = 1.5  # (m/s) per m of distance error while turning
+    w_dead: float = 0.1  # rad/s, below this turn rate the PD's speed law holds whole
+    w_ease: float = 0.3  # rad/s beyond w_dead over which the speed law goes over to the turning one
+    w_cap: float = 0.3  # rad/s: the PD's turn rate is held within w_cap + k_turn |bearing of the box|
+    k_turn: float = 2.0  # (rad/s) per rad
+
+
+def eased_action(gains: EasedGains, params, obs: jnp.ndarray) -> jnp.ndarray:
+    """Normalised action (2,) from an observation's first six numbers (the paper's): the PD's
+    targets, except that the turn rate is bounded by the box's bearing and that, the faster the
+    robot turns, the more its speed follows the turning law (a lag behind the person that keeps
+    the robot on their trail through a bend instead of inside it)."""
+    v, w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(6))
+    pd, fx = gains.pd, params.camera.davis.fx
+    e_d = d_ped - params.task.d_target
+    e_x = x_box - params.task.x_target
+    bound = gains.w_cap + gains.k_turn * jnp.abs(jnp.arctan2(params.camera.davis.cx - x_box, fx))
+    w_target = jnp.clip(-pd.kp_x * e_x - pd.kd_x * fx * w, -bound, bound)
+    straight = jnp.clip(1.0 - (jnp.abs(w) - gains.w_dead) / gains.w_ease, 0.0, 1.0)
+    v_pd = pd.v_ff + pd.kp_d * e_d - pd.kd_d * (v - pd.v_ff)
+    v_turning = gains.v_turning + gains.kp_turning * e_d
+    v_target = v_turning + (v_pd - v_turning) * straight
+    return toward(params, obs[:2], _avoiding(pd, d_obs, theta_obs, v_target, w_target))
+
+
+def make_eased_policy(params, gains: EasedGains | None = None):
+    """The eased PD for the env with `params`: (obs, key) -> action (2,); reads the first six numbers."""
+    gains = gains or EasedGains()
+
+    def policy(obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:
+        return eased_action(gains, params, obs)
 
     return policy
 

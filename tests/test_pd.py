@@ -5,7 +5,7 @@ import pytest
 
 import jaxnav
 from jaxnav.camera import DAVIS346
-from jaxnav.policies import PDGains, make_pd_policy, pd_action
+from jaxnav.policies import EasedGains, PDGains, eased_action, make_pd_policy, pd_action
 from jaxnav.scenario import Scenario, StartRegion
 
 STRAIGHT = Scenario(
@@ -83,3 +83,19 @@ def test_a_broken_gains_file_is_reported_by_path(tmp_path):
     (tmp_path / "h.json").write_text('{"kq_x": 1.0}')
     with pytest.raises(ValueError, match="h.json: unknown gain 'kq_x'"):
         PDGains.load(tmp_path / "h.json")
+
+
+def test_the_eased_pd_is_the_pd_on_a_straight_and_eases_off_in_a_turn(env):
+    """Driving straight with a small centring error it acts as the PD; turning at 0.4 rad/s with
+    the person 0.3 m behind the target it drives at the turning law's speed (0.7 + 1.5 * 0.3 m/s,
+    not the PD's 0.6 + 4 * 0.3), and a box far off centre turns it no faster than its bound."""
+    p, gains = env.params, EasedGains()
+    straight = jnp.array([0.6, 0.0, 175.0, 2.3, 3.0, 0.0])
+    np.testing.assert_allclose(eased_action(gains, p, straight), pd_action(gains.pd, p, straight), rtol=1e-6)
+    turning = jnp.array([1.0, 0.4, 173.0, 2.3, 3.0, 0.0])
+    v_target = 0.7 + 1.5 * 0.3
+    np.testing.assert_allclose(eased_action(gains, p, turning)[0], (v_target - 1.0) / p.robot.dv_max, rtol=1e-5)
+    off = jnp.array([0.6, -1.0, 300.0, 2.0, 3.0, 0.0])  # the PD asks -0.024 * 127 = -3 rad/s
+    bound = gains.w_cap + gains.k_turn * abs(float(np.arctan2(p.camera.davis.cx - 300.0, p.camera.davis.fx)))
+    assert float(pd_action(gains.pd, p, off)[1]) == -1.0
+    np.testing.assert_allclose(eased_action(gains, p, off)[1], (-bound + 1.0) / p.robot.dw_max, rtol=1e-5)

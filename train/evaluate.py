@@ -18,7 +18,7 @@ import numpy as np
 from jaxnav import baseline, flags, seeds
 from jaxnav.env import MAX_CROWD, FollowEnv, make_env
 from jaxnav.flags import integer, require
-from jaxnav.policies import PDGains, make_pd_policy
+from jaxnav.policies import PDGains, make_eased_policy, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes, Policy, episodes
 from jaxnav.scenario import ScenarioError
@@ -153,7 +153,7 @@ class EvaluateConfig:
     """Settings of `python -m train.evaluate` (each is a flag of the same name, `_` written `-`)."""
 
     policy: str
-    """'pd' (the PD expert), 'baseline' (jaxnav.baseline, on the track and 8 LIDAR sectors) or an actor checkpoint directory (train.bc, train.ddpg)."""
+    """'pd' (the PD expert), 'eased' (the PD that eases off in turns, jaxnav.policies.eased_action; among others its box is associated by the track, as in the main job), 'baseline' (jaxnav.baseline, on the track and 8 LIDAR sectors) or an actor checkpoint directory (train.bc, train.ddpg)."""
     gains: str = ""
     """With --policy pd: a PD gains JSON file (python -m train.pd --out); empty: the built-in gains."""
     scenario: str = "paper"
@@ -179,14 +179,14 @@ class EvaluateConfig:
 
 def main(argv=None) -> None:
     args = flags.parse(EvaluateConfig, argv, "python -m train.evaluate", __doc__.splitlines()[0])
-    observation, actor = baseline.OBSERVATION if args.policy == "baseline" else {}, None
-    if args.policy not in ("pd", "baseline"):
+    observation, actor = baseline.OBSERVATION if args.policy in ("baseline", "eased") else {}, None
+    if args.policy not in ("pd", "eased", "baseline"):
         from train.checkpoint import CheckpointError, load_actor
 
         try:
             actor = load_actor(args.policy)
         except CheckpointError as e:
-            sys.exit(f"error: --policy: expected 'pd', 'baseline' or a checkpoint directory: {e}")
+            sys.exit(f"error: --policy: expected 'pd', 'eased', 'baseline' or a checkpoint directory: {e}")
         observation = actor[2]["observation"]  # the env gives the actor what it was trained to read
     try:
         env = make_env(args.scenario, **({} if args.crowd < 0 else {"crowd": args.crowd}), **observation)
@@ -196,6 +196,8 @@ def main(argv=None) -> None:
         sys.exit(f"error: {e}")
     if args.policy == "baseline":
         policy, name, paper = baseline.make_baseline(env), "baseline", None
+    elif args.policy == "eased":
+        policy, name, paper = make_eased_policy(env.params), "eased PD", None
     elif args.policy == "pd":
         try:
             gains = PDGains.load(args.gains) if args.gains else PDGains()
