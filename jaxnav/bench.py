@@ -1,4 +1,4 @@
-"""Env throughput: `python -m jaxnav.bench [--batch 1 256 4096 16384] [--json PATH]`.
+"""Env throughput: `python -m jaxnav.bench [--batch 1 256 4096 16384] [--json PATH] [--plot PNG]`.
 
 Four cases, each stepping auto-resetting batches under one jit (`lax.scan` over steps) with a
 cheap proportional follower as the policy:
@@ -10,7 +10,9 @@ cheap proportional follower as the policy:
   procedural training maps (padded to common shapes) with its own walking-speed profile;
 - `crowd-4`, `crowd-8`, `crowd-16`: `policy-obs` with that many others walking (`jaxnav.crowd`).
 Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
-is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`).
+is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`). `--plot PNG`
+runs two sweeps instead, in one process: `policy-obs` over 1 to 65,536 envs, and 0 to 32 others
+(`crowd-N`, any N) at 4096 envs, and draws env-steps/s against each.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ import jax
 
 from jaxnav import flags, parallel
 from jaxnav.detection import GaussianDetector
-from jaxnav.env import make_env
+from jaxnav.env import MAX_CROWD, make_env
 from jaxnav.flags import integer, require
 from jaxnav.policies import follower
 from jaxnav.wrappers import AutoReset
@@ -35,6 +37,21 @@ CASES = {"policy-obs": {"lidar_mode": "nearest"},
          "full-scan": {"lidar_mode": "scan"},
          "policy-maps": {"lidar_mode": "nearest", "scenario": "procedural"},
          **{f"crowd-{n}": {"lidar_mode": "nearest", "crowd": n} for n in (4, 8, 16)}}
+SWEEP_ENVS = tuple(4 ** k for k in range(9))  # --plot: policy-obs at 1 to 65,536 envs
+SWEEP_CROWDS = (1, 2, 4, 8, 16, 32)  # --plot: others, at SWEEP_CROWD_ENVS envs (0 is the envs sweep's)
+SWEEP_CROWD_ENVS = 4096  # one of SWEEP_ENVS
+
+
+def case_options(case: str) -> dict:
+    """make_env options of a case: one of CASES, or crowd-N for any N in [1, MAX_CROWD] others."""
+    if case in CASES:
+        return dict(CASES[case])
+    return {"lidar_mode": "nearest", "crowd": int(case.removeprefix("crowd-"))}
+
+
+def known(case: str) -> bool:
+    n = case.removeprefix("crowd-")
+    return case in CASES or (n != case and n.isdigit() and 1 <= int(n) <= MAX_CROWD)
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -43,7 +60,7 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
     split evenly over the devices (at most `max_devices`)."""
     mesh = parallel.env_mesh(num_envs, max_devices)
     n = mesh.devices.size
-    options = dict(CASES[case])
+    options = case_options(case)
     env = AutoReset(make_env(options.pop("scenario", scenario), **options), num_envs // n)
 
     def steps(batch):  # one device's block: collection only, nothing leaves the device
@@ -79,13 +96,15 @@ class BenchConfig:
     batch: tuple[int, ...] = (1, 256, 4096, 16384)
     """Numbers of parallel envs, each timed on its own."""
     cases: tuple[str, ...] = tuple(CASES)
-    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks), crowd-N (policy-obs with N others)."""
+    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks), crowd-N (policy-obs with N others; by default 4, 8, 16, any N up to 64)."""
     env_steps: int = 2_000_000
     """Env-steps per timed run, per batch size (50 to 20,000 steps each)."""
     repeats: int = 3
     """Timed runs per case and batch; the best is reported."""
     json: str = ""
     """Also write the results to this JSON file; empty: none."""
+    plot: str = ""
+    """Instead of --batch and --cases, sweep policy-obs over 1 to 65,536 envs and 0 to 32 others at 4096 envs, and draw both into this PNG file; empty: no sweep."""
     devices: int | None = None
     """At most this many XLA devices; on a CPU, one device per core by default."""
 
@@ -93,13 +112,54 @@ class BenchConfig:
         for b in self.batch:
             integer("batch", b, 1)
         for c in self.cases:
-            require("cases", c, c in CASES, f"one of {', '.join(CASES)}")
+            require("cases", c, known(c), f"one of {', '.join(CASES)} or crowd-N (N in 1..{MAX_CROWD})")
         integer("env_steps", self.env_steps, 1)
         integer("repeats", self.repeats, 1)
         if self.devices is not None:
             integer("devices", self.devices, 1)
         if self.json:
             flags.output_file("json", self.json, (".json",))
+        if self.plot:
+            flags.output_file("plot", self.plot, (".png",))
+
+
+def steps_for(num_envs: int, env_steps: int) -> int:
+    """Steps of one timed run: `env_steps` over the batch, 50 to 20,000."""
+    return max(50, min(env_steps // num_envs, 20_000))
+
+
+def plan(args: BenchConfig) -> list[tuple[str, int]]:
+    """(case, num_envs) of each timed run, in order: --cases by --batch, or --plot's sweeps."""
+    if not args.plot:
+        return [(c, b) for c in args.cases for b in args.batch]
+    return [("policy-obs", b) for b in SWEEP_ENVS] + [(f"crowd-{n}", SWEEP_CROWD_ENVS) for n in SWEEP_CROWDS]
+
+
+def draw(results: list[dict], path: str, title: str) -> None:
+    """env-steps/s against the number of envs (policy-obs) and against the crowd size (at
+    SWEEP_CROWD_ENVS envs), side by side, into the PNG `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    envs = sorted((r["num_envs"], r["steps_per_s"]) for r in results if r["case"] == "policy-obs")
+    left.plot(*zip(*envs), "o-")
+    left.set_xscale("log", base=2)
+    left.set_yscale("log")
+    left.set(xlabel="parallel envs", ylabel="env-steps/s", title="policy-obs (no others)")
+    crowd = {0: r["steps_per_s"] for r in results if r["case"] == "policy-obs" and r["num_envs"] == SWEEP_CROWD_ENVS}
+    crowd.update({int(r["case"].removeprefix("crowd-")): r["steps_per_s"] for r in results
+                  if r["case"].startswith("crowd-") and r["num_envs"] == SWEEP_CROWD_ENVS})
+    xs = sorted(crowd)
+    right.semilogy(xs, [crowd[x] for x in xs], "o-")
+    right.set(xlabel="other pedestrians", ylabel="env-steps/s", title=f"crowd size, {SWEEP_CROWD_ENVS} envs")
+    for ax in (left, right):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.suptitle(title, fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main(argv=None) -> None:
@@ -110,19 +170,23 @@ def main(argv=None) -> None:
           f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
     print(f"{'case':<12} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
     results = []
-    for case in args.cases:
-        for b in args.batch:
-            steps = max(50, min(args.env_steps // b, 20_000))
-            r = measure(case, b, steps, args.repeats, max_devices=args.devices)
-            results.append(r)
-            print(f"{case:<12} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
-                  f"{r['steps_per_s']:>13,}", flush=True)
-    best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in args.cases}
+    for case, b in plan(args):
+        steps = steps_for(b, args.env_steps)
+        r = measure(case, b, steps, args.repeats, max_devices=args.devices)
+        results.append(r)
+        print(f"{case:<12} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
+              f"{r['steps_per_s']:>13,}", flush=True)
+    cases = dict.fromkeys(r["case"] for r in results)
+    best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in cases}
     for c, r in best.items():
         print(f"best {c}: {r['steps_per_s']:,} env-steps/s at {r['num_envs']} envs")
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"device": str(device), "jax": jax.__version__, "results": results}, f, indent=1)
+    if args.plot:
+        draw(results, args.plot, f"python -m jaxnav.bench --plot: {jax.device_count()} {device.platform} device(s), "
+                                 f"{platform.machine()}, {os.cpu_count()} cores, jax {jax.__version__}")
+        print(f"wrote {args.plot}")
 
 
 if __name__ == "__main__":

@@ -59,6 +59,22 @@ def test_bad_config_is_rejected_before_any_work():
         BCConfig(val_fraction=1.5)
     with pytest.raises(SystemExit):
         parse_config(["--batch-size", "0"])
+    with pytest.raises(ValueError, match="teacher: expected 'pd' or 'eased'"):
+        BCConfig(teacher="oracle")
+
+
+def test_the_eased_teacher_labels_its_own_episodes():
+    """--teacher eased: the expert's data are the eased PD's successful episodes, labelled with its actions."""
+    import jaxnav
+    from jaxnav import seeds
+    from jaxnav.policies import EasedGains, PDGains, eased_action
+    from train.bc import TEACHERS, expert_data
+
+    env = jaxnav.make_env("paper")
+    obs, actions, _, stats = expert_data(env, TEACHERS["eased"](env.params, PDGains()), seeds.stream(0, "expert"), 4)
+    assert stats["kept"] >= 1 and len(obs) == stats["steps"]
+    expected = jax.jit(jax.vmap(lambda o: eased_action(EasedGains(), env.params, o)))(obs)
+    np.testing.assert_allclose(actions, expected, atol=1e-6)
 
 
 def test_train_bc_end_to_end_writes_a_loadable_checkpoint(tmp_path, capsys):
@@ -69,6 +85,7 @@ def test_train_bc_end_to_end_writes_a_loadable_checkpoint(tmp_path, capsys):
     result = train(BCConfig(out=str(out), expert_episodes=8, eval_episodes=8, max_epochs=3, patience=3))
     assert result["expert"]["kept"] >= 6 and len(result["history"]) == 3
     assert (out / "metrics.json").is_file() and (out / "network.json").is_file()
+    assert load_actor(out)[2]["teacher"] == "pd"
     from conftest import read_scalars
 
     scalars = read_scalars(out / "tensorboard")  # the same numbers as metrics.json

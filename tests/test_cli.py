@@ -21,6 +21,18 @@ def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path,
     assert f"best policy-obs: {r['steps_per_s']:,} env-steps/s at 2 envs" in out
 
 
+def test_bench_plot_sweeps_envs_and_crowd_sizes_into_one_png(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(bench, "SWEEP_ENVS", (2,))
+    monkeypatch.setattr(bench, "SWEEP_CROWDS", (3,))
+    monkeypatch.setattr(bench, "SWEEP_CROWD_ENVS", 2)
+    png, path = tmp_path / "scaling.png", tmp_path / "bench.json"
+    bench.main(["--plot", str(png), "--env-steps", "100", "--repeats", "1", "--json", str(path)])
+    results = json.loads(path.read_text())["results"]
+    assert [(r["case"], r["num_envs"]) for r in results] == [("policy-obs", 2), ("crowd-3", 2)]
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"wrote {png}" in capsys.readouterr().out
+
+
 def test_train_bench_all_reduces_what_the_learner_does(capsys):
     import jax
     from jax.sharding import Mesh
@@ -46,7 +58,9 @@ def test_plot_writes_a_png(tmp_path):
 
 
 @pytest.mark.parametrize("main, argv", [
-    (bench.main, ["--batch", "0"]), (bench.main, ["--devices", "0"]), (plot.main, ["--out", "x.png", "--steps", "0"]),
+    (bench.main, ["--batch", "0"]), (bench.main, ["--devices", "0"]),
+    (bench.main, ["--cases", "crowd-65"]), (bench.main, ["--plot", "scaling.jpg"]),
+    (plot.main, ["--out", "x.png", "--steps", "0"]),
     (launch.main, ["--processes", "0", "--", "--out", "x"]), (launch.main, ["--module", "train/ddpg"]),
     (train_bench.main, ["--updates", "0"]),
 ])

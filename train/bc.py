@@ -1,7 +1,7 @@
 """Behaviour cloning of the PD expert (paper Sec. 4.5, Alg. 1, Eq. 4).
 
-`python -m train.bc --out runs/bc` collects PD episodes from random starts, keeps the successful
-ones, fits the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result
+`python -m train.bc --out runs/bc` collects PD episodes from random starts (`--teacher eased`: of
+the PD that eases off in turns, `jaxnav.policies.eased_action`), keeps the successful ones, fits the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result
 with the shared evaluation and writes an orbax checkpoint, `network.json` and `metrics.json`.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 import optax
 
 from jaxnav.env import OBS_NAMES, make_env
-from jaxnav.policies import PDGains, make_pd_policy
+from jaxnav.policies import EasedGains, PDGains, make_eased_policy, make_pd_policy
 from jaxnav.reward import Cause
 from jaxnav.scenario import ScenarioError
 from jaxnav import flags, seeds
@@ -27,6 +27,10 @@ from train.config import check_env_options, env_options
 from train.evaluate import evaluate, format_report, run_episodes
 from train.networks import Actor
 from train.scalars import Scalars
+
+
+TEACHERS = {"pd": make_pd_policy,  # --teacher: the expert for the env's params and the PD's gains
+            "eased": lambda params, gains: make_eased_policy(params, EasedGains(pd=gains))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,6 +44,8 @@ class BCConfig:
     (procedural: the 64 training maps; heldout: 100 others; procedural:LOW-HIGH), one per episode."""
     pd_gains: str = ""
     """The expert's gains: a JSON file of python -m train.pd ('' for the built-in gains)."""
+    teacher: str = "pd"
+    """The expert: 'pd' (the paper's PD) or 'eased' (the PD that eases off in turns, with the PD's gains of --pd-gains)."""
     crowd: int = -1
     """The most other pedestrians of an expert episode (jaxnav.crowd); 0: the paper's one person;
     -1: a scenario file's own "crowd", 0 on any other scenario."""
@@ -84,6 +90,7 @@ class BCConfig:
         flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
                       "positive layer widths")
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
+        flags.require("teacher", self.teacher, self.teacher in TEACHERS, " or ".join(map(repr, TEACHERS)))
         check_env_options(self, crowd=0)
         flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
@@ -163,17 +170,19 @@ def train(config: BCConfig, log=print) -> dict:
     t_start = time.perf_counter()
     env = make_env(config.scenario, **env_options(config))
     gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
-    teacher = make_pd_policy(env.params, gains)
+    teacher = TEACHERS[config.teacher](env.params, gains)
     obs, actions, episode, stats = expert_data(env, teacher, seeds.stream(config.seed, "expert"),
                                                config.expert_episodes)
-    log(f"expert: kept {stats['kept']} of {stats['episodes']} PD episodes ({stats['steps']} steps)")
+    name = {"pd": "PD", "eased": "eased PD"}[config.teacher]
+    log(f"expert: kept {stats['kept']} of {stats['episodes']} {name} episodes ({stats['steps']} steps)")
     if stats["kept"] < 2:
-        raise RuntimeError(f"train.bc: {stats['kept']} of {stats['episodes']} expert episodes succeeded with the PD "
-                           f"gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn from")
+        raise RuntimeError(f"train.bc: {stats['kept']} of {stats['episodes']} expert episodes succeeded with the "
+                           f"{name} on the gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn from")
     t_data = time.perf_counter() - t_start
     params, history = fit(obs, actions, episode, config, log, env.obs_names)
     t_fit = time.perf_counter() - t_start - t_data
-    out = save_actor(config.out, params, tuple(config.hidden), {"trained_by": "train.bc", "crowd": config.crowd},
+    out = save_actor(config.out, params, tuple(config.hidden),
+                     {"trained_by": "train.bc", "crowd": config.crowd, "teacher": config.teacher},
                      env.observation)
     actor = Actor(tuple(config.hidden), env.obs_names)
     metrics = evaluate(env, lambda o, k: actor.apply(params, o), config.eval_episodes, seed=0)
