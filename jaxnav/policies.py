@@ -66,12 +66,17 @@ class PDGains:
 
 def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     """Normalised action (2,) in [-1, 1] from one observation (6,), for the env with `params`."""
-    v, w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(6))
+    v_target, w_target = _pd_targets(gains, params, obs)
+    return toward(params, obs[:2], _avoiding(gains, obs[4], obs[5], v_target, w_target))
+
+
+def _pd_targets(gains: PDGains, params, obs: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """The PD's target speeds v, w from the distance and centring errors, before its obstacle rule."""
+    v, w, x_box, d_ped = (obs[i] for i in range(4))
     e_d = d_ped - params.task.d_target
     e_x = x_box - params.task.x_target
-    v_target = gains.v_ff + gains.kp_d * e_d - gains.kd_d * (v - gains.v_ff)
-    w_target = -gains.kp_x * e_x - gains.kd_x * params.camera.davis.fx * w
-    return toward(params, obs[:2], _avoiding(gains, d_obs, theta_obs, v_target, w_target))
+    return (gains.v_ff + gains.kp_d * e_d - gains.kd_d * (v - gains.v_ff),
+            -gains.kp_x * e_x - gains.kd_x * params.camera.davis.fx * w)
 
 
 def _avoiding(gains: PDGains, d_obs, theta_obs, v_target, w_target) -> jnp.ndarray:
@@ -119,17 +124,14 @@ def eased_action(gains: EasedGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     targets, except that the turn rate is bounded by the box's bearing and that, the faster the
     robot turns, the more its speed follows the turning law (a lag behind the person that keeps
     the robot on their trail through a bend instead of inside it)."""
-    v, w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(6))
-    pd, fx = gains.pd, params.camera.davis.fx
-    e_d = d_ped - params.task.d_target
-    e_x = x_box - params.task.x_target
-    bound = gains.w_cap + gains.k_turn * jnp.abs(jnp.arctan2(params.camera.davis.cx - x_box, fx))
-    w_target = jnp.clip(-pd.kp_x * e_x - pd.kd_x * fx * w, -bound, bound)
+    w, x_box, d_ped, d_obs, theta_obs = (obs[i] for i in range(1, 6))
+    v_pd, w_pd = _pd_targets(gains.pd, params, obs)
+    bound = gains.w_cap + gains.k_turn * jnp.abs(jnp.arctan2(params.camera.davis.cx - x_box, params.camera.davis.fx))
+    w_target = jnp.clip(w_pd, -bound, bound)
     straight = jnp.clip(1.0 - (jnp.abs(w) - gains.w_dead) / gains.w_ease, 0.0, 1.0)
-    v_pd = pd.v_ff + pd.kp_d * e_d - pd.kd_d * (v - pd.v_ff)
-    v_turning = gains.v_turning + gains.kp_turning * e_d
+    v_turning = gains.v_turning + gains.kp_turning * (d_ped - params.task.d_target)
     v_target = v_turning + (v_pd - v_turning) * straight
-    return toward(params, obs[:2], _avoiding(pd, d_obs, theta_obs, v_target, w_target))
+    return toward(params, obs[:2], _avoiding(gains.pd, d_obs, theta_obs, v_target, w_target))
 
 
 def make_eased_policy(params, gains: EasedGains | None = None):

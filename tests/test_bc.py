@@ -71,7 +71,7 @@ def test_the_eased_teacher_labels_its_own_episodes():
     from train.bc import TEACHERS, expert_data
 
     env = jaxnav.make_env("paper")
-    obs, actions, _, stats = expert_data(env, TEACHERS["eased"](env.params, PDGains()), seeds.stream(0, "expert"), 4)
+    obs, actions, _, stats = expert_data(env, TEACHERS["eased"][1](env.params, PDGains()), seeds.stream(0, "expert"), 4)
     assert stats["kept"] >= 1 and len(obs) == stats["steps"]
     expected = jax.jit(jax.vmap(lambda o: eased_action(EasedGains(), env.params, o)))(obs)
     np.testing.assert_allclose(actions, expected, atol=1e-6)

@@ -1,8 +1,9 @@
 """Behaviour cloning of the PD expert (paper Sec. 4.5, Alg. 1, Eq. 4).
 
 `python -m train.bc --out runs/bc` collects PD episodes from random starts (`--teacher eased`: of
-the PD that eases off in turns, `jaxnav.policies.eased_action`), keeps the successful ones, fits the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result
-with the shared evaluation and writes an orbax checkpoint, `network.json` and `metrics.json`.
+the PD that eases off in turns, `jaxnav.policies.eased_action`), keeps the successful ones, fits
+the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result with the
+shared evaluation and writes an orbax checkpoint, `network.json` and `metrics.json`.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ from train.networks import Actor
 from train.scalars import Scalars
 
 
-TEACHERS = {"pd": make_pd_policy,  # --teacher: the expert for the env's params and the PD's gains
-            "eased": lambda params, gains: make_eased_policy(params, EasedGains(pd=gains))}
+TEACHERS = {"pd": ("PD", make_pd_policy),  # --teacher: its name, and the expert for the env's params and the PD's gains
+            "eased": ("eased PD", lambda params, gains: make_eased_policy(params, EasedGains(pd=gains)))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,14 +171,15 @@ def train(config: BCConfig, log=print) -> dict:
     t_start = time.perf_counter()
     env = make_env(config.scenario, **env_options(config))
     gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
-    teacher = TEACHERS[config.teacher](env.params, gains)
+    name, make_teacher = TEACHERS[config.teacher]
+    teacher = make_teacher(env.params, gains)
     obs, actions, episode, stats = expert_data(env, teacher, seeds.stream(config.seed, "expert"),
                                                config.expert_episodes)
-    name = {"pd": "PD", "eased": "eased PD"}[config.teacher]
     log(f"expert: kept {stats['kept']} of {stats['episodes']} {name} episodes ({stats['steps']} steps)")
     if stats["kept"] < 2:
         raise RuntimeError(f"train.bc: {stats['kept']} of {stats['episodes']} expert episodes succeeded with the "
-                           f"{name} on the gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn from")
+                           f"{name} on the gains {config.pd_gains or '(built in)'}; at least 2 are needed to learn "
+                           f"from")
     t_data = time.perf_counter() - t_start
     params, history = fit(obs, actions, episode, config, log, env.obs_names)
     t_fit = time.perf_counter() - t_start - t_data
