@@ -342,8 +342,9 @@ def _final_report(config: DDPGConfig, envs: dict, pd, apply_actor, out: pathlib.
     if config.final_episodes == 0:
         (out / "report.json").write_text(json.dumps(report, indent=1) + "\n")
         return report
-    kept = load_actor(out / "actor")[1]
-    initial = None if actor_source == "random" else load_actor(actor_source)[1]
+    # On the host, as the selection passes them: committed device arrays would compile its runs again.
+    kept = jax.device_get(load_actor(out / "actor")[1])
+    initial = None if actor_source == "random" else jax.device_get(load_actor(actor_source)[1])
     rl_name = "DDPG" if not config.twin_critics else "TD3"
     where = config.final_scenario or config.scenario
     log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0) per crowd size:")
