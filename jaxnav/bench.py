@@ -9,6 +9,9 @@ cheap proportional follower as the policy:
 - `policy-maps`: `policy-obs` with domain randomisation: each episode on its own map of the 64
   procedural training maps (padded to common shapes) with its own walking-speed profile;
 - `crowd-4`, `crowd-8`, `crowd-16`: `policy-obs` with that many others walking (`jaxnav.crowd`).
+`CASE@rbg` or `CASE@unsafe_rbg` steps any case with keys of that jax PRNG implementation instead
+of the default threefry2x32 (`jax.random.key(0, impl=...)`: the env draws from the keys it is
+given), so that the generators can be compared side by side in one run.
 Compile time is measured apart from the timed runs; figures are env-steps per second. The batch
 is split over the devices (on a CPU, one device per core: see `jaxnav.parallel`). `--plot PNG`
 runs two sweeps instead, in one process: `policy-obs` over 1 to 65,536 envs, and 0 to 32 others
@@ -40,18 +43,28 @@ CASES = {"policy-obs": {"lidar_mode": "nearest"},
 SWEEP_ENVS = tuple(4 ** k for k in range(9))  # --plot: policy-obs at 1 to 65,536 envs
 SWEEP_CROWDS = (1, 2, 4, 8, 16, 32)  # --plot: others, at SWEEP_CROWD_ENVS envs (0 is the envs sweep's)
 SWEEP_CROWD_ENVS = 4096  # one of SWEEP_ENVS
+PRNGS = {"threefry": "threefry2x32", "rbg": "rbg", "unsafe_rbg": "unsafe_rbg"}  # CASE@NAME -> jax's impl
+
+
+def split_case(case: str) -> tuple[str, str]:
+    """(the case without its suffix, jax's PRNG implementation): `policy-obs@rbg` -> (policy-obs, rbg)."""
+    base, _, prng = case.partition("@")
+    return base, PRNGS.get(prng or "threefry", "")
 
 
 def case_options(case: str) -> dict:
-    """make_env options of a case: one of CASES, or crowd-N for any N in [1, MAX_CROWD] others."""
+    """make_env options of a case: one of CASES, or crowd-N for any N in [1, MAX_CROWD] others
+    (a PRNG suffix aside)."""
+    case = split_case(case)[0]
     if case in CASES:
         return dict(CASES[case])
     return {"lidar_mode": "nearest", "crowd": int(case.removeprefix("crowd-"))}
 
 
 def known(case: str) -> bool:
+    case, prng = split_case(case)
     n = case.removeprefix("crowd-")
-    return case in CASES or (n != case and n.isdigit() and 1 <= int(n) <= MAX_CROWD)
+    return bool(prng) and case in CASES or (n != case and n.isdigit() and 1 <= int(n) <= MAX_CROWD)
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -71,7 +84,7 @@ def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario
 
     run = jax.jit(parallel.per_device(steps, mesh))
     reset = jax.jit(jax.vmap(env.reset), out_shardings=parallel.device_sharding(mesh))
-    batch = reset(jax.random.split(jax.random.key(0), n))
+    batch = reset(jax.random.split(jax.random.key(0, impl=split_case(case)[1]), n))
     t0 = time.perf_counter()
     compiled = run.lower(batch).compile()
     compile_s = time.perf_counter() - t0
@@ -96,7 +109,7 @@ class BenchConfig:
     batch: tuple[int, ...] = (1, 256, 4096, 16384)
     """Numbers of parallel envs, each timed on its own."""
     cases: tuple[str, ...] = tuple(CASES)
-    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks), crowd-N (policy-obs with N others; by default 4, 8, 16, any N up to 64)."""
+    """What is stepped: policy-obs (training's path, distilled detector), policy-ideal (ideal detector), full-scan (every beam cast), policy-maps (the 64-map pool, varied walks), crowd-N (policy-obs with N others; by default 4, 8, 16, any N up to 64); CASE@rbg or CASE@unsafe_rbg: with keys of that PRNG."""
     env_steps: int = 2_000_000
     """Env-steps per timed run, per batch size (50 to 20,000 steps each)."""
     repeats: int = 3
@@ -112,7 +125,8 @@ class BenchConfig:
         for b in self.batch:
             integer("batch", b, 1)
         for c in self.cases:
-            require("cases", c, known(c), f"one of {', '.join(CASES)} or crowd-N (N in 1..{MAX_CROWD})")
+            require("cases", c, known(c), f"one of {', '.join(CASES)} or crowd-N (N in 1..{MAX_CROWD}), "
+                                          f"optionally @rbg or @unsafe_rbg")
         integer("env_steps", self.env_steps, 1)
         integer("repeats", self.repeats, 1)
         if self.devices is not None:
@@ -168,13 +182,14 @@ def main(argv=None) -> None:
     device = jax.devices()[0]
     print(f"jaxnav.bench on {jax.device_count()} {device.platform} device(s) "
           f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
-    print(f"{'case':<12} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
+    width = max(12, *(len(c) for c, _ in plan(args)))
+    print(f"{'case':<{width}} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
     results = []
     for case, b in plan(args):
         steps = steps_for(b, args.env_steps)
         r = measure(case, b, steps, args.repeats, max_devices=args.devices)
         results.append(r)
-        print(f"{case:<12} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
+        print(f"{case:<{width}} {b:>6} {r['devices']:>7} {steps:>6} {r['compile_s']:>10.2f} {r['best_s']:>8.3f} "
               f"{r['steps_per_s']:>13,}", flush=True)
     cases = dict.fromkeys(r["case"] for r in results)
     best = {c: max((r for r in results if r["case"] == c), key=lambda r: r["steps_per_s"]) for c in cases}

@@ -11,14 +11,24 @@ from train import launch
 def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path, capsys):
     path = tmp_path / "bench.json"
     environment = dict(os.environ)
-    bench.main(["--batch", "2", "--cases", "policy-obs", "--env-steps", "100", "--repeats", "2", "--json", str(path)])
+    # The plain case runs in the plot's test below; this one with keys of another PRNG.
+    bench.main(["--batch", "2", "--cases", "policy-obs@rbg", "--env-steps", "100", "--repeats", "2", "--json",
+                str(path)])
     assert dict(os.environ) == environment  # no XLA_FLAGS for later subprocesses
     out = capsys.readouterr().out
     results = json.loads(path.read_text())["results"]
     (r,) = results
-    assert (r["case"], r["num_envs"], r["num_steps"]) == ("policy-obs", 2, 50)
+    assert (r["case"], r["num_envs"], r["num_steps"]) == ("policy-obs@rbg", 2, 50)
     assert r["steps_per_s"] == pytest.approx(2 * 50 / r["best_s"], rel=1e-3)  # env-steps over the best run's time
-    assert f"best policy-obs: {r['steps_per_s']:,} env-steps/s at 2 envs" in out
+    assert f"best policy-obs@rbg: {r['steps_per_s']:,} env-steps/s at 2 envs" in out
+
+
+def test_bench_cases_take_a_prng_and_refuse_unknown_ones():
+    assert bench.split_case("crowd-8@unsafe_rbg") == ("crowd-8", "unsafe_rbg")
+    assert bench.split_case("policy-obs") == ("policy-obs", "threefry2x32")
+    assert bench.case_options("crowd-3@rbg") == {"lidar_mode": "nearest", "crowd": 3}
+    with pytest.raises(ValueError, match=r"cases: expected one of .* optionally @rbg or @unsafe_rbg, got 'policy-obs@philox'"):
+        bench.BenchConfig(cases=("policy-obs@philox",))
 
 
 def test_bench_plot_sweeps_envs_and_crowd_sizes_into_one_png(tmp_path, monkeypatch, capsys):
