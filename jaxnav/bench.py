@@ -64,7 +64,7 @@ def case_options(case: str) -> dict:
 def known(case: str) -> bool:
     case, prng = split_case(case)
     n = case.removeprefix("crowd-")
-    return bool(prng) and case in CASES or (n != case and n.isdigit() and 1 <= int(n) <= MAX_CROWD)
+    return bool(prng) and (case in CASES or (n != case and n.isdigit() and 1 <= int(n) <= MAX_CROWD))
 
 
 def measure(case: str, num_envs: int, num_steps: int, repeats: int = 3, scenario: str = "paper",
@@ -182,10 +182,11 @@ def main(argv=None) -> None:
     device = jax.devices()[0]
     print(f"jaxnav.bench on {jax.device_count()} {device.platform} device(s) "
           f"({platform.machine()}, {os.cpu_count()} cores), jax {jax.__version__}")
-    width = max(12, *(len(c) for c, _ in plan(args)))
+    runs = plan(args)
+    width = max(12, *(len(c) for c, _ in runs))
     print(f"{'case':<{width}} {'envs':>6} {'devices':>7} {'steps':>6} {'compile s':>10} {'run s':>8} {'env-steps/s':>13}")
     results = []
-    for case, b in plan(args):
+    for case, b in runs:
         steps = steps_for(b, args.env_steps)
         r = measure(case, b, steps, args.repeats, max_devices=args.devices)
         results.append(r)

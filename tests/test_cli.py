@@ -27,8 +27,9 @@ def test_bench_cases_take_a_prng_and_refuse_unknown_ones():
     assert bench.split_case("crowd-8@unsafe_rbg") == ("crowd-8", "unsafe_rbg")
     assert bench.split_case("policy-obs") == ("policy-obs", "threefry2x32")
     assert bench.case_options("crowd-3@rbg") == {"lidar_mode": "nearest", "crowd": 3}
-    with pytest.raises(ValueError, match=r"cases: expected one of .* optionally @rbg or @unsafe_rbg, got 'policy-obs@philox'"):
-        bench.BenchConfig(cases=("policy-obs@philox",))
+    for case in ("policy-obs@philox", "crowd-8@philox"):
+        with pytest.raises(ValueError, match=rf"cases: expected one of .* optionally @rbg or @unsafe_rbg, got '{case}'"):
+            bench.BenchConfig(cases=(case,))
 
 
 def test_bench_plot_sweeps_envs_and_crowd_sizes_into_one_png(tmp_path, monkeypatch, capsys):
