@@ -12,9 +12,10 @@ distance error as the paper's reward weighs it, the bearing, time out of sight a
 margins). A receding-horizon search, so what it wins is winnable; what it loses is either a
 defect of the benchmark or beyond this search (docs/training.md: Which failures can be won).
 
-`python -m jaxnav.oracle` runs it (with the ideal detector and perfect association) beside the
-PD, the baseline and actor checkpoints on the same starts and prints, per cause of failure, how
-many of each controller's failed episodes the oracle wins.
+`python -m jaxnav.oracle` runs it (with the ideal detector and perfect association, or with
+`--perception shipped` the controllers' own) beside the PD, the baseline and actor checkpoints
+on the same starts and prints, per cause of failure, how many of each controller's failed
+episodes the oracle wins.
 """
 
 from __future__ import annotations
@@ -32,10 +33,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jaxnav import baseline, crowd, flags, lidar, pedestrian, robot, seeds
+from jaxnav import baseline, camera, crowd, flags, lidar, pedestrian, robot, seeds
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import EnvConfig, Params, Sim, _on_map, _walk_speed, make_env
-from jaxnav.policies import make_pd_policy, toward
+from jaxnav.policies import PDGains, make_pd_policy, toward
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes
 from jaxnav.rollout import episodes as run_episodes
@@ -62,6 +63,7 @@ class OracleConfig:
     lost_margin: int = 3  # steps kept below the lost time
     k_bearing: float = 2.0  # cost per rad^2 of the person's bearing (centring)
     k_unseen: float = 0.5  # cost per check with the person out of sight
+    with_pd: bool = struct.field(pytree_node=False, default=False)  # one more manoeuvre: the PD's law on the true box and distance
 
 
 BIG = 1e4  # a manoeuvre that breaks a rule costs this, more the sooner it does
@@ -108,8 +110,8 @@ def crowd_ahead(params: Params, sim: Sim, ped_xy: jnp.ndarray, horizon: int) -> 
 
 def _manoeuvres(oracle: OracleConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
     """Targets (M, 2) v, w, how many steps each is held (M,) and what follows it (M,): 0
-    pursuit of the person, 1 trailing along their route; the first two are those from the start
-    (held 0 steps)."""
+    pursuit of the person, 1 trailing along their route, 2 the PD's law (`with_pd`); the first
+    two (three) are those from the start (held 0 steps)."""
     v, w = jnp.meshgrid(jnp.asarray(oracle.v_targets), jnp.asarray(oracle.w_targets), indexing="ij")
     grid = jnp.stack([v.ravel(), w.ravel()], -1)
     m = grid.shape[0] * len(oracle.holds)
@@ -117,6 +119,9 @@ def _manoeuvres(oracle: OracleConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
     holds = jnp.concatenate([jnp.zeros(2, jnp.int32)]
                             + [jnp.full(grid.shape[0], n, jnp.int32) for n in oracle.holds] * 2)
     then = jnp.concatenate([jnp.array([0, 1]), jnp.zeros(m, jnp.int32), jnp.ones(m, jnp.int32)])
+    if oracle.with_pd:
+        targets, holds, then = (jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)]) for x in (targets, holds, then))
+        then = then.at[-1].set(2)
     return targets, holds, then
 
 
@@ -130,6 +135,18 @@ def pursuit(params: Params, oracle: OracleConfig, pose, person_xy, person_speed,
     bearing = jnp.arctan2(py, px)
     v = jnp.clip(person_speed + oracle.k_gap * gap, 0.0, params.robot.v_max) * jnp.maximum(jnp.cos(bearing), 0.0)
     return jnp.stack([v, jnp.clip(oracle.k_turn * bearing, -params.robot.w_max, params.robot.w_max)])
+
+
+def pd_on_truth(params: Params, pose, person_xy) -> jnp.ndarray:
+    """Target speeds (2,) v, w of the PD's law (`jaxnav.policies.PDGains`' defaults, without its
+    obstacle rule) on the person's true box column and distance from `pose`."""
+    gains = PDGains()
+    px, py = lidar.to_frame(person_xy[0], person_xy[1], pose)
+    box, _ = camera.project_body(params, px, py)
+    x_box = 0.5 * (box[0] + box[2])
+    d_ped = jnp.sqrt(px * px + py * py) - params.person.ped_radius
+    return jnp.stack([gains.v_ff + gains.kp_d * (d_ped - params.task.d_target),
+                      -gains.kp_x * (x_box - params.task.x_target)])
 
 
 def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> jnp.ndarray:
@@ -158,6 +175,8 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
             pose, vel = carry
             chase = jnp.where(then == 0, pursuit(params, oracle, pose, before[k], walking[k]),
                               pursuit(params, oracle, pose, before[k], walking[k], carrots[k]))
+            if oracle.with_pd:
+                chase = jnp.where(then == 2, pd_on_truth(params, pose, before[k]), chase)
             aim = jnp.where(k < hold, target, chase)
             vel = robot.apply_action(vel, toward(params, vel, aim), params.robot)
             pose = robot.integrate(pose, vel, params.robot.dt)
@@ -254,6 +273,9 @@ def failures_won(cause: np.ndarray, oracle_cause: np.ndarray) -> dict[str, tuple
             for c in sorted(set(cause.tolist()) - {int(Cause.PATH_END)})}
 
 
+PERCEPTIONS = ("ideal", "shipped")  # --perception
+
+
 @dataclasses.dataclass(frozen=True)
 class OracleRun:
     """Settings of `python -m jaxnav.oracle` (each is a flag of the same name, `_` written `-`)."""
@@ -263,16 +285,28 @@ class OracleRun:
     crowd: int = 0
     """Other pedestrians walking in every episode."""
     policies: str = "pd"
-    """Comma-separated controllers whose failures are looked up: pd (the PD expert), pd-ideal (the PD with the ideal detector), baseline (jaxnav.baseline on the track and 8 LIDAR sectors) or an actor checkpoint directory."""
+    """Comma-separated controllers whose failures are looked up: pd (the PD expert), pd-ideal (the PD with the ideal detector), pd-track (the PD with its box associated by the person's track, as in the main job), baseline (jaxnav.baseline on the track and 8 LIDAR sectors) or an actor checkpoint directory."""
     episodes: int = 1000
     """Episodes, one per env (evaluation stream)."""
     seed: int = 0
     """Seed of the evaluation stream."""
     json: str = ""
     """Also write the table to this JSON file; empty: none."""
+    perception: str = "ideal"
+    """What makes the oracle's own boxes, depth reads and association, and so its lost, too_far and too_close: 'ideal' (the ideal detector, the box always the person's) or 'shipped' (the controllers' perception: the shipped noise model, the box associated by the person's track, as in the main job)."""
+    k_bearing: float = OracleConfig().k_bearing
+    """The oracle's cost per rad^2 of the person's bearing: how hard it keeps them centred (the shipped noise model boxes a person off-centre less often)."""
+    view_margin: float = OracleConfig().view_margin
+    """rad inside the camera's half field of view where the oracle counts the person as seen."""
+    with_pd: bool = False
+    """Also try the PD's law on the true box and distance as a manoeuvre (the oracle then drives as the PD does unless it foresees the PD's course breaking a rule sooner, or costing more)."""
 
     def __post_init__(self):
         flags.integer("episodes", self.episodes, 1)
+        flags.require("perception", self.perception, self.perception in PERCEPTIONS, " or ".join(map(repr, PERCEPTIONS)))
+        flags.require("k_bearing", self.k_bearing, flags.finite(self.k_bearing) and self.k_bearing >= 0, "a number >= 0")
+        flags.require("view_margin", self.view_margin, flags.finite(self.view_margin) and 0 <= self.view_margin < 0.5,
+                      "a number in [0, 0.5) rad (the camera's half field of view is 0.53 rad)")
         flags.integer("seed", self.seed, 0)
         flags.integer("crowd", self.crowd, 0)
         names = flags.items(self.policies)
@@ -286,9 +320,9 @@ def _controller(name: str, env_of):
     if name in ("pd", "pd-ideal"):
         env = env_of(None if name == "pd" else GaussianDetector())
         return env, make_pd_policy(env.params)
-    if name == "baseline":
+    if name in ("baseline", "pd-track"):
         env = env_of(None, **baseline.OBSERVATION)
-        return env, baseline.make_baseline(env)
+        return env, baseline.make_baseline(env) if name == "baseline" else make_pd_policy(env.params)
     from train.checkpoint import load_actor
 
     policy, _, settings = load_actor(name)
@@ -307,19 +341,23 @@ def main(argv=None) -> None:
 
     try:
         controllers = {name: _controller(name, env_of) for name in flags.items(args.policies)}
-        env = env_of(GaussianDetector(), association="truth")
+        env = (env_of(GaussianDetector(), association="truth") if args.perception == "ideal"
+               else env_of(None, **baseline.OBSERVATION))
     except (ScenarioError, ValueError) as e:
         sys.exit(f"error: {e}")
     except CheckpointError as e:
-        sys.exit(f"error: --policies: expected pd, pd-ideal, baseline or a checkpoint directory: {e}")
+        sys.exit(f"error: --policies: expected pd, pd-ideal, pd-track, baseline or a checkpoint directory: {e}")
     key = seeds.stream(args.seed, "evaluation")
     t0 = time.perf_counter()
-    oracle_cause = episodes(env, key, args.episodes).cause
+    searched = OracleConfig(k_bearing=args.k_bearing, view_margin=args.view_margin, with_pd=args.with_pd)
+    oracle_cause = episodes(env, key, args.episodes, oracle=searched).cause
     won = oracle_cause == Cause.PATH_END
     ends = {c.name.lower(): int(np.sum(oracle_cause == c)) for c in Cause if np.any(oracle_cause == c)}
-    print(f"oracle on {args.scenario}, {args.crowd} others: {won.mean():.1%} of {args.episodes} "
+    seen_by = "" if args.perception == "ideal" else ", the controllers' perception"
+    print(f"oracle on {args.scenario}, {args.crowd} others{seen_by}: {won.mean():.1%} of {args.episodes} "
           f"({time.perf_counter() - t0:.0f} s); ends: " + ", ".join(f"{c} {n}" for c, n in ends.items()))
-    table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes, "oracle": ends,
+    table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes, "perception": args.perception,
+             "k_bearing": args.k_bearing, "view_margin": args.view_margin, "with_pd": args.with_pd, "oracle": ends,
              "controllers": {}, "oracle_causes": [Cause(int(c)).name.lower() for c in oracle_cause]}
     width = max(len("controller"), *(len(name) for name in controllers))
     print(f"  {'controller':<{width}} {'cause':<17} {'failed':>7} {'oracle wins':>12}")

@@ -1,6 +1,7 @@
 """What a real follower perceives (the track, the LIDAR's sectors, the stacked history), the
 baseline on it, the oracle and the start rule that keeps every episode winnable."""
 
+import json
 import math
 
 import jax
@@ -209,7 +210,45 @@ def test_oracle_command_refuses_bad_policies_before_work(tmp_path, capsys):
     assert "policies: expected a comma-separated list without repeats" in capsys.readouterr().err
     with pytest.raises(SystemExit) as e:
         oracle.main(["--policies", str(tmp_path), "--scenario", "paper", "--episodes", "1"])
-    assert "expected pd, pd-ideal, baseline or a checkpoint directory" in str(e.value)
+    assert "expected pd, pd-ideal, pd-track, baseline or a checkpoint directory" in str(e.value)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--perception", "truth"], "perception: expected 'ideal' or 'shipped', got 'truth'"),
+    (["--k-bearing", "-1"], "k_bearing: expected a number >= 0, got -1.0"),
+    (["--view-margin", "0.6"], "view_margin: expected a number in [0, 0.5) rad"),
+])
+def test_oracle_command_refuses_bad_search_settings_before_work(argv, message, capsys):
+    with pytest.raises(SystemExit):
+        oracle.main(argv)
+    assert message in capsys.readouterr().err
+
+
+def test_the_oracles_pd_manoeuvre_is_the_pds_law_on_the_truth():
+    params = make_env("paper").params
+    plain = oracle._manoeuvres(oracle.OracleConfig())
+    targets, holds, then = oracle._manoeuvres(oracle.OracleConfig(with_pd=True))
+    assert targets.shape[0] == plain[0].shape[0] + 1 and (int(holds[-1]), int(then[-1])) == (0, 2)
+    assert np.array_equal(then[:-1], plain[2])
+    pose = jnp.array([1.0, 2.0, 0.5])
+    ahead = pose[:2] + 3.0 * jnp.array([math.cos(0.5), math.sin(0.5)])
+    v, w = oracle.pd_on_truth(params, pose, ahead)
+    gains = oracle.PDGains()
+    expected_v = gains.v_ff + gains.kp_d * (3.0 - params.person.ped_radius - params.task.d_target)
+    assert float(v) == pytest.approx(expected_v, abs=1e-4)
+    assert abs(float(w)) < 1e-3 + gains.kp_x * abs(params.camera.davis.cx - params.task.x_target)
+    left = pose[:2] + 3.0 * jnp.array([math.cos(0.8), math.sin(0.8)])
+    assert float(oracle.pd_on_truth(params, pose, left)[1]) > 0.1  # the person to the left: turn left
+
+
+@pytest.mark.slow
+def test_the_oracle_runs_in_the_controllers_perception(tmp_path):
+    out = tmp_path / "table.json"
+    oracle.main(["--scenario", "procedural:3", "--crowd", "2", "--episodes", "2", "--perception", "shipped",
+                 "--k-bearing", "50", "--view-margin", "0.3", "--with-pd", "--policies", "pd-track", "--json", str(out)])
+    table = json.loads(out.read_text())
+    assert (table["perception"], table["k_bearing"], table["view_margin"]) == ("shipped", 50.0, 0.3)
+    assert table["with_pd"] and len(table["oracle_causes"]) == 2 and set(table["controllers"]) == {"pd-track"}
 
 
 def test_the_shared_evaluation_runs_the_baseline_among_others(capsys):
