@@ -403,3 +403,25 @@ def test_the_default_run_trains_among_others_and_compares_at_each_crowd_size(tmp
     verdict = f"beats PD: {'yes' if report['beats_pd'] else 'no'} (the PD and the baseline at each of 0, 2 others)"
     assert verdict in [line.strip() for line in lines]
     assert any(line.strip() == "among 2 others:" for line in lines)
+
+
+@pytest.mark.parametrize("observation, branches", [({"track": True, "sectors": 8}, 3), ({}, 2)])
+def test_one_run_picks_each_controllers_action(observation, branches):
+    from jaxnav import baseline
+    from jaxnav.env import make_env
+    from jaxnav.policies import make_pd_policy
+    from train.networks import Actor
+
+    env = make_env("procedural:3", crowd=2, **observation)
+    obs = jax.jit(env.reset)(jax.random.key(0)).obs + 0.1
+    actor = Actor((30, 30), env.obs_names)
+    params = actor.init(jax.random.key(1), obs)
+    pd = make_pd_policy(env.params)
+    policy = jax.jit(ddpg.one_run(env, pd, lambda p, o, k: actor.apply(p, o)))
+    key = jax.random.key(2)
+    expected = {ddpg.PD_RUN: pd(obs, key), ddpg.ACTOR_RUN: actor.apply(params, obs)}
+    if branches == 3:
+        expected[ddpg.BASELINE_RUN] = baseline.make_baseline(env)(obs, key)
+    for which, action in expected.items():
+        np.testing.assert_allclose(policy((np.int32(which), params), obs, key), action, atol=1e-6)
+    assert not np.allclose(expected[ddpg.PD_RUN], expected[ddpg.ACTOR_RUN])

@@ -20,6 +20,7 @@ import traceback
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 from jaxnav.env import EnvConfig, make_env, obs_names, observation_of, with_config
@@ -199,6 +200,9 @@ def train(config: DDPGConfig, log=print) -> dict:
         """The actor as a params-taking policy: periodic evaluations share one compiled run."""
         return learner.actor.apply(params, obs)
 
+    controllers = one_run(env, pd, apply_actor)
+    template = jax.device_get(actor_params)  # the actor's params where a branch ignores them
+
     manager = ocp.CheckpointManager(out / "checkpoints", options=ocp.CheckpointManagerOptions(
         max_to_keep=2, enable_async_checkpointing=False))
     metrics_file = out / "metrics.jsonl"
@@ -208,7 +212,7 @@ def train(config: DDPGConfig, log=print) -> dict:
         return {str(k): _brief(evaluate(e, policy, config.eval_episodes, config.seed, purpose="selection",
                                         params=params)) for k, e in per_crowd.items()}
 
-    pd_reference = select(pd) if primary else None
+    pd_reference = select(controllers, (np.int32(PD_RUN), template)) if primary else None
 
     if config.resume:
         step = manager.latest_step()
@@ -272,7 +276,7 @@ def train(config: DDPGConfig, log=print) -> dict:
                 f"critic {row['critic_loss']:.4f}  Q {row['q']:7.2f}  "
                 f"episodes {row['episodes']:4d} success {row['train_success_rate'] or 0:.0%}  {elapsed:5.0f} s")
         if primary and (call % eval_calls == 0 or call == config.num_calls):
-            ev = select(apply_actor, jax.device_get(state.agent.actor))
+            ev = select(controllers, (np.int32(ACTOR_RUN), jax.device_get(state.agent.actor)))
             row["eval"] = ev
             line += f"  | eval {_sizes(ev)}"
             if host["best"] is None or kept_better(ev, host["best"]["eval"], pd_reference):
@@ -301,7 +305,7 @@ def train(config: DDPGConfig, log=print) -> dict:
                    {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps),
                     "crowd": config.crowd},
                    env.observation)
-        report = _final_report(config, final_envs, pd, apply_actor, out, host, actor_source, log)
+        report = _final_report(config, final_envs, controllers, out, host, actor_source, log)
     distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
     return report
 
@@ -310,6 +314,27 @@ def _save(manager, state, host) -> None:
     manager.save(host["call"], args=ocp.args.Composite(state=ocp.args.StandardSave(state),
                                                         host=ocp.args.JsonSave(host)), force=True)
     manager.wait_until_finished()
+
+
+PD_RUN, ACTOR_RUN, BASELINE_RUN = 0, 1, 2  # the branches of one_run's policy
+
+
+def one_run(env, pd, apply_actor):
+    """One params-taking policy for the PD, the actor (`apply_actor(params, obs, key)`) and,
+    where `env` observes what it needs, the baseline: its params are (the branch: PD_RUN,
+    ACTOR_RUN or BASELINE_RUN, the actor's params). Controllers evaluated on one env then share
+    one compiled run: XLA compiles the env's step once per env instead of once per controller
+    (about 15 s each among others on this CPU)."""
+    branches = [lambda actor, obs, key: pd(obs, key), apply_actor]
+    if all(env.observation[name] == v for name, v in baseline.OBSERVATION.items()):
+        base = baseline.make_baseline(env)
+        branches.append(lambda actor, obs, key: base(obs, key))
+
+    def policy(params, obs, key):
+        which, actor = params
+        return jax.lax.switch(which, branches, actor, obs, key)
+
+    return policy
 
 
 def _final_envs(config: DDPGConfig, per_crowd: dict) -> dict:
@@ -330,13 +355,13 @@ def _crowd_name(k: int) -> str:
     return "alone" if k == 0 else f"among {k} others"
 
 
-def _final_report(config: DDPGConfig, envs: dict, pd, apply_actor, out: pathlib.Path, host: dict, actor_source: str,
+def _final_report(config: DDPGConfig, envs: dict, controllers, out: pathlib.Path, host: dict, actor_source: str,
                   log) -> dict:
     """The kept actor beside the PD, the baseline and the initial (BC) actor on the final
     evaluation episodes (on `config.final_scenario`, by default the held-out maps), once per
     crowd size of `config.final_crowds`. It beats the PD where it beats both the PD and the
-    baseline (`beats`) at every one of them. The two actors (the learner's network,
-    `apply_actor(params, obs, key)`) share one compiled run per crowd size."""
+    baseline (`beats`) at every one of them. They share one compiled run per crowd size
+    (`controllers`, `one_run`'s policy), the baseline too where it reads the actor's env."""
     report = {"config": _config_json(config), "kept": host["best"], "beat_pd": host["beat_pd"],
               "training_s": round(host["elapsed_s"], 1)}
     if config.final_episodes == 0:
@@ -352,13 +377,15 @@ def _final_report(config: DDPGConfig, envs: dict, pd, apply_actor, out: pathlib.
         f"{'rms e_x px':>12}{'rms e_d m':>11}")
     finals, verdicts = {}, {}
     for k, (env, baseline_env) in envs.items():
-        controllers = {"PD": (env, pd, None),
-                       "baseline": (baseline_env, baseline.make_baseline(baseline_env), None)}
+        runs = {"PD": (env, controllers, (np.int32(PD_RUN), kept))}
+        if baseline_env is env:
+            runs["baseline"] = (env, controllers, (np.int32(BASELINE_RUN), kept))
+        else:
+            runs["baseline"] = (baseline_env, baseline.make_baseline(baseline_env), None)
         if initial is not None:
-            controllers["BC" if config.init_actor == "bc" else "initial actor"] = (env, apply_actor, initial)
-        controllers[rl_name] = (env, apply_actor, kept)
-        results = {name: evaluate(e, p, config.final_episodes, seed=0, params=a)
-                   for name, (e, p, a) in controllers.items()}
+            runs["BC" if config.init_actor == "bc" else "initial actor"] = (env, controllers, (np.int32(ACTOR_RUN), initial))
+        runs[rl_name] = (env, controllers, (np.int32(ACTOR_RUN), kept))
+        results = {name: evaluate(e, p, config.final_episodes, seed=0, params=a) for name, (e, p, a) in runs.items()}
         log(f"  {_crowd_name(k)}:")
         for name, r in results.items():
             log(f"  {name:<14}{r['success_rate']:>9.1%}{r['mean_return']:>10.0f}{r['mean_abs_e_x_px']:>15.3f}"
