@@ -326,7 +326,7 @@ def one_run(env, pd, apply_actor):
     one compiled run: XLA compiles the env's step once per env instead of once per controller
     (about 15 s each among others on this CPU)."""
     branches = [lambda actor, obs, key: pd(obs, key), apply_actor]
-    if all(env.observation[name] == v for name, v in baseline.OBSERVATION.items()):
+    if _reads_baselines_observation(env):
         base = baseline.make_baseline(env)
         branches.append(lambda actor, obs, key: base(obs, key))
 
@@ -335,6 +335,11 @@ def one_run(env, pd, apply_actor):
         return jax.lax.switch(which, branches, actor, obs, key)
 
     return policy
+
+
+def _reads_baselines_observation(env) -> bool:
+    """Whether `env` observes what jaxnav.baseline is run with (baseline.OBSERVATION)."""
+    return all(env.observation[name] == v for name, v in baseline.OBSERVATION.items())
 
 
 def _final_envs(config: DDPGConfig, per_crowd: dict) -> dict:
@@ -347,8 +352,8 @@ def _final_envs(config: DDPGConfig, per_crowd: dict) -> dict:
     if config.final_scenario:
         base = make_env(config.final_scenario, **observation_of(config))
         per_crowd = {k: with_config(base, crowd=k, crowd_min=None) for k in config.final_crowds}
-    return {k: (mine, mine if all(mine.observation[name] == v for name, v in baseline.OBSERVATION.items())
-                else with_config(mine, stack=1, **baseline.OBSERVATION)) for k, mine in per_crowd.items()}
+    return {k: (mine, mine if _reads_baselines_observation(mine) else with_config(mine, stack=1, **baseline.OBSERVATION))
+            for k, mine in per_crowd.items()}
 
 
 def _crowd_name(k: int) -> str:
