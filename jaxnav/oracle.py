@@ -36,7 +36,7 @@ from flax import struct
 from jaxnav import baseline, camera, crowd, flags, lidar, pedestrian, robot, seeds
 from jaxnav.detection import GaussianDetector
 from jaxnav.env import EnvConfig, Params, Sim, _on_map, _walk_speed, make_env
-from jaxnav.policies import PDGains, make_pd_policy, toward
+from jaxnav.policies import PDGains, _pd_targets, make_pd_policy, toward
 from jaxnav.reward import Cause
 from jaxnav.rollout import Episodes
 from jaxnav.rollout import episodes as run_episodes
@@ -137,16 +137,14 @@ def pursuit(params: Params, oracle: OracleConfig, pose, person_xy, person_speed,
     return jnp.stack([v, jnp.clip(oracle.k_turn * bearing, -params.robot.w_max, params.robot.w_max)])
 
 
-def pd_on_truth(params: Params, pose, person_xy) -> jnp.ndarray:
+def pd_on_truth(params: Params, pose, vel, person_xy) -> jnp.ndarray:
     """Target speeds (2,) v, w of the PD's law (`jaxnav.policies.PDGains`' defaults, without its
-    obstacle rule) on the person's true box column and distance from `pose`."""
-    gains = PDGains()
+    obstacle rule) at speeds `vel` on the person's true box column and distance from `pose`."""
     px, py = lidar.to_frame(person_xy[0], person_xy[1], pose)
     box, _ = camera.project_body(params, px, py)
     x_box = 0.5 * (box[0] + box[2])
     d_ped = jnp.sqrt(px * px + py * py) - params.person.ped_radius
-    return jnp.stack([gains.v_ff + gains.kp_d * (d_ped - params.task.d_target),
-                      -gains.kp_x * (x_box - params.task.x_target)])
+    return jnp.stack(_pd_targets(PDGains(), params, jnp.stack([vel[0], vel[1], x_box, d_ped])))
 
 
 def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> jnp.ndarray:
@@ -176,7 +174,7 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
             chase = jnp.where(then == 0, pursuit(params, oracle, pose, before[k], walking[k]),
                               pursuit(params, oracle, pose, before[k], walking[k], carrots[k]))
             if oracle.with_pd:
-                chase = jnp.where(then == 2, pd_on_truth(params, pose, before[k]), chase)
+                chase = jnp.where(then == 2, pd_on_truth(params, pose, vel, before[k]), chase)
             aim = jnp.where(k < hold, target, chase)
             vel = robot.apply_action(vel, toward(params, vel, aim), params.robot)
             pose = robot.integrate(pose, vel, params.robot.dt)

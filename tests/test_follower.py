@@ -232,13 +232,13 @@ def test_the_oracles_pd_manoeuvre_is_the_pds_law_on_the_truth():
     assert np.array_equal(then[:-1], plain[2])
     pose = jnp.array([1.0, 2.0, 0.5])
     ahead = pose[:2] + 3.0 * jnp.array([math.cos(0.5), math.sin(0.5)])
-    v, w = oracle.pd_on_truth(params, pose, ahead)
+    v, w = oracle.pd_on_truth(params, pose, jnp.array([0.6, 0.0]), ahead)
     gains = oracle.PDGains()
     expected_v = gains.v_ff + gains.kp_d * (3.0 - params.person.ped_radius - params.task.d_target)
     assert float(v) == pytest.approx(expected_v, abs=1e-4)
     assert abs(float(w)) < 1e-3 + gains.kp_x * abs(params.camera.davis.cx - params.task.x_target)
     left = pose[:2] + 3.0 * jnp.array([math.cos(0.8), math.sin(0.8)])
-    assert float(oracle.pd_on_truth(params, pose, left)[1]) > 0.1  # the person to the left: turn left
+    assert float(oracle.pd_on_truth(params, pose, jnp.array([0.6, 0.0]), left)[1]) > 0.1  # the person to the left: turn left
 
 
 @pytest.mark.slow
