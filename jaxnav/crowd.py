@@ -60,11 +60,15 @@ class CrowdParams:
     # The robot's box: the one nearest the last, within a gate that opens while none is taken (ours; jaxnav.env.associate)
     assoc_gate_px: float = 50.0  # px, the gate right after a step with a box
     assoc_gate_growth_px: float = 25.0  # px added per step without one
+    # With the person's track (EnvConfig.track), the gate instead: this many spreads of the column the
+    # track predicts (jaxnav.track.column_sigma; 0: the growing gate above). Chosen on the training maps (docs/world.md).
+    assoc_gate_sigmas: float = 12.0
 
     def check(self) -> None:
         """ValueError naming the first field out of its range."""
         checks.fields(self, pairs=("crowd_speed_range",), positive=("crowd_radius", "sf_tau", "sf_sigma", "sf_r", "sf_view"),
-                      non_negative=("crowd_lane", "sf_v0", "sf_u0", "assoc_gate_px", "assoc_gate_growth_px"),
+                      non_negative=("crowd_lane", "sf_v0", "sf_u0", "assoc_gate_px", "assoc_gate_growth_px",
+                                    "assoc_gate_sigmas"),
                       fractions=("sf_behind",))
         lo, hi = self.crowd_speed_range
         checks.need(self, "crowd_speed_range", 0 < lo and hi <= MAX_WALK_SPEED, f"speeds in (0, {MAX_WALK_SPEED:g}] m/s")

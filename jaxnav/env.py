@@ -199,11 +199,13 @@ def target_of(params: Params, sim: Sim) -> camera.Target:
     return people_of(params, sim)[0]
 
 
-def associate(params: Params, last_x, unassociated, detected, x_box, box_on) -> tuple[jnp.ndarray, ...]:
+def associate(params: Params, last_x, unassociated, detected, x_box, box_on, spread=None) -> tuple[jnp.ndarray, ...]:
     """The robot's box among the step's candidates: the one nearest the last box taken (`last_x`
     px), if within the gate assoc_gate_px + assoc_gate_growth_px x `unassociated` (steps since a
     box was last taken). After a miss the gate widens, so a lost track takes whichever box is
-    nearest: on a crossing the box may stay on someone else until they leave the gate.
+    nearest: on a crossing the box may stay on someone else until they leave the gate. With the
+    person's track, `last_x` is the column it predicts and `spread` that column's spread [px]
+    (`track.column_sigma`): the gate is then assoc_gate_sigmas spreads (where that is above 0).
 
     Args:
       detected, x_box, box_on: (C,) the candidates: reported, centre column [px], whom on.
@@ -214,7 +216,11 @@ def associate(params: Params, last_x, unassociated, detected, x_box, box_on) -> 
     nearest = jnp.min(dist)
     # The first candidate at the minimum; a min over indices vectorises, argmin does not.
     i = jnp.min(jnp.where(dist == nearest, jnp.arange(dist.shape[0]), dist.shape[0] - 1))
-    taken = nearest <= params.others.assoc_gate_px + params.others.assoc_gate_growth_px * unassociated
+    gate = params.others.assoc_gate_px + params.others.assoc_gate_growth_px * unassociated
+    if spread is not None:
+        sigmas = params.others.assoc_gate_sigmas
+        gate = jnp.where(sigmas > 0, sigmas * spread, gate)
+    taken = nearest <= gate
     return taken, x_box[i], jnp.where(taken, box_on[i], -1)
 
 
@@ -260,10 +266,11 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
             track.predict(jnp, params.tracking, geo, tracked, vel[0], vel[1]))
     if n and config.association == "box":
         more, tracker = params.detector.sample_crowd(u[k:], views, tracker)
-        last_x = held[0] if tracked is None else track.column(jnp, geo, tracked)
+        last_x, spread = (held[0], None) if tracked is None else (
+            track.column(jnp, geo, tracked), track.column_sigma(jnp, params.tracking, geo, tracked))
         detected, x_det, box_on = associate(
             params, last_x, unassociated, jnp.concatenate([det.detected[None], more.detected]),
-            jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]))
+            jnp.concatenate([det.x_box[None], more.x_box]), jnp.concatenate([box_on[None], more.on]), spread)
     column = jnp.clip(x_det, 0.0, params.camera.davis.width)
     read, _ = camera.read_depth(params, local, column, target.row)
     depth = read + params.camera.depth_noise_2m * (read / 2.0) ** 2 * noise[0]

@@ -179,6 +179,16 @@ def column(xp, geo: Geometry, state: TrackState):
     return geo.cx - geo.fx * state.mean[1] / x
 
 
+def column_sigma(xp, tp: TrackParams, geo: Geometry, state: TrackState):
+    """() px: the spread of the next box's column about `column`: the track's position
+    uncertainty seen through the camera, and the box's own error."""
+    x = xp.maximum(state.mean[0], 0.05)
+    jx, jy = geo.fx * state.mean[1] / (x * x), -geo.fx / x
+    p = state.cov
+    var = jx * jx * p[0, 0] + 2 * jx * jy * p[0, 1] + jy * jy * p[1, 1]
+    return xp.sqrt(var + tp.box_sigma_px ** 2)
+
+
 def features(xp, geo: Geometry, state: TrackState):
     """(5,) what the policy sees of the track (FEATURES): range [m] to the person's centre,
     bearing [rad], range rate [m/s], position uncertainty [m] (the root of the position

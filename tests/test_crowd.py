@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxnav import ExternalDetector, GaussianDetector, camera, crowd, lidar, make_env
-from jaxnav.env import _sense_target, observe
+from jaxnav.env import _sense_target, associate, observe
 from jaxnav.pedestrian import locate
 from jaxnav.policies import follower
 from jaxnav.reward import Cause
@@ -123,6 +123,7 @@ def test_step_with_a_crowd_compiles_once():
     (dict(sf_behind=2.0), r"sf_behind: expected a number in \[0, 1\]"),
     (dict(crowd=2, detector=ExternalDetector()), r"detector: with a crowd, expected ExternalDetector\(boxes=M\)"),
     (dict(crowd=2, assoc_gate_px=-1.0), "assoc_gate_px: expected a number >= 0"),
+    (dict(crowd=2, assoc_gate_sigmas=-1.0), "assoc_gate_sigmas: expected a number >= 0"),
 ])
 def test_bad_crowd_settings_name_the_field(overrides, match):
     with pytest.raises(ValueError, match=match):
@@ -184,6 +185,22 @@ def test_the_association_switches_to_someone_crossing_in_front_and_comes_back_la
     back = first + int(np.argmax(on[first:] != 1))
     assert back - first >= 8  # and stays on them after they have passed (0.8 s and more)
     assert on[-1] == 0  # once they leave the image the gate opens and the box is the target's again
+
+
+def test_with_the_track_the_gate_is_spreads_of_its_predicted_column():
+    params = make_env("paper", crowd=2).params
+    sigmas = params.others.assoc_gate_sigmas
+    candidates = lambda *x: (jnp.ones(len(x), bool), jnp.asarray(x, jnp.float32), jnp.arange(len(x)))  # noqa: E731
+    for spread in (3.0, 9.0):
+        inside, outside = 173.0 + 0.99 * sigmas * spread, 173.0 - 1.01 * sigmas * spread
+        taken, x, on = associate(params, 173.0, 0, *candidates(outside, inside), spread)
+        assert bool(taken) and float(x) == pytest.approx(inside) and int(on) == 1
+        assert not bool(associate(params, 173.0, 0, *candidates(outside), spread)[0])
+    # 0 spreads: the growing gate of the boxes alone (50 px, 25 px more per step without a box).
+    no_sigmas = params.replace(others=params.others.replace(assoc_gate_sigmas=0.0))
+    assert bool(associate(no_sigmas, 173.0, 0, *candidates(222.0), 1.0)[0])
+    assert not bool(associate(no_sigmas, 173.0, 0, *candidates(224.0), 1.0)[0])
+    assert bool(associate(no_sigmas, 173.0, 1, *candidates(247.0), 1.0)[0])
 
 
 def test_walking_into_a_person_is_a_person_collision():

@@ -81,6 +81,17 @@ def test_a_person_crossing_behind_does_not_take_the_track():
     assert np.hypot(*(state.mean[:2] - (2.0, 0.0))) < 0.3
 
 
+def test_the_column_spread_is_the_tracks_position_seen_through_the_camera():
+    """track.column_sigma against the columns of positions drawn from the track's covariance."""
+    rng = np.random.default_rng(0)
+    state, _, _ = walk(track.init(np, TP, GEO, *box_of(2.0, 0.3)), (2.0, 0.3), (0.3, 0.4), 10, hidden=range(3, 10))
+    xy = rng.multivariate_normal(state.mean[:2], state.cov[:2, :2], 200_000)
+    columns = GEO.cx - GEO.fx * xy[:, 1] / xy[:, 0]
+    expected = math.sqrt(np.var(columns) + TP.box_sigma_px ** 2)
+    assert state.since == 7 and expected > 2 * TP.box_sigma_px  # it coasted: the spread is the track's
+    assert float(track.column_sigma(np, TP, GEO, state)) == pytest.approx(expected, rel=0.05)  # linearised: 3 % low here
+
+
 def test_track_jax_and_numpy_agree():
     state = track.init(np, TP, GEO, *box_of(2.0, -0.5))
     args = (0.4, 0.2, True, 190.0, 1.9)

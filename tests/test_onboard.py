@@ -96,10 +96,11 @@ def test_the_robots_association_is_the_envs():
     for _ in range(200):
         columns = rng.uniform(0, 346, rng.integers(1, 5))
         last, since = float(rng.uniform(0, 346)), int(rng.integers(0, 4))
+        spread = None if rng.uniform() < 0.5 else float(rng.uniform(1, 15))  # with the track: its gate
         taken, x, _ = associate(env.params, last, since, np.ones(len(columns), bool), columns.astype(np.float32),
-                                np.arange(len(columns)))
+                                np.arange(len(columns)), spread)
         i = robot_associate(columns, last, since, env.params.others.assoc_gate_px,
-                            env.params.others.assoc_gate_growth_px)
+                            env.params.others.assoc_gate_growth_px, spread, env.params.others.assoc_gate_sigmas)
         assert (i is not None) == bool(taken) and (i is None or np.isclose(columns[i], float(x)))
 
 

@@ -99,7 +99,7 @@ def robot_spec(settings: dict) -> dict:
             "lidar_fov": params.lidar.lidar_fov, "lidar_range_min": params.lidar.lidar_range_min,
             "lidar_range_max": params.lidar.lidar_range_max, "width_px": params.camera.davis.width,
             "associate": settings.get("crowd", 0) > 0, "gate_px": params.others.assoc_gate_px,
-            "gate_growth_px": params.others.assoc_gate_growth_px}
+            "gate_growth_px": params.others.assoc_gate_growth_px, "gate_sigmas": params.others.assoc_gate_sigmas}
 
 
 def export(checkpoint, onnx_path=None, numpy_path=None) -> dict:

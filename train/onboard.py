@@ -56,15 +56,18 @@ def scan_readings(scan, fov: float, sectors: int, r_max: float):
     return d_obs, theta_obs, near
 
 
-def associate(columns, last_x: float, unassociated: int, gate_px: float, growth_px: float):
+def associate(columns, last_x: float, unassociated: int, gate_px: float, growth_px: float,
+              spread: float | None = None, sigmas: float = 0.0):
     """The index of the box among `columns` (px) nearest `last_x`, if within the gate gate_px +
-    growth_px x `unassociated` (periods since one was last taken); None otherwise
-    (`jaxnav.env.associate`)."""
+    growth_px x `unassociated` (periods since one was last taken), or, given the track's
+    `spread` [px] of its predicted column and `sigmas` > 0, within `sigmas` spreads; None
+    otherwise (`jaxnav.env.associate`)."""
     if len(columns) == 0:
         return None
     dist = np.abs(np.asarray(columns, np.float64) - last_x)
     i = int(np.argmin(dist))
-    return i if dist[i] <= gate_px + growth_px * unassociated else None
+    gate = sigmas * spread if spread is not None and sigmas > 0 else gate_px + growth_px * unassociated
+    return i if dist[i] <= gate else None
 
 
 class Follower:
@@ -109,8 +112,10 @@ class Follower:
                 raise ValueError("observe: the first period of an episode needs a box of the person")
             taken = 0
         elif spec["associate"]:
-            last_x = self.held[0] if predicted is None else float(track.column(np, geo, predicted))
-            taken = associate(columns, last_x, self.unassociated, spec["gate_px"], spec["gate_growth_px"])
+            last_x, spread = (self.held[0], None) if predicted is None else (
+                float(track.column(np, geo, predicted)), float(track.column_sigma(np, tp, geo, predicted)))
+            taken = associate(columns, last_x, self.unassociated, spec["gate_px"], spec["gate_growth_px"],
+                              spread, spec.get("gate_sigmas", 0.0))  # exports before the track's gate: 0
         else:
             taken = 0 if boxes else None
         if taken is not None:
