@@ -66,6 +66,8 @@ def _params(path):
     ("sectors", 65, r"sectors: expected an integer in \[0, 64\]"),
     ("stack", 0, r"stack: expected an integer in \[1, 32\]"),
     ("anchor", -0.1, "anchor: expected a non-negative number"),
+    ("critic_hidden", (64, 0), "critic_hidden: expected one or more positive layer widths"),
+    ("critic_hidden", (), "critic_hidden: expected one or more positive layer widths"),
 ])
 def test_bad_config_names_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -25,7 +25,7 @@ from jax.sharding import PartitionSpec
 from jaxnav import flags
 from jaxnav.flags import integer
 from train import distributed
-from train.config import check_placement
+from train.config import CRITIC_HIDDEN, check_placement
 from train.ddpg import HIDDEN
 from train.learner import AXIS
 from train.networks import Actor, Critic
@@ -62,11 +62,12 @@ class BenchConfig:
         check_placement(self)
 
 
-def vector_sizes(hidden: tuple[int, ...] = HIDDEN, num_critics: int = 1) -> tuple[int, int]:
+def vector_sizes(hidden: tuple[int, ...] = HIDDEN, num_critics: int = 1,
+                 critic_hidden: tuple[int, ...] = CRITIC_HIDDEN) -> tuple[int, int]:
     """Floats in the learner's two all-reduced vectors per update: critic (loss, mean Q,
     gradients), actor (loss, gradients)."""
     obs, act = jnp.zeros((1, 6)), jnp.zeros((1, 2))
-    critic = jax.eval_shape(lambda k: jax.vmap(lambda k: Critic(hidden).init(k, obs, act))(
+    critic = jax.eval_shape(lambda k: jax.vmap(lambda k: Critic(critic_hidden).init(k, obs, act))(
         jax.random.split(k, num_critics)), jax.random.key(0))
     actor = jax.eval_shape(lambda k: Actor(hidden).init(k, jnp.zeros(6)), jax.random.key(0))
     count = lambda tree: sum(x.size for x in jax.tree.leaves(tree))  # noqa: E731

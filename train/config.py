@@ -12,6 +12,9 @@ from jaxnav.env import MAX_CROWD, EnvConfig, observation_of
 from jaxnav.flags import finite, integer, output_dir, require
 from jaxnav.maps import file_crowd
 
+CRITIC_HIDDEN = (128, 128)
+"""The critic's hidden layer widths by default (DDPGConfig.critic_hidden)."""
+
 PLACEMENT = ("coordinator", "num_processes", "process_id", "cluster_timeout_s")
 """Fields that say where a run computes, not what: a run resumes, and its processes agree, whatever
 they are (the result does not depend on how the shards are placed)."""
@@ -135,6 +138,12 @@ class DDPGConfig:
     """Adam learning rate of the critic (paper Table 1)."""
     tau: float = 0.001
     """Soft target update rate (paper Table 1)."""
+    critic_hidden: tuple[int, ...] = CRITIC_HIDDEN
+    """The critic's hidden layer widths (paper: 30, 30; the actor keeps the paper's 30, 30). Ours:
+    128, 128. On the held-out maps, from the main job's BC actor, 24M env-steps, 1000 episodes at
+    each size: 88.7 / 41.0 / 19.4 % success and 12136 / 5388 / 2835 return alone, with 4 and with 8
+    others, against 89.1 / 38.9 / 18.8 % and 10788 / 4800 / 2511 with 30, 30. 256, 256 stepped at
+    0.6x the env-steps/s and succeeded no more often on the selection episodes (docs/training.md)."""
     reward_scale: float = 0.01
     """Rewards are multiplied by this in the TD target: the paper's +-500 would put Q in the
     tens of thousands. A positive rescaling leaves the optimal policy unchanged."""
@@ -219,6 +228,9 @@ class DDPGConfig:
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) > 0,
                      "a positive number")
         require("gamma", self.gamma, finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
+        require("critic_hidden", self.critic_hidden, isinstance(self.critic_hidden, tuple) and bool(self.critic_hidden)
+                and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.critic_hidden),
+                "one or more positive layer widths")
         require("tau", self.tau, finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
         for name in ("target_noise", "target_noise_clip", "anchor"):
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) >= 0,
