@@ -231,6 +231,11 @@ def test_resumed_run_ends_where_an_uninterrupted_one_does(tmp_path, whole):
     saved.write_text(json.dumps(older))
     with pytest.raises(ddpg.RunError, match="crowd is 2 here but 0"):
         ddpg.train(dataclasses.replace(cut, resume=True, crowd=2), log=lambda line: None)
+    written = saved.read_text()
+    saved.write_text(json.dumps({k: v for k, v in older.items() if k != "critic_hidden"}))  # before --critic-hidden
+    with pytest.raises(ddpg.RunError, match=r"critic_hidden is \[128, 128\] here but \[30, 30\]"):
+        ddpg.train(dataclasses.replace(cut, resume=True), log=lambda line: None)
+    saved.write_text(written)
     moved = tmp_path / "moved"  # a run directory moved elsewhere resumes there
     (tmp_path / "cut").rename(moved)
     cut = dataclasses.replace(cut, out=str(moved))

@@ -63,10 +63,11 @@ def check_env_options(config, crowd: int) -> None:
 
 def as_saved_before(saved: dict) -> dict:
     """A run's saved config with the fields added since given the values it ran with: all its
-    `crowd` others in every episode, its final comparison with them, the paper's observation."""
+    `crowd` others in every episode, its final comparison with them, the paper's observation and
+    the paper's 30-30 critic."""
     crowd = saved.get("crowd", 0)
     return {"crowd": crowd, "crowd_min": crowd, "final_crowds": [crowd], "track": False, "sectors": 0, "stack": 1,
-            **saved}
+            "critic_hidden": [30, 30], **saved}
 
 
 def differing_field(a: dict, b: dict, skip: tuple[str, ...] = ()) -> str | None:
