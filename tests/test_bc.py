@@ -61,6 +61,8 @@ def test_bad_config_is_rejected_before_any_work():
         parse_config(["--batch-size", "0"])
     with pytest.raises(ValueError, match="teacher: expected 'pd' or 'eased'"):
         BCConfig(teacher="oracle")
+    with pytest.raises(ValueError, match="dagger"):
+        BCConfig(dagger=-1)
 
 
 def test_the_eased_teacher_labels_its_own_episodes():
@@ -75,6 +77,34 @@ def test_the_eased_teacher_labels_its_own_episodes():
     assert stats["kept"] >= 1 and len(obs) == stats["steps"]
     expected = jax.jit(jax.vmap(lambda o: eased_action(EasedGains(), env.params, o)))(obs)
     np.testing.assert_allclose(actions, expected, atol=1e-6)
+
+
+def test_dagger_labels_the_steps_the_actor_drove_and_refits_on_all():
+    """A round of DAgger: the fitted actor's own episodes (the expert stream folded with 2), every
+    step of them labelled by the teacher, added to the data, and the actor fitted anew."""
+    import jaxnav
+    from jaxnav import seeds
+    from jaxnav.policies import PDGains, make_pd_policy
+    from train.bc import dagger, expert_data, labeller
+    from train.evaluate import run_episodes
+
+    env = jaxnav.make_env("paper")
+    teacher = make_pd_policy(env.params, PDGains())
+    config = BCConfig(expert_episodes=3, dagger=1, max_epochs=2, patience=2)
+    data = expert_data(env, teacher, seeds.stream(0, "expert"), 3)[:3]
+    actor = Actor((30, 30))
+    params0 = actor.init(jax.random.key(1), jnp.zeros(6))  # a poor actor: it drives where the PD does not
+    params, history, rounds = dagger(env, actor, labeller(teacher), data, params0, [{"epoch": 1, "val_mse": 1.0}],
+                                     config, log=lambda *_: None)
+    driven = run_episodes(env, lambda p, o, k: actor.apply(p, o), jax.random.fold_in(seeds.stream(0, "expert"), 2), 3,
+                          params=params0)
+    assert rounds == [{"round": 1, "actor_success_rate": float(np.mean(driven.cause == 1)),
+                       "steps": int(driven.alive.sum())}]
+    assert [(h["round"], h["epoch"]) for h in history] == [(0, 1), (1, 2), (1, 3)]
+    obs = np.concatenate([data[0], driven.obs[driven.alive]])
+    best = fit(obs, labeller(teacher)(obs), np.concatenate([data[2], data[2].max() + 1 + np.nonzero(driven.alive)[1]]), config,
+               log=lambda *_: None)[0]
+    jax.tree.map(np.testing.assert_array_equal, params, best)
 
 
 def test_train_bc_end_to_end_writes_a_loadable_checkpoint(tmp_path, capsys):

@@ -2,13 +2,15 @@
 
 `python -m train.bc --out runs/bc` collects PD episodes from random starts (`--teacher eased`: of
 the PD that eases off in turns, `jaxnav.policies.eased_action`), keeps the successful ones, fits
-the 6-30-30-2 actor by MSE with Adam, stops on validation loss, evaluates the result with the
-shared evaluation and writes an orbax checkpoint, `network.json` and `metrics.json`.
+the 6-30-30-2 actor by MSE with Adam, stops on validation loss (`--dagger N`: then N rounds in which
+the actor drives and the teacher labels what it saw), evaluates the result with the shared evaluation and
+writes an orbax checkpoint, `network.json` and `metrics.json`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -61,6 +63,10 @@ class BCConfig:
     """...and the last `stack` observations, newest first."""
     expert_episodes: int = 1000
     """PD episodes from random starts (the expert stream); the successful ones are the data."""
+    dagger: int = 0
+    """Rounds of DAgger (Ross et al., 2011) after the first fit: the actor drives expert_episodes
+    episodes from new starts, the teacher labels every step it saw (successful or not), and the
+    actor is fitted anew on all the data so far (0: the paper's behaviour cloning alone)."""
     seed: int = 0
     """Seeds the expert episodes, the train/validation split, the init and the batches."""
     hidden: tuple[int, ...] = (30, 30)
@@ -85,6 +91,7 @@ class BCConfig:
     def __post_init__(self):
         for name in ("expert_episodes", "batch_size", "max_epochs", "patience", "eval_episodes"):
             flags.integer(name, getattr(self, name), 1)
+        flags.integer("dagger", self.dagger, 0)
         fraction, rate = self.val_fraction, self.learning_rate
         flags.require("val_fraction", fraction, flags.finite(fraction) and 0.0 < fraction < 1.0, "a number in (0, 1)")
         flags.require("learning_rate", rate, flags.finite(rate) and rate > 0, "a positive number")
@@ -96,15 +103,27 @@ class BCConfig:
         flags.output_dir("out", self.out, ("network.json", "metrics.json"), self.overwrite)
 
 
+def steps_of(episodes, keep: np.ndarray, first_id: int = 0):
+    """The observations of the kept episodes' steps (S, observation size) and each step's episode
+    id (S,), numbered from `first_id`."""
+    alive = episodes.alive & keep[None, :]
+    ids = first_id + np.broadcast_to(np.arange(keep.size)[None, :], alive.shape)[alive]
+    return episodes.obs[alive], ids
+
+
+def labeller(teacher):
+    """The teacher's actions (S, 2) for observations (S, observation size)."""
+    label = jax.jit(jax.vmap(lambda o: teacher(o, None)))
+    return lambda obs: np.asarray(label(obs))
+
+
 def expert_data(env, teacher, key: jax.Array, num_episodes: int):
     """The teacher's successful episodes: (obs (S, observation size), actions (S, 2), episode id (S,)), stats."""
     episodes = run_episodes(env, teacher, key, num_episodes)
     keep = episodes.cause == Cause.PATH_END
-    alive = episodes.alive & keep[None, :]
-    obs = episodes.obs[alive]
-    episode = np.broadcast_to(np.arange(num_episodes)[None, :], alive.shape)[alive]
-    actions = np.asarray(jax.jit(jax.vmap(lambda o: teacher(o, None)))(obs))
-    return obs, actions, episode, {"episodes": num_episodes, "kept": int(keep.sum()), "steps": int(len(obs))}
+    obs, episode = steps_of(episodes, keep)
+    return obs, labeller(teacher)(obs), episode, {"episodes": num_episodes, "kept": int(keep.sum()),
+                                                  "steps": int(len(obs))}
 
 
 def fit(obs, actions, episode, config: BCConfig, log=print, obs_names=OBS_NAMES):
@@ -166,6 +185,34 @@ def fit(obs, actions, episode, config: BCConfig, log=print, obs_names=OBS_NAMES)
     return best, history
 
 
+def _driven(params, obs, key, actor):
+    return actor.apply(params, obs)
+
+
+def dagger(env, actor, label, data, params, history, config: BCConfig, log=print):
+    """`config.dagger` rounds of DAgger from the fitted `params`: each round the actor drives
+    `expert_episodes` episodes (the expert stream, folded with 2 + round), `label` (the teacher)
+    gives the action of every step it saw, and the actor is fitted anew on `data` (obs, actions,
+    episode ids) with them added. Returns (params, history with each epoch's round, the rounds'
+    stats)."""
+    obs, actions, episode = data
+    policy = functools.partial(_driven, actor=actor)
+    rounds, history = [], [dict(h, round=0) for h in history]
+    for r in range(1, config.dagger + 1):
+        key = jax.random.fold_in(seeds.stream(config.seed, "expert"), 1 + r)
+        episodes = run_episodes(env, policy, key, config.expert_episodes, params=params)
+        new_obs, new_ids = steps_of(episodes, np.ones(config.expert_episodes, bool), int(episode.max()) + 1)
+        obs, actions, episode = (np.concatenate(x) for x in ((obs, new_obs), (actions, label(new_obs)),
+                                                              (episode, new_ids)))
+        success = float(np.mean(episodes.cause == Cause.PATH_END))
+        log(f"dagger {r}/{config.dagger}: the actor succeeded in {success:.1%} of {config.expert_episodes} "
+            f"episodes; {len(new_obs)} steps labelled, fitting on {len(obs)}")
+        params, more = fit(obs, actions, episode, config, log, actor.obs_names)
+        history += [dict(h, round=r, epoch=len(history) + h["epoch"]) for h in more]
+        rounds.append({"round": r, "actor_success_rate": success, "steps": int(len(new_obs))})
+    return params, history, rounds
+
+
 def train(config: BCConfig, log=print) -> dict:
     """Expert data, fit, evaluation, checkpoint: the whole of `python -m train.bc`."""
     t_start = time.perf_counter()
@@ -183,22 +230,25 @@ def train(config: BCConfig, log=print) -> dict:
     t_data = time.perf_counter() - t_start
     params, history = fit(obs, actions, episode, config, log, env.obs_names)
     t_fit = time.perf_counter() - t_start - t_data
-    out = save_actor(config.out, params, tuple(config.hidden),
-                     {"trained_by": "train.bc", "crowd": config.crowd, "teacher": config.teacher},
-                     env.observation)
     actor = Actor(tuple(config.hidden), env.obs_names)
+    params, history, stats["dagger"] = dagger(env, actor, labeller(teacher), (obs, actions, episode), params,
+                                              history, config, log)
+    t_dagger = time.perf_counter() - t_start - t_data - t_fit
+    out = save_actor(config.out, params, tuple(config.hidden),
+                     {"trained_by": "train.bc", "crowd": config.crowd, "teacher": config.teacher,
+                      "dagger": config.dagger}, env.observation)
     metrics = evaluate(env, lambda o, k: actor.apply(params, o), config.eval_episodes, seed=0)
     log(format_report(metrics, "BC", "IL"))
     result = {
         "config": dataclasses.asdict(config), "expert": stats, "history": history,
-        "best_val_mse": min(h["val_mse"] for h in history), "evaluation": metrics,
-        "seconds": {"expert_data": round(t_data, 2), "fit": round(t_fit, 2),
+        "best_val_mse": min(h["val_mse"] for h in history if h["round"] == history[-1]["round"]), "evaluation": metrics,
+        "seconds": {"expert_data": round(t_data, 2), "fit": round(t_fit, 2), "dagger": round(t_dagger, 2),
                     "total": round(time.perf_counter() - t_start, 2)},
     }
     (out / "metrics.json").write_text(json.dumps(result, indent=1) + "\n")
     scalars = Scalars(out / "tensorboard", config.tensorboard)
     for row in history:
-        scalars.add(row, row["epoch"], skip=("epoch",))
+        scalars.add(row, row["epoch"], skip=("epoch", "round"))
     scalars.add({"evaluation": metrics}, history[-1]["epoch"])
     scalars.close()
     log(f"wrote {config.out} in {result['seconds']['total']:.1f} s")
