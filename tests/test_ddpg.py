@@ -195,16 +195,13 @@ def whole(tmp_path_factory):
 
 
 @pytest.mark.xdist_group("whole")
-def test_tensorboard_holds_the_metrics_rows(whole, tmp_path):
+def test_tensorboard_holds_the_metrics_rows(whole):
     from conftest import read_scalars
 
     rows = [json.loads(x) for x in (whole / "metrics.jsonl").read_text().splitlines()]
     scalars = read_scalars(whole / "tensorboard")
     assert scalars["critic_loss"] == [(r["env_steps"], pytest.approx(r["critic_loss"])) for r in rows]
     assert [s for s, _ in scalars["eval/0/success_rate"]] == [r["env_steps"] for r in rows if "eval" in r]
-    off = _tiny(tmp_path, "off", tensorboard=False)
-    ddpg.train(off, log=lambda line: None)
-    assert not (tmp_path / "off" / "tensorboard").exists()
 
 
 @pytest.mark.xdist_group("whole")  # one worker builds the shared run
@@ -316,10 +313,12 @@ def test_a_run_over_two_processes_resumes_after_one_is_killed(tmp_path, whole):
 
 
 def test_nan_stops_the_run_and_keeps_the_last_good_checkpoint(tmp_path):
-    config = _tiny(tmp_path, "nan", critic_lr=1e30, actor_lr=1e30, critic_warmup=0)
+    """...and --no-tensorboard writes no events (the writer would have made its folder at the start)."""
+    config = _tiny(tmp_path, "nan", critic_lr=1e30, actor_lr=1e30, critic_warmup=0, tensorboard=False)
     with pytest.raises(FloatingPointError, match=r"NaN or infinite in call 1 .*last good checkpoint is .*checkpoints/0"):
         ddpg.train(config, log=lambda line: None)
     assert sorted(p.name for p in (tmp_path / "nan" / "checkpoints").iterdir() if p.name.isdigit()) == ["0"]
+    assert (tmp_path / "nan" / "metrics.jsonl").is_file() and not (tmp_path / "nan" / "tensorboard").exists()
 
 
 def test_missing_init_actor_is_reported_by_path(tmp_path):
