@@ -137,6 +137,12 @@ def integer(name: str, value, minimum: int) -> None:
     require(name, value, isinstance(value, int) and not isinstance(value, bool) and value >= minimum, kind)
 
 
+def widths(name: str, value) -> None:
+    """A network's hidden layer widths: a non-empty tuple of positive ints (not bools)."""
+    require(name, value, isinstance(value, tuple) and bool(value) and all(
+        isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in value), "one or more positive layer widths")
+
+
 def finite(x) -> bool:
     """A finite int or float (not a bool)."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

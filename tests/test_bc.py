@@ -63,6 +63,9 @@ def test_bad_config_is_rejected_before_any_work():
         BCConfig(teacher="oracle")
     with pytest.raises(ValueError, match="dagger"):
         BCConfig(dagger=-1)
+    for hidden in ((), (30, 0), (30.5,), (True, 30), [30, 30]):
+        with pytest.raises(ValueError, match="hidden: expected one or more positive layer widths"):
+            BCConfig(hidden=hidden)
 
 
 def test_the_eased_teacher_labels_its_own_episodes():

@@ -95,8 +95,7 @@ class BCConfig:
         fraction, rate = self.val_fraction, self.learning_rate
         flags.require("val_fraction", fraction, flags.finite(fraction) and 0.0 < fraction < 1.0, "a number in (0, 1)")
         flags.require("learning_rate", rate, flags.finite(rate) and rate > 0, "a positive number")
-        flags.require("hidden", self.hidden, bool(self.hidden) and all(h >= 1 for h in self.hidden),
-                      "positive layer widths")
+        flags.widths("hidden", self.hidden)
         flags.require("pd_gains", self.pd_gains, isinstance(self.pd_gains, str), "a path or ''")
         flags.require("teacher", self.teacher, self.teacher in TEACHERS, " or ".join(map(repr, TEACHERS)))
         check_env_options(self, crowd=0)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 from jaxnav.env import MAX_CROWD, EnvConfig, observation_of
-from jaxnav.flags import finite, integer, output_dir, require
+from jaxnav.flags import finite, integer, output_dir, require, widths
 from jaxnav.maps import file_crowd
 
 CRITIC_HIDDEN = (128, 128)
@@ -229,9 +229,7 @@ class DDPGConfig:
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) > 0,
                      "a positive number")
         require("gamma", self.gamma, finite(self.gamma) and 0 <= self.gamma < 1, "a number in [0, 1)")
-        require("critic_hidden", self.critic_hidden, isinstance(self.critic_hidden, tuple) and bool(self.critic_hidden)
-                and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.critic_hidden),
-                "one or more positive layer widths")
+        widths("critic_hidden", self.critic_hidden)
         require("tau", self.tau, finite(self.tau) and 0 < self.tau <= 1, "a number in (0, 1]")
         for name in ("target_noise", "target_noise_clip", "anchor"):
             require(name, getattr(self, name), finite(getattr(self, name)) and getattr(self, name) >= 0,
