@@ -105,8 +105,8 @@ def test_dagger_labels_the_steps_the_actor_drove_and_refits_on_all():
                        "steps": int(driven.alive.sum())}]
     assert [(h["round"], h["epoch"]) for h in history] == [(0, 1), (1, 2), (1, 3)]
     obs = np.concatenate([data[0], driven.obs[driven.alive]])
-    best = fit(obs, labeller(teacher)(obs), np.concatenate([data[2], data[2].max() + 1 + np.nonzero(driven.alive)[1]]), config,
-               log=lambda *_: None)[0]
+    ids = np.concatenate([data[2], data[2].max() + 1 + np.nonzero(driven.alive)[1]])
+    best = fit(obs, labeller(teacher)(obs), ids, config, log=lambda *_: None)[0]
     jax.tree.map(np.testing.assert_array_equal, params, best)
 
 

@@ -10,7 +10,6 @@ writes an orbax checkpoint, `network.json` and `metrics.json`.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import sys
 import time
@@ -184,10 +183,6 @@ def fit(obs, actions, episode, config: BCConfig, log=print, obs_names=OBS_NAMES)
     return best, history
 
 
-def _driven(params, obs, key, actor):
-    return actor.apply(params, obs)
-
-
 def dagger(env, actor, label, data, params, history, config: BCConfig, log=print):
     """`config.dagger` rounds of DAgger from the fitted `params`: each round the actor drives
     `expert_episodes` episodes (the expert stream, folded with 2 + round), `label` (the teacher)
@@ -195,7 +190,10 @@ def dagger(env, actor, label, data, params, history, config: BCConfig, log=print
     episode ids) with them added. Returns (params, history with each epoch's round, the rounds'
     stats)."""
     obs, actions, episode = data
-    policy = functools.partial(_driven, actor=actor)
+
+    def policy(params, obs, key):  # one function for every round: its runs compile once
+        return actor.apply(params, obs)
+
     rounds, history = [], [dict(h, round=0) for h in history]
     for r in range(1, config.dagger + 1):
         key = jax.random.fold_in(seeds.stream(config.seed, "expert"), 1 + r)
