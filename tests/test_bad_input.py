@@ -150,6 +150,9 @@ def test_nan_gains_a_negative_width_and_damaged_weights_are_named(tmp_path):
     (actor / "network.json").write_text(json.dumps({**settings, "hidden": [30, -4]}))
     with pytest.raises(CheckpointError, match=r"network.json: corrupt network settings \(hidden: expected positive"):
         load_actor(actor)
+    (actor / "network.json").write_text(json.dumps({**settings, "residual": {"gains": {"kp_q": 1.0}}}))
+    with pytest.raises(CheckpointError, match=r"corrupt network settings \(residual: expected \{\"gains\""):
+        load_actor(actor)
     weights = tmp_path / "w.pt"
     yolo.save_weights(yolo.Yolo(yolo.YoloConfig(width=0.25)), weights)
     data = torch.load(weights, weights_only=True)

@@ -395,15 +395,18 @@ def test_the_replay_bootstraps_on_time_limits_only_and_the_noise_restarts_with_e
 
 
 def test_the_default_run_trains_among_others_and_compares_at_each_crowd_size(tmp_path):
-    """The main job's form, tiny: a crowd mixture, the track and the sectors; the actor saved with
-    its observation; the final comparison with the PD and the baseline per crowd size, and the
-    verdict 'beats PD' only where both are beaten at each."""
+    """The main job's form, tiny: a crowd mixture, the track and the sectors, a residual actor on
+    the PD; the actor saved with its observation and its PD; the final comparison with the PD and
+    the baseline per crowd size, and the verdict 'beats PD' only where both are beaten at each."""
+    from jaxnav.policies import PDGains
+
     config = _tiny(tmp_path, "default", crowd=2, crowd_min=0, final_crowds=(0, 2), track=True, sectors=8,
-                   final_episodes=4)
+                   final_episodes=4, init_actor="pd")
     lines = []
     report = ddpg.train(config, log=lines.append)
     settings = json.loads((tmp_path / "default" / "actor" / "network.json").read_text())
     assert settings["observation"] == {"track": True, "sectors": 8, "stack": 1} and len(settings["obs_names"]) == 19
+    assert settings["residual"] == {"gains": dataclasses.asdict(PDGains())} and "actor from pd;" in lines[0]
     assert set(report["beats"]) == {"0", "2"} and set(report["final"]["2"]) == {"PD", "baseline", "DDPG"}
     assert report["beats_pd"] == all(v["PD"] and v["baseline"] for v in report["beats"].values())
     verdict = f"beats PD: {'yes' if report['beats_pd'] else 'no'} (the PD and the baseline at each of 0, 2 others)"

@@ -90,6 +90,38 @@ def test_the_onnx_and_numpy_actors_read_the_whole_observation(exported):
         actor_forward(weights, obs[:, :6])
 
 
+def test_a_residual_actor_starts_as_the_pd_and_exports_with_it(tmp_path):
+    """A residual actor (train.ddpg --init-actor pd) is the PD exactly until it learns; with a
+    correction, its ONNX and NumPy exports (the PD in the graph, `pd_forward`) act as JAX does."""
+    import dataclasses
+
+    import onnxruntime
+
+    from jaxnav.policies import PDGains
+    from train.checkpoint import load_actor, residual_base
+
+    env, rows = _episode(120)
+    obs = np.stack([row[0] for row in rows])
+    residual = {"gains": dataclasses.asdict(PDGains(kd_d=0.3, kd_x=5e-4, d_safe=2.5))}
+    gains = PDGains(**residual["gains"])
+    actor = Actor((30, 30), env.obs_names, residual_base(residual, env.observation))
+    params = actor.init(jax.random.key(3), obs[0])
+    pd = np.asarray(jax.vmap(make_pd_policy(env.params, gains))(obs))
+    np.testing.assert_array_equal(np.asarray(actor.apply(params, obs)), pd)
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.key(4), len(leaves))
+    params = jax.tree.unflatten(tree, [p + 0.2 * jax.random.normal(k, p.shape) for p, k in zip(leaves, keys)])
+    save_actor(tmp_path / "actor", params, (30, 30), {"trained_by": "test"}, env.observation, residual)
+    export.main([str(tmp_path / "actor"), "--onnx", str(tmp_path / "actor.onnx"), "--numpy", str(tmp_path / "actor.npz")])
+    expected = np.asarray(jax.vmap(load_actor(tmp_path / "actor")[0])(obs))
+    assert np.abs(expected - pd).max() > 0.1 and np.abs(pd).max() < 1.0 + 1e-6  # a correction, on unclipped actions too
+    assert (np.abs(pd) < 1.0).mean() > 0.2 and (obs[:, 4] < gains.d_safe).mean() > 0.2  # the PD's linear part and its obstacle rule
+    session = onnxruntime.InferenceSession(str(tmp_path / "actor.onnx"), providers=["CPUExecutionProvider"])
+    np.testing.assert_allclose(session.run(["action"], {"obs": obs})[0], expected, atol=1e-5)
+    with np.load(tmp_path / "actor.npz") as f:
+        np.testing.assert_allclose(actor_forward(dict(f), obs), expected, atol=1e-5)
+
+
 def test_the_robots_association_is_the_envs():
     rng = np.random.default_rng(0)
     env = make_env("paper", crowd=2)

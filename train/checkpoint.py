@@ -4,9 +4,11 @@ the network settings as JSON beside it (`network.json`)."""
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import json
 import logging
+import math
 import os
 import pathlib
 import sys
@@ -16,8 +18,9 @@ import time
 import jax
 import orbax.checkpoint as ocp
 
-from jaxnav.env import OBSERVATION_FIELDS, EnvConfig, obs_names, observation_of
-from train.networks import Actor
+from jaxnav.env import OBSERVATION_FIELDS, EnvConfig, make_env, obs_names, observation_of
+from jaxnav.policies import PDGains
+from train.networks import Actor, pd_base
 
 
 class CheckpointError(RuntimeError):
@@ -32,10 +35,30 @@ def _checkpointer() -> ocp.StandardCheckpointer:
         primary_host=me, active_processes={me} if jax.process_count() > 1 else None))
 
 
+def residual_base(residual: dict | None, observation: dict):
+    """The base controller of a residual actor (`train.networks.Actor`'s `base`) from its settings:
+    `residual` ({"gains": the PD's gains}, network.json's "residual"), for the task of the env that
+    `observation` (`make_env` options) makes; None for a plain actor (`residual` None).
+
+    Raises:
+      ValueError: `residual` is not {"gains": {gain: number}} of `PDGains`' gains.
+    """
+    if residual is None:
+        return None
+    names = {f.name for f in dataclasses.fields(PDGains)}
+    gains = residual.get("gains") if isinstance(residual, dict) else None
+    if (not isinstance(gains, dict) or set(gains) - names
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in gains.values())):
+        raise ValueError(f"residual: expected {{\"gains\": {{gain: number}}}} of the gains {', '.join(sorted(names))}, "
+                         f"got {residual!r}")
+    return pd_base(PDGains(**{k: float(v) for k, v in gains.items()}), make_env("paper", **observation).params)
+
+
 def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra: dict | None = None,
-               observation: dict | None = None) -> pathlib.Path:
+               observation: dict | None = None, residual: dict | None = None) -> pathlib.Path:
     """Writes `path/params` (orbax) and `path/network.json` (with `observation`: the `make_env`
-    options of what the actor reads, `jaxnav.env.observation_of`; None: the paper's six numbers);
+    options of what the actor reads, `jaxnav.env.observation_of`; None: the paper's six numbers;
+    and `residual`: for a residual actor, {"gains": the PD's gains} that `residual_base` reads);
     returns the directory."""
     path = pathlib.Path(path).resolve()
     path.mkdir(parents=True, exist_ok=True)
@@ -44,7 +67,7 @@ def save_actor(path: str | pathlib.Path, params, hidden: tuple[int, ...], extra:
     checkpointer.wait_until_finished()
     config = EnvConfig(**(observation or {}))
     settings = {"network": "Actor", "hidden": list(hidden), "observation": observation_of(config),
-                "obs_names": list(obs_names(config)), **(extra or {})}
+                "obs_names": list(obs_names(config)), **({"residual": residual} if residual else {}), **(extra or {})}
     (path / "network.json").write_text(json.dumps(settings, indent=1) + "\n")
     return path
 
@@ -87,7 +110,8 @@ def load_actor(path: str | pathlib.Path):
     Returns:
       (policy, params, settings): policy(obs, key) -> action (2,), obs as the env with
       `settings["observation"]` (`make_env(..., **settings["observation"])`) makes it; an actor
-      saved before the observation had options reads the paper's six numbers.
+      saved before the observation had options reads the paper's six numbers; a residual actor
+      (`settings["residual"]`) adds its correction to the PD's action.
     Raises:
       CheckpointError: naming the path, if it is missing, incomplete or corrupt.
     """
@@ -106,9 +130,10 @@ def load_actor(path: str | pathlib.Path):
         if not isinstance(observation, dict) or set(observation) - set(OBSERVATION_FIELDS):
             raise ValueError(f"observation: expected the options {', '.join(OBSERVATION_FIELDS)}, got {observation!r}")
         names = obs_names(EnvConfig(**observation))
+        base = residual_base(settings.get("residual"), observation)
     except (ValueError, KeyError, TypeError) as e:
         raise CheckpointError(f"{settings_file}: corrupt network settings ({e})") from e
-    actor = Actor(hidden, names)
+    actor = Actor(hidden, names, base)
     template = actor.init(jax.random.key(0), jax.numpy.zeros(len(names)))
     with quiet_on_failure():
         checkpointer = _checkpointer()

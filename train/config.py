@@ -111,7 +111,9 @@ class DDPGConfig:
     '' for the built-in gains."""
     init_actor: str = "bc"
     """'bc' (behaviour cloning with train.bc's defaults into OUT/bc, reused if already there), a
-    checkpoint directory, or 'random' (the paper's alternative: no warm start)."""
+    checkpoint directory, 'random' (the paper's alternative: no warm start) or 'pd' (ours: a
+    residual actor, the PD's action plus a learned correction that starts at zero, so the run
+    starts from the PD itself; --anchor then pulls toward the PD)."""
     seed: int = 0
     """Seeds the run's streams (jaxnav.seeds): training (network init, envs, noise, replay
     sampling), selection (periodic evaluations); the final comparison uses the evaluation stream
@@ -257,7 +259,7 @@ class DDPGConfig:
         require("shards", self.shards, self.shards % self.num_processes == 0,
                 f"a multiple of num_processes ({self.num_processes}): each process holds an equal part")
         require("init_actor", self.init_actor, isinstance(self.init_actor, str) and self.init_actor != "",
-                 "'bc', 'random' or a checkpoint directory")
+                 "'bc', 'pd', 'random' or a checkpoint directory")
 
     @property
     def distributed(self) -> bool:

@@ -29,7 +29,7 @@ from jaxnav.scenario import ScenarioError
 from jaxnav import baseline, flags, seeds
 from train import distributed
 from train.distributed import ClusterError
-from train.checkpoint import CheckpointError, load_actor, quiet_on_failure, save_actor
+from train.checkpoint import CheckpointError, load_actor, quiet_on_failure, residual_base, save_actor
 from train.config import PLACEMENT, DDPGConfig, as_saved_before, differing_field, env_options
 from train.evaluate import evaluate
 from train.learner import make_learner
@@ -44,11 +44,15 @@ class RunError(RuntimeError):
 
 
 def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
-    """The actor params the run starts from (paper: the BC actor), and where they came from."""
-    if config.init_actor == "random":
+    """The actor params the run starts from (paper: the BC actor), where they came from, and the
+    residual settings of the actor (`train.checkpoint.residual_base`: None but for a residual one)."""
+    if config.init_actor in ("random", "pd"):
         key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
-        names = obs_names(EnvConfig(**observation_of(config)))
-        return Actor(HIDDEN, names).init(key, jnp.zeros(len(names))), "random"
+        observation = observation_of(config)
+        names = obs_names(EnvConfig(**observation))
+        residual = {"gains": dataclasses.asdict(pd_gains(config))} if config.init_actor == "pd" else None
+        actor = Actor(HIDDEN, names, residual_base(residual, observation))
+        return actor.init(key, jnp.zeros(len(names))), config.init_actor, residual
     path = _initial_path(config, out)
     if config.init_actor == "bc" and not (path / "network.json").is_file():
         from train.bc import BCConfig
@@ -67,7 +71,12 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
         raise CheckpointError(f"init_actor: {path} reads the observation {settings['observation']}, this run's is "
                               f"{observation_of(config)} (--track, --sectors, --stack); choose another --out or "
                               f"--init-actor")
-    return params, str(path)
+    return params, str(path), settings.get("residual")
+
+
+def pd_gains(config: DDPGConfig) -> PDGains:
+    """The PD's gains of a run: BC's teacher, the reference and a residual actor's base."""
+    return PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
 
 
 def _initial_path(config: DDPGConfig, out: pathlib.Path) -> pathlib.Path:
@@ -188,13 +197,13 @@ def train(config: DDPGConfig, log=print) -> dict:
     env = make_env(config.scenario, **env_options(config))
     per_crowd = {k: with_config(env, crowd=k, crowd_min=None) for k in config.final_crowds}  # the training maps'
     final_envs = _final_envs(config, per_crowd)
-    pd = make_pd_policy(env.params, PDGains.load(config.pd_gains) if config.pd_gains else PDGains())
+    pd = make_pd_policy(env.params, pd_gains(config))
     out.mkdir(parents=True, exist_ok=True)
-    actor_params, actor_source = initial_actor(config, out, log)
+    actor_params, actor_source, residual = initial_actor(config, out, log)
     if primary:
         (out / "config.json").write_text(json.dumps(_config_json(config), indent=1) + "\n")
 
-    learner = make_learner(config, env, mesh, HIDDEN)
+    learner = make_learner(config, env, mesh, HIDDEN, residual_base(residual, env.observation))
 
     def apply_actor(params, obs, key):
         """The actor as a params-taking policy: periodic evaluations share one compiled run."""
@@ -283,7 +292,7 @@ def train(config: DDPGConfig, log=print) -> dict:
                 save_actor(out / "actor", jax.device_get(state.agent.actor), HIDDEN,
                            {"trained_by": "train.ddpg", "call": call, "env_steps": env_steps, "eval": ev,
                             "crowd": config.crowd},
-                           env.observation)
+                           env.observation, residual)
                 host["best"] = {"call": call, "env_steps": env_steps, "eval": ev}
                 line += "  (kept)"
             if host["beat_pd"] is None and all(beats(ev[k], pd_reference[k]) for k in ev):
@@ -304,7 +313,7 @@ def train(config: DDPGConfig, log=print) -> dict:
         save_actor(out / "final_actor", jax.device_get(state.agent.actor), HIDDEN,
                    {"trained_by": "train.ddpg", "call": config.num_calls, "env_steps": int(state.env_steps),
                     "crowd": config.crowd},
-                   env.observation)
+                   env.observation, residual)
         report = _final_report(config, final_envs, controllers, out, host, actor_source, log)
     distributed.barrier("train.ddpg: the final comparison")  # the others leave when process 0 has written it
     return report
@@ -374,7 +383,7 @@ def _final_report(config: DDPGConfig, envs: dict, controllers, out: pathlib.Path
         return report
     # On the host, as the selection passes them: committed device arrays would compile its runs again.
     kept = jax.device_get(load_actor(out / "actor")[1])
-    initial = None if actor_source == "random" else jax.device_get(load_actor(actor_source)[1])
+    initial = None if actor_source in ("random", "pd") else jax.device_get(load_actor(actor_source)[1])
     rl_name = "DDPG" if not config.twin_critics else "TD3"
     where = config.final_scenario or config.scenario
     log(f"final comparison on {where}, {config.final_episodes} evaluation episodes (seed 0) per crowd size:")

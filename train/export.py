@@ -6,7 +6,8 @@ observations) to a normalised action (a_v, a_w) in [-1, 1]; the robot adds the i
 (0.2 a_v m/s, 0.5 a_w rad/s) to its velocity command each 0.1 s control step, then clips v to
 [0, 1] m/s and w to [-0.5, 0.5] rad/s (`jaxnav.robot.apply_action`).
 
-- `--onnx FILE`: the network as an ONNX graph (opset 17: Sub, Div, Gemm, Relu, Tanh), input
+- `--onnx FILE`: the network as an ONNX graph (opset 17: Sub, Div, Gemm, Relu, Tanh; a residual
+  actor's PD adds Gather, Add, Mul, Neg, Abs, Less, And, Where, Sign, Concat and Clip), input
   "obs" (N, readings) float32, output "action" (N, 2); onnxruntime, OpenCV's dnn and TensorRT run it.
 - `--numpy FILE`: an .npz of the weights, the input scaling and `spec` (`robot_spec`: what the
   observation holds and how to build it); `train.onboard` (NumPy alone: copy it and
@@ -46,8 +47,40 @@ def actor_weights(params, offset, scale) -> dict[str, np.ndarray]:
     return out
 
 
-def onnx_model(weights: dict):
-    """The actor as an onnx ModelProto."""
+def _pd_nodes(pd: dict, helper, numpy_helper):
+    """ONNX nodes and initialisers of the PD expert (`train.onboard.pd_forward`): "obs" -> "pd"
+    (batch, 2), the normalised action before the residual's correction."""
+    nodes, inits = [], []
+
+    def const(name, value, dtype=np.float32):
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype), name))
+        return name
+
+    def op(kind, *inputs, **attrs):
+        out = f"pd_{len(nodes)}"
+        nodes.append(helper.make_node(kind, list(inputs), [out], **attrs))
+        return out
+
+    v, w, x_box, d_ped, d_obs, theta_obs = (op("Gather", "obs", const(f"pd_column{i}", [i], np.int64), axis=1) for i in range(6))
+    zero, one = const("pd_zero", 0.0), const("pd_one", 1.0)
+    v_ff, d_safe = const("pd_v_ff", pd["v_ff"]), const("pd_d_safe", pd["d_safe"])
+    v_target = op("Sub", op("Add", v_ff, op("Mul", const("pd_kp_d", pd["kp_d"]), op("Sub", d_ped, const("pd_d_target", pd["d_target"])))),
+                  op("Mul", const("pd_kd_d", pd["kd_d"]), op("Sub", v, v_ff)))
+    w_target = op("Sub", op("Neg", op("Mul", const("pd_kp_x", pd["kp_x"]), op("Sub", x_box, const("pd_x_target", pd["x_target"])))),
+                  op("Mul", const("pd_kd_x_fx", pd["kd_x"] * pd["fx"]), w))
+    near = op("And", op("Less", op("Abs", theta_obs), const("pd_half_pi", np.pi / 2)), op("Less", d_obs, d_safe))
+    push = op("Where", near, op("Sub", d_safe, d_obs), zero)
+    v_target = op("Mul", v_target, op("Sub", one, op("Clip", op("Div", push, d_safe), zero, one)))
+    w_target = op("Sub", w_target, op("Mul", const("pd_k_avoid", pd["k_avoid"]), op("Mul", push, op("Sign", theta_obs))))
+    a_v = op("Div", op("Sub", v_target, v), const("pd_dv_max", pd["dv_max"]))
+    a_w = op("Div", op("Sub", w_target, w), const("pd_dw_max", pd["dw_max"]))
+    nodes.append(helper.make_node("Clip", [op("Concat", a_v, a_w, axis=1), const("pd_minus_one", -1.0), one], ["pd"]))
+    return nodes, inits
+
+
+def onnx_model(weights: dict, pd: dict | None = None):
+    """The actor as an onnx ModelProto; with `pd` (`robot_spec`'s of a residual actor), the PD's
+    action plus the last layer's, clipped to [-1, 1]."""
     onnx = extras.load("onnx", __name__)
     from onnx import TensorProto, helper, numpy_helper
 
@@ -59,8 +92,15 @@ def onnx_model(weights: dict):
     for i in range(n):
         inits += [numpy_helper.from_array(weights[f"w{i}"], f"w{i}"), numpy_helper.from_array(weights[f"b{i}"], f"b{i}")]
         nodes.append(helper.make_node("Gemm", [f"h{i}", f"w{i}", f"b{i}"], [f"z{i}"]))
-        last = i == n - 1
-        nodes.append(helper.make_node("Tanh" if last else "Relu", [f"z{i}"], ["action" if last else f"h{i + 1}"]))
+        if i < n - 1:
+            nodes.append(helper.make_node("Relu", [f"z{i}"], [f"h{i + 1}"]))
+    if pd is None:
+        nodes.append(helper.make_node("Tanh", [f"z{n - 1}"], ["action"]))
+    else:
+        pd_nodes, pd_inits = _pd_nodes(pd, helper, numpy_helper)
+        nodes += pd_nodes + [helper.make_node("Add", ["pd", f"z{n - 1}"], ["residual"]),
+                             helper.make_node("Clip", ["residual", "pd_minus_one", "pd_one"], ["action"])]
+        inits += pd_inits
     graph = helper.make_graph(
         nodes, "jaxnav_actor",
         [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["batch", weights["w0"].shape[0]])],
@@ -89,12 +129,18 @@ def robot_spec(settings: dict) -> dict:
     """What the robot needs beside the weights to build the actor's observation (`train.onboard`),
     from the checkpoint's `settings` (network.json): the readings, the track's parameters and
     geometry, the LIDAR's field of view and range, and the association (its gate, applied when the
-    actor was trained among others)."""
+    actor was trained among others); for a residual actor, `pd`: the PD's gains and the task's
+    numbers it reads (`train.onboard.pd_forward`)."""
     from jaxnav.env import make_env, track_geometry
+    from jaxnav.policies import PDGains
 
     env = make_env("paper", **settings["observation"])
     params = env.params
-    return {"obs_names": list(env.obs_names), "observation": env.observation,
+    residual = settings.get("residual")
+    pd = None if residual is None else {**dataclasses.asdict(PDGains(**residual["gains"])), "d_target": params.task.d_target,
+                                        "x_target": params.task.x_target, "fx": params.camera.davis.fx,
+                                        "dv_max": params.robot.dv_max, "dw_max": params.robot.dw_max}
+    return {"obs_names": list(env.obs_names), "observation": env.observation, "pd": pd,
             "tracking": dataclasses.asdict(params.tracking), "geometry": track_geometry(params)._asdict(),
             "lidar_fov": params.lidar.lidar_fov, "lidar_range_min": params.lidar.lidar_range_min,
             "lidar_range_max": params.lidar.lidar_range_max, "width_px": params.camera.davis.width,
@@ -119,7 +165,7 @@ def export(checkpoint, onnx_path=None, numpy_path=None) -> dict:
         raise ExportError(f"{checkpoint}: not a {size}-input, 2-output actor")
     if onnx_path:
         onnx = extras.load("onnx", __name__)
-        _write(pathlib.Path(onnx_path), lambda tmp: onnx.save(onnx_model(weights), str(tmp)))
+        _write(pathlib.Path(onnx_path), lambda tmp: onnx.save(onnx_model(weights, spec["pd"]), str(tmp)))
     weights["spec"] = np.array(json.dumps(spec))
     if numpy_path:
         def save(tmp):

@@ -83,9 +83,10 @@ class Learner(NamedTuple):
     abstract: Any  # State of ShapeDtypeStructs with their shardings: a restore target
 
 
-def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = (30, 30)) -> Learner:
+def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = (30, 30), base=None) -> Learner:
     """The jitted learner for `config` on `env`, its shards spread over `mesh` (axis "env", as
-    `jaxnav.parallel.env_mesh(config.shards)` makes it)."""
+    `jaxnav.parallel.env_mesh(config.shards)` makes it); with `base`, of a residual actor
+    (`train.networks.Actor`)."""
     num_devices = mesh.devices.size
     obs_size = len(env.obs_names)
     if config.shards % num_devices:
@@ -93,7 +94,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
     envs_per_shard = config.num_envs // config.shards
     rows_per_shard = config.batch_size // config.shards
     num_critics = 2 if config.twin_critics else 1
-    actor, critic = Actor(tuple(hidden), env.obs_names), Critic(tuple(config.critic_hidden), env.obs_names)
+    actor, critic = Actor(tuple(hidden), env.obs_names, base), Critic(tuple(config.critic_hidden), env.obs_names)
     actor_optimiser, critic_optimiser = optax.adam(config.actor_lr), optax.adam(config.critic_lr)
     batched = AutoReset(env, envs_per_shard)
     mu, theta, sigma = (jnp.asarray(p) for p in (config.ou_mu, config.ou_theta, config.ou_sigma))

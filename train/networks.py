@@ -3,12 +3,14 @@ fixed scales, so every policy takes the env's physical-unit observation."""
 
 from __future__ import annotations
 
-from typing import Sequence
+import functools
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax.numpy as jnp
 
 from jaxnav.env import OBS_NAMES
+from jaxnav.policies import PDGains, pd_action
 
 # (obs - offset) / scale maps each reading to about [-1, 1]: v_r [0, 1] m/s, w_r [-0.5, 0.5] rad/s,
 # x_box [0, 346] px, d_ped [1, 3] m, d_obs and each sector [0, 5.6] m, theta_obs [-2.1, 2.1] rad;
@@ -38,17 +40,32 @@ def normalise(obs: jnp.ndarray, names=OBS_NAMES) -> jnp.ndarray:
 class Actor(nn.Module):
     """obs (..., len(obs_names)) -> normalised action (..., 2) in [-1, 1]: ReLU hidden layers, tanh
     output (the env scales it to the increments (0.2, 0.5): the paper's "modified tanh").
-    `obs_names`: what the observation holds (`env.obs_names`; by default the paper's six)."""
+    `obs_names`: what the observation holds (`env.obs_names`; by default the paper's six).
+
+    With `base` (a controller of one observation, `pd_base`), a residual actor: the base's action
+    plus the last layer's output, clipped to [-1, 1]; that layer starts at zero, so a new actor is
+    the base controller exactly and learning adds a correction (residual policy learning, Silver
+    et al. 2018; Johannink et al. 2019)."""
 
     hidden: Sequence[int] = (30, 30)
     obs_names: tuple[str, ...] = OBS_NAMES
+    base: Callable | None = None
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
         x = normalise(obs, self.obs_names)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
-        return jnp.tanh(nn.Dense(2)(x))
+        if self.base is None:
+            return jnp.tanh(nn.Dense(2)(x))
+        correction = nn.Dense(2, kernel_init=nn.initializers.zeros)(x)
+        return jnp.clip(jnp.vectorize(self.base, signature="(n)->(2)")(obs) + correction, -1.0, 1.0)
+
+
+def pd_base(gains: PDGains, params) -> Callable:
+    """The PD expert (`jaxnav.policies.pd_action`) for the env with `params` as an `Actor` base:
+    obs (n,) -> normalised action (2,), from the observation's first six numbers."""
+    return functools.partial(pd_action, gains, params)
 
 
 class Critic(nn.Module):

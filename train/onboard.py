@@ -170,16 +170,31 @@ def check_weights(weights, n: int) -> None:
         raise ValueError("weights: obs_scale: expected no zero scale")
 
 
+def pd_forward(pd: dict, obs):
+    """The PD expert (`jaxnav.policies.pd_action`) in NumPy: obs (..., n) -> normalised action
+    (..., 2) in [-1, 1] from the first six readings; `pd` its gains and the task's numbers
+    (`spec["pd"]` of a residual actor's export)."""
+    v, w, x_box, d_ped, d_obs, theta_obs = (obs[..., i] for i in range(6))
+    v_target = pd["v_ff"] + pd["kp_d"] * (d_ped - pd["d_target"]) - pd["kd_d"] * (v - pd["v_ff"])
+    w_target = -pd["kp_x"] * (x_box - pd["x_target"]) - pd["kd_x"] * pd["fx"] * w
+    push = np.where((np.abs(theta_obs) < np.pi / 2) & (d_obs < pd["d_safe"]), pd["d_safe"] - d_obs, 0.0)
+    v_target = v_target * (1.0 - np.clip(push / pd["d_safe"], 0.0, 1.0))
+    w_target = w_target - pd["k_avoid"] * push * np.sign(theta_obs)
+    return np.clip(np.stack([(v_target - v) / pd["dv_max"], (w_target - w) / pd["dw_max"]], -1), -1.0, 1.0)
+
+
 def actor_forward(weights, obs):
     """The actor in NumPy: obs (..., n) -> action (..., 2) in [-1, 1] (ReLU hidden layers, tanh
-    out), n the exported actor's readings (`spec_of(weights)["obs_names"]`).
+    out; a residual actor's last layer is added to the PD's action, `pd_forward`, and clipped),
+    n the exported actor's readings (`spec_of(weights)["obs_names"]`).
 
     Raises:
       ValueError: a NaN or infinite reading, named: a bad sensor value must not become a motor
         command (the robot's loop stops the robot instead, as docs/interop.md shows); weights
         that are not such an actor (`check_weights`), naming the array.
     """
-    names = spec_of(weights)["obs_names"]
+    spec = spec_of(weights)
+    names = spec["obs_names"]
     check_weights(weights, len(names))
     obs = np.asarray(obs, np.float32)
     if obs.shape[-1:] != (len(names),):
@@ -191,7 +206,9 @@ def actor_forward(weights, obs):
                          f"in {names[i]}")
     x = (obs - weights["obs_offset"]) / weights["obs_scale"]
     n = sum(1 for k in weights if k.startswith("w"))
-    for i in range(n):
-        x = x @ weights[f"w{i}"] + weights[f"b{i}"]
-        x = np.tanh(x) if i == n - 1 else np.maximum(x, 0.0)
-    return x
+    for i in range(n - 1):
+        x = np.maximum(x @ weights[f"w{i}"] + weights[f"b{i}"], 0.0)
+    x = x @ weights[f"w{n - 1}"] + weights[f"b{n - 1}"]
+    if spec.get("pd") is None:
+        return np.tanh(x)
+    return np.clip(pd_forward(spec["pd"], obs) + x, -1.0, 1.0)
