@@ -333,7 +333,7 @@ def test_the_default_config_keeps_the_bc_actors_success(tmp_path, env):
     least as often as the BC actor it started from."""
     from train.evaluate import evaluate
 
-    config = DDPGConfig(out=str(tmp_path / "default"), scenario="paper", final_scenario="", anchor=0.0,
+    config = DDPGConfig(out=str(tmp_path / "default"), scenario="paper", final_scenario="", anchor=0.0, init_actor="bc",
                         total_env_steps=2_048_000, eval_every=2_048_000, final_episodes=0, **PAPER)
     ddpg.train(config, log=lambda line: None)
     rows = [json.loads(x) for x in (tmp_path / "default" / "metrics.jsonl").read_text().splitlines()]

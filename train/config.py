@@ -109,11 +109,11 @@ class DDPGConfig:
     pd_gains: str = ""
     """The PD expert's gains (BC's teacher and the reference): a JSON file of python -m train.pd,
     '' for the built-in gains."""
-    init_actor: str = "bc"
-    """'bc' (behaviour cloning with train.bc's defaults into OUT/bc, reused if already there), a
-    checkpoint directory, 'random' (the paper's alternative: no warm start) or 'pd' (ours: a
-    residual actor, the PD's action plus a learned correction that starts at zero, so the run
-    starts from the PD itself; --anchor then pulls toward the PD)."""
+    init_actor: str = "pd"
+    """'pd' (ours: a residual actor, the PD's action plus a learned correction that starts at zero,
+    so the run starts from the PD itself; --anchor pulls toward it), 'bc' (the paper's warm start:
+    behaviour cloning with train.bc's defaults into OUT/bc, reused if already there; the default
+    until 2026-12-24), a checkpoint directory, or 'random' (the paper's alternative: no warm start)."""
     seed: int = 0
     """Seeds the run's streams (jaxnav.seeds): training (network init, envs, noise, replay
     sampling), selection (periodic evaluations); the final comparison uses the evaluation stream
@@ -154,10 +154,13 @@ class DDPGConfig:
     """Updates of the critic alone before the actor learns, so a warm-started actor is not pushed
     by an untrained critic."""
 
-    anchor: float = 0.03
-    """Pull of the actor toward the initial (BC) actor's actions: the actor loss adds anchor x
-    mean|Q| x the mean squared action difference (TD3+BC's term; its alpha = 2.5 is 0.4 here).
-    0 is the paper's DDPG. Ours: with the distilled detector, plain DDPG (0) leaves the BC actor
+    anchor: float = 1.0
+    """Pull of the actor toward the initial actor's actions (the PD's for a residual actor: its
+    correction toward zero): the actor loss adds anchor x mean|Q| x the mean squared action
+    difference (TD3+BC's term; its alpha = 2.5 is 0.4 here). 0 is the paper's DDPG. Ours: from
+    the PD (--init-actor pd, the default), 0.03 leaves the PD's success within 1M env-steps, 0.4
+    stays within two points of it and 1.0 within about one (docs/training.md: A residual actor
+    on the PD). From BC (0.03 until 2026-12-24): plain DDPG (0) leaves the BC actor
     for a far worse one within 1M env-steps and has not come back to the PD by 12M. On the paper
     map, from the same BC actor, 12M env-steps, 1000 episodes: 0.02 return 8748, 0.1 18244, 0.4
     17859 (PD 17615). Across maps: 0.1 (12M env-steps) stays at the BC actor (on the training

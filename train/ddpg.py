@@ -1,10 +1,11 @@
-"""DDPG (and TD3) from the behaviour-cloned actor (paper Sec. 4.7-4.8, Alg. 2).
+"""DDPG (and TD3) from the PD or the behaviour-cloned actor (paper Sec. 4.7-4.8, Alg. 2).
 
-`python -m train.ddpg --out runs/ddpg` warm-starts the actor from behaviour cloning (trained
-first if OUT/bc does not hold it), trains on many envs at once with `train.learner`, evaluates
-periodically (keeping the best actor in OUT/actor, the last in OUT/final_actor), checkpoints the
-whole run, and ends with a comparison of the kept actor with the PD and BC actors on the final
-evaluation episodes. With --coordinator it is one of several processes of one run
+`python -m train.ddpg --out runs/ddpg` starts from the PD (a residual actor: the PD's action
+plus a learned correction that starts at zero; `--init-actor bc`: the paper's warm start from
+behaviour cloning, trained first if OUT/bc does not hold it), trains on many envs at once with
+`train.learner`, evaluates periodically (keeping the best actor in OUT/actor, the last in
+OUT/final_actor), checkpoints the whole run, and ends with a comparison of the kept actor with
+the PD, the baseline and (from BC) the initial actor on the final evaluation episodes. With --coordinator it is one of several processes of one run
 (`train.distributed`; `python -m train.launch` starts them on one machine).
 """
 
