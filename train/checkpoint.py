@@ -47,8 +47,8 @@ def residual_base(residual: dict | None, observation: dict):
         return None
     names = {f.name for f in dataclasses.fields(PDGains)}
     gains = residual.get("gains") if isinstance(residual, dict) else None
-    if (not isinstance(gains, dict) or set(gains) - names
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in gains.values())):
+    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
+    if not isinstance(gains, dict) or set(gains) - names or not all(map(number, gains.values())):
         raise ValueError(f"residual: expected {{\"gains\": {{gain: number}}}} of the gains {', '.join(sorted(names))}, "
                          f"got {residual!r}")
     return pd_base(PDGains(**{k: float(v) for k, v in gains.items()}), make_env("paper", **observation).params)

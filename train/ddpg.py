@@ -5,8 +5,9 @@ plus a learned correction that starts at zero; `--init-actor bc`: the paper's wa
 behaviour cloning, trained first if OUT/bc does not hold it), trains on many envs at once with
 `train.learner`, evaluates periodically (keeping the best actor in OUT/actor, the last in
 OUT/final_actor), checkpoints the whole run, and ends with a comparison of the kept actor with
-the PD, the baseline and (from BC) the initial actor on the final evaluation episodes. With --coordinator it is one of several processes of one run
-(`train.distributed`; `python -m train.launch` starts them on one machine).
+the PD, the baseline and (from BC) the initial actor on the final evaluation episodes. With
+--coordinator it is one of several processes of one run (`train.distributed`; `python -m
+train.launch` starts them on one machine).
 """
 
 from __future__ import annotations

@@ -61,12 +61,15 @@ def _pd_nodes(pd: dict, helper, numpy_helper):
         nodes.append(helper.make_node(kind, list(inputs), [out], **attrs))
         return out
 
-    v, w, x_box, d_ped, d_obs, theta_obs = (op("Gather", "obs", const(f"pd_column{i}", [i], np.int64), axis=1) for i in range(6))
+    columns = (op("Gather", "obs", const(f"pd_column{i}", [i], np.int64), axis=1) for i in range(6))
+    v, w, x_box, d_ped, d_obs, theta_obs = columns
     zero, one = const("pd_zero", 0.0), const("pd_one", 1.0)
     v_ff, d_safe = const("pd_v_ff", pd["v_ff"]), const("pd_d_safe", pd["d_safe"])
-    v_target = op("Sub", op("Add", v_ff, op("Mul", const("pd_kp_d", pd["kp_d"]), op("Sub", d_ped, const("pd_d_target", pd["d_target"])))),
+    e_d = op("Sub", d_ped, const("pd_d_target", pd["d_target"]))
+    e_x = op("Sub", x_box, const("pd_x_target", pd["x_target"]))
+    v_target = op("Sub", op("Add", v_ff, op("Mul", const("pd_kp_d", pd["kp_d"]), e_d)),
                   op("Mul", const("pd_kd_d", pd["kd_d"]), op("Sub", v, v_ff)))
-    w_target = op("Sub", op("Neg", op("Mul", const("pd_kp_x", pd["kp_x"]), op("Sub", x_box, const("pd_x_target", pd["x_target"])))),
+    w_target = op("Sub", op("Neg", op("Mul", const("pd_kp_x", pd["kp_x"]), e_x)),
                   op("Mul", const("pd_kd_x_fx", pd["kd_x"] * pd["fx"]), w))
     near = op("And", op("Less", op("Abs", theta_obs), const("pd_half_pi", np.pi / 2)), op("Less", d_obs, d_safe))
     push = op("Where", near, op("Sub", d_safe, d_obs), zero)
