@@ -158,9 +158,9 @@ class DDPGConfig:
     """Pull of the actor toward the initial actor's actions (the PD's for a residual actor: its
     correction toward zero): the actor loss adds anchor x mean|Q| x the mean squared action
     difference (TD3+BC's term; its alpha = 2.5 is 0.4 here). 0 is the paper's DDPG. Ours: from
-    the PD (--init-actor pd, the default), 0.03 leaves the PD's success within 1M env-steps, 0.4
-    stays within two points of it and 1.0 within about one (docs/training.md: A residual actor
-    on the PD). From BC (0.03 until 2026-12-24): plain DDPG (0) leaves the BC actor
+    the PD (--init-actor pd, the default), 0.03 leaves the PD's success within 1M env-steps; 0.4
+    and 1.0 stay within 2.5 points under it on the selection episodes, and held out 1.0 holds it at
+    every size (docs/training.md: A residual actor on the PD). From BC (0.03 until 2026-12-24): plain DDPG (0) leaves the BC actor
     for a far worse one within 1M env-steps and has not come back to the PD by 12M. On the paper
     map, from the same BC actor, 12M env-steps, 1000 episodes: 0.02 return 8748, 0.1 18244, 0.4
     17859 (PD 17615). Across maps: 0.1 (12M env-steps) stays at the BC actor (on the training
