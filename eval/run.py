@@ -56,7 +56,7 @@ def load_controllers(config: EvalConfig, params, digests: dict | None = None, na
     out = {}
     for name in config.controller_names if names is None else names:
         if name == "pd":
-            gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
+            gains = PDGains.load_or_default(config.pd_gains)
             out[name] = make_pd_policy(params, gains)
             digest = _digest(dataclasses.asdict(gains))
         else:

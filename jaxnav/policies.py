@@ -63,6 +63,11 @@ class PDGains:
                 raise ValueError(f"{path}: {name}: expected a finite number, got {value!r}")
         return cls(**{k: float(v) for k, v in values.items()})
 
+    @classmethod
+    def load_or_default(cls, path: str) -> PDGains:
+        """`load(path)`, or the built-in gains for '' (the commands' `--pd-gains` default)."""
+        return cls.load(path) if path else cls()
+
 
 def pd_action(gains: PDGains, params, obs: jnp.ndarray) -> jnp.ndarray:
     """Normalised action (2,) in [-1, 1] from one observation (6,), for the env with `params`."""

@@ -214,7 +214,7 @@ def train(config: BCConfig, log=print) -> dict:
     """Expert data, fit, evaluation, checkpoint: the whole of `python -m train.bc`."""
     t_start = time.perf_counter()
     env = make_env(config.scenario, **env_options(config))
-    gains = PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
+    gains = PDGains.load_or_default(config.pd_gains)
     name, make_teacher = TEACHERS[config.teacher]
     teacher = make_teacher(env.params, gains)
     obs, actions, episode, stats = expert_data(env, teacher, seeds.stream(config.seed, "expert"),

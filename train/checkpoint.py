@@ -8,7 +8,6 @@ import dataclasses
 import gc
 import json
 import logging
-import math
 import os
 import pathlib
 import sys
@@ -19,6 +18,7 @@ import jax
 import orbax.checkpoint as ocp
 
 from jaxnav.env import OBSERVATION_FIELDS, EnvConfig, make_env, obs_names, observation_of
+from jaxnav.flags import finite
 from jaxnav.policies import PDGains
 from train.networks import Actor, pd_base
 
@@ -47,8 +47,7 @@ def residual_base(residual: dict | None, observation: dict):
         return None
     names = {f.name for f in dataclasses.fields(PDGains)}
     gains = residual.get("gains") if isinstance(residual, dict) else None
-    number = lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)  # noqa: E731
-    if not isinstance(gains, dict) or set(gains) - names or not all(map(number, gains.values())):
+    if not isinstance(gains, dict) or set(gains) - names or not all(map(finite, gains.values())):
         raise ValueError(f"residual: expected {{\"gains\": {{gain: number}}}} of the gains {', '.join(sorted(names))}, "
                          f"got {residual!r}")
     return pd_base(PDGains(**{k: float(v) for k, v in gains.items()}), make_env("paper", **observation).params)

@@ -52,7 +52,9 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
         key = jax.random.fold_in(seeds.stream(config.seed, "training"), 1)
         observation = observation_of(config)
         names = obs_names(EnvConfig(**observation))
-        residual = {"gains": dataclasses.asdict(pd_gains(config))} if config.init_actor == "pd" else None
+        residual = None
+        if config.init_actor == "pd":
+            residual = {"gains": dataclasses.asdict(PDGains.load_or_default(config.pd_gains))}
         actor = Actor(HIDDEN, names, residual_base(residual, observation))
         return actor.init(key, jnp.zeros(len(names))), config.init_actor, residual
     path = _initial_path(config, out)
@@ -74,11 +76,6 @@ def initial_actor(config: DDPGConfig, out: pathlib.Path, log=print):
                               f"{observation_of(config)} (--track, --sectors, --stack); choose another --out or "
                               f"--init-actor")
     return params, str(path), settings.get("residual")
-
-
-def pd_gains(config: DDPGConfig) -> PDGains:
-    """The PD's gains of a run: BC's teacher, the reference and a residual actor's base."""
-    return PDGains.load(config.pd_gains) if config.pd_gains else PDGains()
 
 
 def _initial_path(config: DDPGConfig, out: pathlib.Path) -> pathlib.Path:
@@ -199,7 +196,7 @@ def train(config: DDPGConfig, log=print) -> dict:
     env = make_env(config.scenario, **env_options(config))
     per_crowd = {k: with_config(env, crowd=k, crowd_min=None) for k in config.final_crowds}  # the training maps'
     final_envs = _final_envs(config, per_crowd)
-    pd = make_pd_policy(env.params, pd_gains(config))
+    pd = make_pd_policy(env.params, PDGains.load_or_default(config.pd_gains))
     out.mkdir(parents=True, exist_ok=True)
     actor_params, actor_source, residual = initial_actor(config, out, log)
     if primary:

@@ -200,7 +200,7 @@ def main(argv=None) -> None:
         policy, name, paper = make_eased_policy(env.params), "eased PD", None
     elif args.policy == "pd":
         try:
-            gains = PDGains.load(args.gains) if args.gains else PDGains()
+            gains = PDGains.load_or_default(args.gains)
         except ValueError as e:
             sys.exit(f"error: --gains: {e}")
         policy, name, paper = make_pd_policy(env.params, gains), "PD", "PD"
