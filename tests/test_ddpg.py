@@ -113,12 +113,13 @@ def _learner(env, config):
     return make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
 
 
-@pytest.mark.parametrize("td3, calls", [(False, 8), pytest.param(True, 12, marks=pytest.mark.slow)], ids=["ddpg", "td3"])
+@pytest.mark.parametrize("td3, calls", [(False, 3), pytest.param(True, 12, marks=pytest.mark.slow)], ids=["ddpg", "td3"])
 def test_learning_on_an_easy_setting(ideal_env, td3, calls):
     """From a random actor, a short run learns to follow with the ideal detector: the random
-    actor never finishes an episode of the paper scenario; after 400k env-steps (8 calls) most episodes succeed. TD3 is
-    the same run with its three switches on; its delayed actor learns later (all 64 episodes
-    succeed from 10 calls on in our runs, none at 8), so it gets 12."""
+    actor never finishes an episode of the paper scenario; after 150k env-steps (3 calls) most
+    episodes succeed (all 64 from 2 calls on in our runs of 2026-12-24). TD3 is the same run
+    with its three switches on; its delayed actor learns later (all 64 episodes succeed from 10
+    calls on in our runs, none at 8), so it gets 12."""
     from train.evaluate import evaluate
 
     switches = dict(twin_critics=True, target_noise=0.2, policy_delay=2) if td3 else {}

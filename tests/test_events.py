@@ -1,8 +1,6 @@
 """The event camera: rendering, the DVS pixel model, its SAE paths (dense, listed, count window),
 AEDAT4 and the CLI."""
 
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -180,28 +178,25 @@ def test_broken_aedat4_files_are_reported_by_name(tmp_path):
         recordings.read_aedat4(tmp_path / "missing.aedat4")
 
 
-def test_cli_renders_a_demo_and_converts_recordings(tmp_path):
+def test_cli_renders_a_demo_and_converts_recordings(tmp_path, capsys):
+    from jaxnav.eventcam.__main__ import main  # in this process: the worker's compiled env is shared
+
     out = tmp_path / "demo"
-    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--out", str(out), "--seconds", "0.1"],
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr
-    assert "10 windows of 10 ms" in run.stdout
+    main(["--out", str(out), "--seconds", "0.1"])
+    assert "10 windows of 10 ms" in capsys.readouterr().out
     assert len(list(out.glob("sae_*.png"))) == 10 and (out / "sae.mp4").stat().st_size > 0
     demo_events = recordings.check_events(np.load(out / "events.npy"), "events.npy")
     assert len(demo_events) > 0
 
     recordings.write_aedat4(tmp_path / "rec.aedat4", demo_events)
-    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--aedat4", str(tmp_path / "rec.aedat4"),
-                          "--out", str(tmp_path / "real")], capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stderr
+    main(["--aedat4", str(tmp_path / "rec.aedat4"), "--out", str(tmp_path / "real")])
     assert len(list((tmp_path / "real").glob("sae_*.png"))) >= 9
 
     bad = tmp_path / "pedro"
     bad.mkdir()
     np.save(bad / "s1.npy", np.zeros((3, 5), np.int64))
-    run = subprocess.run([sys.executable, "-m", "jaxnav.eventcam", "--pedro", str(bad), "--out", str(tmp_path / "p")],
-                         capture_output=True, text=True, timeout=600)
-    assert run.returncode != 0 and "s1.npy: expected an (N, 4) array" in run.stderr
+    with pytest.raises(SystemExit, match=r"s1.npy: expected an \(N, 4\) array"):
+        main(["--pedro", str(bad), "--out", str(tmp_path / "p")])
 
 
 @pytest.mark.slow
