@@ -37,10 +37,10 @@ from eval import loop
 from eval import camera as cam
 from eval.config import (ACTORS, MAX_CROWD, RUNTIMES, WEIGHTS, ControllersOnMaps, check_controllers, check_latency,
                          check_maps, crowd_on)
-from eval.run import batched_policy, latency_s, load_controllers, make_detector
+from eval.run import batched_policy, latency_s, load_controllers, make_detector, shared_observation
 from jaxnav import flags, seeds
 from jaxnav.detection import ExternalDetector
-from jaxnav.env import make_env
+from jaxnav.env import make_env, with_config
 from jaxnav.flags import choices, finite, integer, require
 from train.checkpoint import CheckpointError
 
@@ -129,13 +129,15 @@ def explore(policy, sigma):
     return act
 
 
-def controllers(config: RecordConfig, params) -> dict:
-    """name -> policy (obs (6,), key) -> action (2,), every checkpoint read before any work
-    (`eval.run.load_controllers`; rl-explore is the rl actor with `explore`)."""
+def controllers(config: RecordConfig, params) -> tuple[dict, dict]:
+    """name -> policy (obs, key) -> action (2,), every checkpoint read before any work
+    (`eval.run.load_controllers`; rl-explore is the rl actor with `explore`), and the
+    observation they share (`eval.run.shared_observation`)."""
     base = {name: "rl" if name == "rl-explore" else name for name in config.controller_names}
-    loaded = load_controllers(config, params, names=dict.fromkeys(base.values()))
-    return {name: explore(loaded[b], config.explore_sigma) if name == "rl-explore" else loaded[b]
-            for name, b in base.items()}
+    observations = {}
+    loaded = load_controllers(config, params, names=dict.fromkeys(base.values()), observations=observations)
+    return ({name: explore(loaded[b], config.explore_sigma) if name == "rl-explore" else loaded[b]
+             for name, b in base.items()}, shared_observation(config, observations))
 
 
 def to_records(run: loop.Run, latency_s: float, cx: float, chunk: int) -> tuple[noise_fit.Records, np.ndarray,
@@ -201,7 +203,8 @@ def record(config: RecordConfig, command: str, log=print) -> dict:
         except (OSError, ValueError) as e:
             raise ValueError(f"scenario: {spec}: {e}") from e
     first = next(iter(envs.values()))
-    policies = controllers(config, first.params)
+    policies, observation = controllers(config, first.params)
+    envs = {spec: with_config(env, **observation) for spec, env in envs.items()}  # what the actors read
     latency = latency_s(config.latency_ms)
     detector = make_detector(config)
     names, e = list(policies), config.episodes

@@ -27,7 +27,7 @@ from eval import camera as cam
 from eval import loop, plots, report
 from eval.config import EvalConfig, map_dir
 from jaxnav.detection import ExternalDetector, NoiseModelError, load_noise_model
-from jaxnav.env import EnvConfig, default_detector, make_env, observation_of
+from jaxnav.env import EnvConfig, default_detector, make_env, observation_of, with_config
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
@@ -48,11 +48,14 @@ def _digest(*parts) -> str:
     return h.hexdigest()[:16]
 
 
-def load_controllers(config: EvalConfig, params, digests: dict | None = None, names=None) -> dict:
-    """name -> policy (obs (6,), key) -> action (2,) for `names` (pd, il, rl; by default the
-    config's controllers), every checkpoint read before any work; `digests` (if given) gets name ->
-    a hash of what the controller computes (gains, or network settings and weights). `config` needs
-    `pd_gains`, `il` and `rl`."""
+def load_controllers(config: EvalConfig, params, digests: dict | None = None, names=None,
+                     observations: dict | None = None) -> dict:
+    """name -> policy (obs, key) -> action (2,) for `names` (pd, il, rl; by default the config's
+    controllers), every checkpoint read before any work; `digests` (if given) gets name -> a hash
+    of what the controller computes (gains, or network settings and weights), `observations`
+    (if given) each actor's name -> the observation it reads (`make_env` options; the PD reads
+    the paper's six numbers, which every observation begins with). `config` needs `pd_gains`,
+    `il` and `rl`."""
     out = {}
     for name in config.controller_names if names is None else names:
         if name == "pd":
@@ -64,13 +67,25 @@ def load_controllers(config: EvalConfig, params, digests: dict | None = None, na
                 out[name], weights, settings = load_actor(getattr(config, name))
             except CheckpointError as e:
                 raise CheckpointError(f"{name}: {e}") from e
-            if settings["observation"] != observation_of(EnvConfig()):
-                raise CheckpointError(f"{name}: {getattr(config, name)} reads {settings['observation']}; the loop runs "
-                                      f"actors of the paper's six numbers (train.ddpg --no-track --sectors 0)")
+            if observations is not None:
+                observations[name] = settings["observation"]
             digest = _digest(settings, *(np.asarray(x).tobytes() for x in jax.tree.leaves(weights)))
         if digests is not None:
             digests[name] = digest
     return out
+
+
+def shared_observation(config: EvalConfig, observations: dict) -> dict:
+    """The one observation that the actors `observations` (name -> what it reads) share: the
+    loop steps every controller in one env batch. The paper's six numbers when no actor runs."""
+    paper = observation_of(EnvConfig())
+    first = next(iter(observations), None)
+    for name, observation in observations.items():
+        if observation != observations[first]:
+            raise CheckpointError(f"{name}: {getattr(config, name)} reads {observation} but {first}: "
+                                  f"{getattr(config, first)} reads {observations[first]}; the controllers of one "
+                                  f"run share its env: run them in separate runs")
+    return paper if first is None else observations[first]
 
 
 SAME = ("episodes", "seed", "window", "count", "history", "preset", "latency_ms", "image_size", "score",
@@ -95,6 +110,9 @@ def reused_loop(config: EvalConfig, source: pathlib.Path, spec: str, env, digest
         mine = env.config.crowd if field == "crowd" else getattr(config, field)
         if theirs.get(field) != mine:
             raise LoopRunError(f"loop_from: {source} ran with {field} {theirs.get(field)!r}, this run with {mine!r}")
+    if saved["config"].get("observation", observation_of(EnvConfig())) != env.observation:
+        raise LoopRunError(f"loop_from: {source} ran with the observation {saved['config'].get('observation')}, "
+                           f"this run with {env.observation}")
     if theirs.get("scenario") != spec or theirs.get("motion") != env.config.motion:
         raise LoopRunError(f"loop_from: {source} ran on {theirs.get('scenario')} ({theirs.get('motion')} walks), "
                            f"not {spec} ({env.config.motion} walks)")
@@ -188,7 +206,7 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
         if config.mcap:
             alive = ep.alive[:, 0]
             record_episode(out / f"{name}.mcap", env.scenario, env.params.world, env.params.robot.dt, ep.pose[alive, 0],
-                           plots.pedestrian_xy(env.params, ep.ped_s[alive, 0]), ep.obs[alive, 0],
+                           plots.pedestrian_xy(env.params, ep.ped_s[alive, 0]), ep.obs[alive, 0, :6],
                            ep.detected[alive, 0], ep.reward[alive, 0], sae=np.stack(frames[i * e]),
                            det_box=rec.det_box[alive, 0], true_box=rec.true_box[alive, 0])
     simulated = result.episodes.alive.sum() * env.params.robot.dt
@@ -208,7 +226,8 @@ def with_detector(config: EvalConfig, env, policies: dict, detector, out: pathli
 
 def with_noise_model(config: EvalConfig, loop_env, policies: dict, noise) -> dict:
     """The same starts with the distilled noise model `noise` (the training env), per controller."""
-    env = make_env(loop_env.scenario, detector=noise, motion=loop_env.config.motion, crowd=loop_env.config.crowd)
+    env = make_env(loop_env.scenario, detector=noise, motion=loop_env.config.motion, crowd=loop_env.config.crowd,
+                   **loop_env.observation)
     max_steps = _max_steps(config, env)
     results = {}
     for name, policy in policies.items():
@@ -232,8 +251,10 @@ def evaluate(config: EvalConfig, log=print) -> dict:
                                   motion=config.motion_on(spec), crowd=crowd)
         except (ScenarioError, OSError, ValueError) as e:
             raise ScenarioError(f"scenario: {spec}: {e}") from e
-    digests = {}
-    policies = load_controllers(config, next(iter(envs.values())).params, digests)
+    digests, observations = {}, {}
+    policies = load_controllers(config, next(iter(envs.values())).params, digests, observations=observations)
+    observation = shared_observation(config, observations)
+    envs = {spec: with_config(env, **observation) for spec, env in envs.items()}  # what the actors read
     noise = None
     if "noise-model" in config.detection_modes:
         noise = load_noise_model(config.noise_model) if config.noise_model else default_detector()
@@ -267,7 +288,7 @@ def evaluate_map(config: EvalConfig, spec: str, env, policies: dict, digests: di
     from it instead of running again."""
     out.mkdir(parents=True, exist_ok=True)
     summary = {"config": {**dataclasses.asdict(config), "scenario": spec, "motion": env.config.motion,
-                          "crowd": env.config.crowd},
+                          "crowd": env.config.crowd, "observation": env.observation},
                "digests": digests, "controllers": {}, "noise_model": {}}
     loop_results = {}
     if "yolo" in config.detection_modes:

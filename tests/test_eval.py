@@ -170,6 +170,47 @@ def test_a_later_run_reuses_the_loop_episodes_it_shares(evaluated, tmp_path):
     assert not (tmp_path / "two").exists()
 
 
+def test_an_actor_of_the_track_and_sectors_runs_in_the_loop_and_with_its_noise_model(evaluated, tmp_path):
+    """The main job's observation in the loop: the env observes what the actor reads (the PD
+    beside it reads the first six numbers); actors that read different observations, and an
+    earlier run of another observation, are refused before any work."""
+    from dataclasses import asdict
+
+    from eval.run import LoopRunError, evaluate
+    from jaxnav.policies import PDGains, pd_action
+    from train.checkpoint import CheckpointError, residual_base, save_actor
+    from train.networks import Actor
+
+    observation = {"track": True, "sectors": 8, "stack": 1}
+    names = make_env("paper", **observation).obs_names
+    residual = {"gains": asdict(PDGains())}
+    actor = Actor((30, 30), names, residual_base(residual, observation))
+    rl = save_actor(tmp_path / "rl", actor.init(jax.random.key(0), jnp.zeros(len(names))), (30, 30),
+                    observation=observation, residual=residual)
+    config = EvalConfig(controllers="pd,rl", rl=str(rl), episodes=1, max_steps=20, out=str(tmp_path / "run"),
+                        detection="yolo,noise-model", video=False, resamples=10)
+    summary = evaluate(config, log=lambda line: None)
+    assert summary["config"]["observation"] == observation
+    # A new residual actor is the PD exactly: under the noise model (the same starts and noise)
+    # the two earn the same; in the loop (each row its own DVS noise) it acts as the PD on what
+    # it observed, all 19 numbers.
+    assert summary["noise_model"]["rl"]["mean_return"] == pytest.approx(summary["noise_model"]["pd"]["mean_return"],
+                                                                         rel=1e-5)
+    with np.load(tmp_path / "run" / "loop_episodes.npz") as saved:
+        obs, action, alive = saved["rl.obs"][:, 0], saved["rl.action"][:, 0], saved["rl.alive"][:, 0]
+        seen = np.concatenate([saved["rl.start_obs"][:1], obs[:-1]])[alive]
+    assert seen.shape[1] == len(names)
+    pd = jax.vmap(lambda o: pd_action(PDGains(), make_env("paper").params, o))(jnp.asarray(seen))
+    np.testing.assert_allclose(action[alive], np.asarray(pd), atol=1e-5)
+    out, _ = evaluated  # a run of the paper's six numbers
+    with pytest.raises(LoopRunError, match=r"ran with the observation \{'track': False.*this run with \{'track': True"):
+        evaluate(dataclasses.replace(config, loop_from=str(out), out=str(tmp_path / "again")), log=lambda line: None)
+    with pytest.raises(CheckpointError, match=r"il: .* reads \{'track': False.* but rl: .* reads \{'track': True"):
+        evaluate(dataclasses.replace(config, controllers="pd,rl,il", out=str(tmp_path / "mixed")),
+                 log=lambda line: None)
+    assert not (tmp_path / "again").exists() and not (tmp_path / "mixed").exists()
+
+
 def test_several_maps_run_in_turn_each_in_its_own_directory(tmp_path):
     from eval.run import evaluate
 
