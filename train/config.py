@@ -121,8 +121,10 @@ class DDPGConfig:
 
     num_envs: int = 512
     """Envs stepped in parallel; each step of the batch adds num_envs transitions."""
-    total_env_steps: int = 24_000_000
-    """Length of the run: env-steps collected after the prefill, rounded up to whole calls."""
+    total_env_steps: int = 6_000_000
+    """Length of the run: env-steps collected after the prefill, rounded up to whole calls. The
+    main job's 24M-step run (2026-12-24) kept its actor of 5.14M env-steps: none of the 19
+    selections after it did better, so 6M keeps the same actor in a quarter of the time."""
     updates_per_step: int = 4
     """Gradient updates per step of the env batch (per num_envs transitions)."""
     batch_size: int = 256
