@@ -11,7 +11,7 @@ from train import launch
 def test_bench_prints_and_writes_json_and_leaves_the_environment_alone(tmp_path, capsys):
     path = tmp_path / "bench.json"
     environment = dict(os.environ)
-    # The plain case runs in the plot's test below; this one with keys of another PRNG.
+    # The plain case runs in the plot's test below (slow); this one with keys of another PRNG.
     bench.main(["--batch", "2", "--cases", "policy-obs@rbg", "--env-steps", "100", "--repeats", "2", "--json",
                 str(path)])
     assert dict(os.environ) == environment  # no XLA_FLAGS for later subprocesses
@@ -32,6 +32,7 @@ def test_bench_cases_take_a_prng_and_refuse_unknown_ones():
             bench.BenchConfig(cases=(case,))
 
 
+@pytest.mark.slow  # 31 s in a suite run on 2026-12-24 (two cases compiled); the test above measures a case the same way
 def test_bench_plot_sweeps_envs_and_crowd_sizes_into_one_png(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(bench, "SWEEP_ENVS", (2,))
     monkeypatch.setattr(bench, "SWEEP_CROWDS", (3,))
