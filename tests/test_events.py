@@ -1,7 +1,6 @@
 """The event camera: rendering, the DVS pixel model, its SAE paths (dense, listed, count window),
 AEDAT4 and the CLI."""
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np
