@@ -489,12 +489,12 @@ def test_the_crowd_fit_names_records_missing_short_or_cut(tmp_path):
         crowd_fit.load([cut])
 
 
-def test_numpy_integers_count_and_repeated_counts_are_named(tmp_path):
+def test_numpy_integers_count_and_repeated_counts_are_named(tmp_path, env):
     from jaxnav.gym import FollowVectorEnv
     from train.matrix import MatrixConfig
 
-    env = jaxnav.make_env("paper", crowd=np.int64(2))
-    assert type(env.config.crowd) is int and env.config.crowd == 2
+    crowded = jaxnav.make_env("paper", crowd=np.int64(2))
+    assert type(crowded.config.crowd) is int and crowded.config.crowd == 2
     traj = jaxnav.rollout(env, lambda obs, key: jnp.zeros(2), jax.random.key(0), num_envs=np.int64(2), num_steps=np.int32(3))
     assert traj.obs.shape[:2] == (3, 2)
     for bad in (-2, 2.5):

@@ -268,6 +268,7 @@ def test_two_devices_give_the_one_device_result(tmp_path, whole):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow  # 77 s in a suite run on 2026-12-24; test_parallel steps the same episodes on two devices
 @pytest.mark.xdist_group("whole")
 def test_two_processes_give_the_one_process_result(tmp_path, whole):
     """The issue's test: train.launch's 2 processes of 1 device each (gloo collectives) against

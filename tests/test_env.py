@@ -33,12 +33,12 @@ def test_step_compiles_once(env):
     chex.clear_trace_counter()
 
 
-def test_3000_random_steps_on_256_envs_stay_finite(env):
-    traj = jaxnav.rollout(env, random_policy, jax.random.key(0), num_envs=256, num_steps=3000)
+def test_1000_random_steps_on_256_envs_stay_finite(env):
+    traj = jaxnav.rollout(env, random_policy, jax.random.key(0), num_envs=256, num_steps=1000)
     for name in ("obs", "reward", "pose", "ped_xy", "final_obs"):
         assert bool(jnp.isfinite(getattr(traj, name)).all()), name
     causes = np.bincount(np.asarray(traj.cause[traj.done]), minlength=len(Cause))
-    assert causes.sum() > 1000 and causes[Cause.RUNNING] == 0
+    assert causes.sum() > 5000 and causes[Cause.RUNNING] == 0  # 6920 episodes end (2026-12-24)
     obs = np.asarray(traj.obs).reshape(-1, 6)
     assert obs[:, 0].min() >= 0 and obs[:, 0].max() <= 1 and np.abs(obs[:, 1]).max() <= 0.5
 

@@ -232,14 +232,12 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         shards = jax.vmap(one_shard)(jax.random.split(key_envs, config.shards))
         return State(agent, shards, jnp.zeros((), jnp.int32))
 
-    template = jax.eval_shape(init, jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
-    shardings = State(
-        agent=jax.tree.map(lambda _: NamedSharding(mesh, replicated), template.agent),
-        shards=jax.tree.map(lambda _: NamedSharding(mesh, shard_spec), template.shards),
-        env_steps=NamedSharding(mesh, replicated),
-    )
+    # A prefix of State: each part's leaves share one sharding.
+    shardings = State(NamedSharding(mesh, replicated), NamedSharding(mesh, shard_spec), NamedSharding(mesh, replicated))
     prefill = jax.jit(sharded(config.prefill_steps, 0), donate_argnums=0, out_shardings=(shardings, None))
     run = jax.jit(sharded(config.steps_per_call, config.updates_per_step), donate_argnums=0, out_shardings=(shardings, None))
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
-    abstract = jax.tree.map(lambda x, s: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=s), template, shardings)
+    # traced once: the first init call reuses this trace
+    template = init.eval_shape(jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
+    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), template)
     return Learner(init, lambda s: prefill(s)[0], run, actor, abstract)
