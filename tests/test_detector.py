@@ -133,7 +133,13 @@ def test_training_on_several_data_sets_takes_their_union(data, tmp_path):
         detector_train.train(_tiny(f"{data},{missing}", tmp_path / "none", epochs=1), log=lambda line: None)
     assert not (tmp_path / "none").exists()  # refused before any work
     said = []
-    detector_train.train(_tiny(f"{data},{data}", tmp_path / "both", epochs=1, warmup_epochs=0), log=said.append)
+
+    def first_line_only(line):  # the union is counted before training starts
+        said.append(line)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        detector_train.train(_tiny(f"{data},{data}", tmp_path / "both", epochs=1, warmup_epochs=0), log=first_line_only)
     assert said[0].startswith(f"detector.train: {2 * counts['train']} training and {2 * counts['val']} validation "
                               f"frames from {data},{data}")
 

@@ -54,6 +54,7 @@ def test_a_records_file_that_is_not_one_is_named(tmp_path):
         noise_fit.read_records(tmp_path / "other.npz")
 
 
+@pytest.mark.slow  # 34 s in a suite run on 2026-12-24; the crowd fit on stand-ins (test_distill) stays in the suite
 @pytest.mark.skipif(not WEIGHTS.is_file(), reason="no shipped weights")
 def test_crowd_records_fit_the_crowd_table_and_replay_the_loops_association(tmp_path, capsys):
     from jaxnav.noise import crowd_fit
