@@ -13,7 +13,7 @@ from jaxnav.flags import choices, distinct, finite, integer, items, output_dir, 
 
 ACTORS = pathlib.Path(__file__).parent / "actors"
 WEIGHTS = pathlib.Path(__file__).parents[1] / "detector" / "weights" / "yolov5s_sae.pt"
-CONTROLLERS = ("pd", "il", "rl")
+CONTROLLERS = ("pd", "baseline", "il", "rl")
 DETECTIONS = ("yolo", "noise-model")
 MOTIONS = ("auto", "constant", "varied")
 RUNTIMES = ("onnxruntime", "torch")  # detector.detector.RUNTIMES (not imported: torch loads only with yolo)
@@ -77,7 +77,9 @@ class EvalConfig(ControllersOnMaps):
     """Settings of `python -m eval` (each is a flag of the same name, `_` written `-`)."""
 
     controllers: str = "pd,il,rl"
-    """Comma-separated: pd (the PD expert), il (the BC actor, --il), rl (the DDPG actor, --rl)."""
+    """Comma-separated: pd (the PD expert), baseline (jaxnav.baseline: the PD on the track, stopping
+    for someone ahead; it reads the track and 8 sectors, as the main job's actor does), il (the BC
+    actor, --il), rl (the DDPG actor, --rl)."""
     episodes: int = 3
     """Episodes per controller, from the evaluation stream's starts (the same for every controller)."""
     seed: int = 0

@@ -10,7 +10,7 @@ from jaxnav.rollout import Episodes
 from train.evaluate import STATS, summarize
 
 QUANTITIES = ("v_r", "w_r", "x_box", "d_ped")
-NAMES = {"pd": "PD", "il": "IL", "rl": "RL"}
+NAMES = {"pd": "PD", "baseline": "baseline", "il": "IL", "rl": "RL"}
 
 # The paper's Table 2: controller -> stat -> (v_r, w_r, x_box, d_ped).
 PAPER_TABLE2 = {
@@ -43,7 +43,7 @@ def metrics(episodes: Episodes, params) -> dict:
 
 INTERVAL_FIGURES = ("success_rate", "mean_return", "mean_abs_e_x_px", "mean_abs_e_d_m", "detection_rate",
                     "lost_s_per_episode", "std_x_box_px", "std_d_ped_m")
-PAIRS = (("rl", "pd"), ("rl", "il"))  # paired differences reported, where both controllers ran
+PAIRS = (("rl", "pd"), ("rl", "baseline"), ("rl", "il"))  # paired differences reported, where both controllers ran
 
 
 def bootstrap(episodes: dict, params, seed: int, resamples: int = 1000) -> dict:

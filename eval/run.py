@@ -31,7 +31,7 @@ from jaxnav.env import EnvConfig, default_detector, make_env, observation_of, wi
 from jaxnav.policies import PDGains, make_pd_policy
 from jaxnav.record import record_episode
 from jaxnav.scenario import ScenarioError
-from jaxnav import flags, seeds
+from jaxnav import baseline, flags, seeds
 from jaxnav.rollout import Episodes
 from train.checkpoint import CheckpointError, load_actor
 from train.evaluate import run_episodes
@@ -55,13 +55,18 @@ def load_controllers(config: EvalConfig, params, digests: dict | None = None, na
     of what the controller computes (gains, or network settings and weights), `observations`
     (if given) each actor's name -> the observation it reads (`make_env` options; the PD reads
     the paper's six numbers, which every observation begins with). `config` needs `pd_gains`,
-    `il` and `rl`."""
+    `il` and `rl`. The baseline is made for its env (`with_baseline`): here only its digest and
+    observation (`baseline.OBSERVATION`) are given, and it has no policy."""
     out = {}
     for name in config.controller_names if names is None else names:
         if name == "pd":
             gains = PDGains.load_or_default(config.pd_gains)
             out[name] = make_pd_policy(params, gains)
             digest = _digest(dataclasses.asdict(gains))
+        elif name == "baseline":  # its own gains, the main job's (train.ddpg.one_run): not --pd-gains
+            if observations is not None:
+                observations[name] = observation_of(EnvConfig(**baseline.OBSERVATION))
+            digest = _digest("baseline", dataclasses.asdict(baseline.BaselineGains()))
         else:
             try:
                 out[name], weights, settings = load_actor(getattr(config, name))
@@ -80,12 +85,24 @@ def shared_observation(config: EvalConfig, observations: dict) -> dict:
     loop steps every controller in one env batch. The paper's six numbers when no actor runs."""
     paper = observation_of(EnvConfig())
     first = next(iter(observations), None)
+
+    def source(name):
+        return "jaxnav.baseline" if name == "baseline" else getattr(config, name)
+
     for name, observation in observations.items():
         if observation != observations[first]:
-            raise CheckpointError(f"{name}: {getattr(config, name)} reads {observation} but {first}: "
-                                  f"{getattr(config, first)} reads {observations[first]}; the controllers of one "
+            raise CheckpointError(f"{name}: {source(name)} reads {observation} but {first}: "
+                                  f"{source(first)} reads {observations[first]}; the controllers of one "
                                   f"run share its env: run them in separate runs")
     return paper if first is None else observations[first]
+
+
+def with_baseline(policies: dict, names, env) -> dict:
+    """`policies` with the baseline made for `env` where `names` (in their order) ask for it."""
+    if "baseline" not in names:
+        return policies
+    made = baseline.make_baseline(env)
+    return {name: policies[name] if name != "baseline" else made for name in names}
 
 
 SAME = ("episodes", "seed", "window", "count", "history", "preset", "latency_ms", "image_size", "score",
@@ -255,6 +272,7 @@ def evaluate(config: EvalConfig, log=print) -> dict:
     policies = load_controllers(config, next(iter(envs.values())).params, digests, observations=observations)
     observation = shared_observation(config, observations)
     envs = {spec: with_config(env, **observation) for spec, env in envs.items()}  # what the actors read
+    policies = with_baseline(policies, config.controller_names, next(iter(envs.values())))
     noise = None
     if "noise-model" in config.detection_modes:
         noise = load_noise_model(config.noise_model) if config.noise_model else default_detector()

@@ -21,7 +21,7 @@ pytestmark = pytest.mark.xdist_group("eval")
 
 
 @pytest.mark.parametrize("changes, match", [
-    ({"controllers": "pd,mpc"}, "controllers: expected a comma-separated list of pd, il, rl, got 'pd,mpc'"),
+    ({"controllers": "pd,mpc"}, "controllers: expected a comma-separated list of pd, baseline, il, rl, got 'pd,mpc'"),
     ({"rl": "/no/such/actor"}, "rl: expected an actor checkpoint directory .* got '/no/such/actor'"),
     ({"weights": "/no/such.pt"}, "weights: expected an existing weights file, got '/no/such.pt'"),
     ({"detection": "oracle"}, "detection: expected a comma-separated list of yolo, noise-model"),
@@ -211,6 +211,33 @@ def test_an_actor_of_the_track_and_sectors_runs_in_the_loop_and_with_its_noise_m
     assert not (tmp_path / "again").exists() and not (tmp_path / "mixed").exists()
 
 
+def test_the_baseline_runs_as_the_main_job_runs_it_and_shares_the_actors_env(tmp_path):
+    """--controllers baseline: jaxnav.baseline on the track and 8 sectors, the PD beside it on
+    the first six numbers; its episodes under the noise model are train.evaluate's; beside an
+    actor of the paper's six numbers it is refused, naming both."""
+    from eval.run import evaluate
+    from jaxnav import baseline, seeds
+    from jaxnav.env import default_detector
+    from train.checkpoint import CheckpointError
+    from train.evaluate import run_episodes
+
+    config = EvalConfig(controllers="pd,baseline", episodes=4, max_steps=60, out=str(tmp_path / "run"),
+                        detection="noise-model", video=False, resamples=10)
+    summary = evaluate(config, log=lambda line: None)
+    observation = {"track": True, "sectors": 8, "stack": 1}
+    assert summary["config"]["observation"] == observation
+    env = make_env("paper", detector=default_detector(), motion=summary["config"]["motion"], **observation)
+    ep = run_episodes(env, baseline.make_baseline(env), seeds.stream(0, "evaluation"), 4, 60)
+    assert summary["noise_model"]["baseline"]["mean_return"] == pytest.approx(
+        report.metrics(ep, env.params)["mean_return"], rel=1e-6)
+    assert summary["noise_model"]["baseline"]["mean_return"] != summary["noise_model"]["pd"]["mean_return"]
+    assert len(set(summary["digests"].values())) == 2
+    with pytest.raises(CheckpointError, match=r"il: .* reads \{'track': False.* but baseline: jaxnav.baseline reads "
+                                              r"\{'track': True"):
+        evaluate(dataclasses.replace(config, controllers="baseline,il", out=str(tmp_path / "mixed")),
+                 log=lambda line: None)
+    assert not (tmp_path / "mixed").exists()
+
 def test_several_maps_run_in_turn_each_in_its_own_directory(tmp_path):
     from eval.run import evaluate
 
@@ -323,7 +350,6 @@ def test_bootstrap_intervals_on_hand_made_episodes_with_known_answers():
     """40 one-step episodes, half of them returning 1 and half 0: the mean 0.5 has the normal
     approximation's 95 % interval 0.5 +- 1.96 sqrt(0.25 / 40) = [0.345, 0.655]. An RL that returns
     100 more than the PD on every start differs by exactly [100, 100]: the pairing is kept."""
-    from eval import report
 
     params = make_env("paper").params
     n = 40
