@@ -238,6 +238,7 @@ def test_the_baseline_runs_as_the_main_job_runs_it_and_shares_the_actors_env(tmp
                  log=lambda line: None)
     assert not (tmp_path / "mixed").exists()
 
+
 def test_several_maps_run_in_turn_each_in_its_own_directory(tmp_path):
     from eval.run import evaluate
 
