@@ -185,9 +185,10 @@ class TableDetector:
     crowd_edges: tuple = struct.field(default_factory=lambda: (jnp.zeros(0),) * 2)
     crowd_detect: jnp.ndarray = struct.field(default_factory=lambda: jnp.ones(1))  # (C,)
     crowd_merge: jnp.ndarray = struct.field(default_factory=lambda: jnp.zeros(1))  # (C,)
-    # The others' chain, P(a box | one last step) and P(a box | none last step), (R x C,) over
-    # (range bins, crowd bins); None: the followed person's long-run rate at their conditions
-    # times crowd_detect, without memory.
+    # The others' chain, P(a box | one last step) and P(a box | none last step), (2 x R x C,) over
+    # (the followed person's box this step: none / one, range bins, crowd bins): the YOLOv5s boxes
+    # the one or the other of two people near each other more often than both. None: the followed
+    # person's long-run rate at their conditions times crowd_detect, without memory.
     crowd_others_edges: jnp.ndarray | None = None  # (R - 1,) m
     crowd_others_stay: jnp.ndarray | None = None
     crowd_others_recover: jnp.ndarray | None = None
@@ -236,14 +237,16 @@ class TableDetector:
 
     def sample_crowd(self, u: jnp.ndarray, targets: Target, state: TrackState) -> tuple[Candidates, TrackState]:
         """The others' boxes (docs/noise_model.md, Crowds): each visible one is found by its own
-        two-state chain of its range and crowd bin (`crowd_others_stay`, `crowd_others_recover`;
-        without them: with its bin's long-run detection rate of the followed person's tables,
-        p_recover / (1 - p_stay + p_recover), times its crowd bin's factor, without memory), its
-        box off by bias + scale x N(0, 1) of the followed person's tables, delayed by the latency,
-        merged with its neighbour's as the followed person's.
+        two-state chain of its range and crowd bin, given whether the followed person's box was
+        reported this step (`crowd_others_stay`, `crowd_others_recover`; without them: with its
+        bin's long-run detection rate of the followed person's tables, p_recover / (1 - p_stay +
+        p_recover), times its crowd bin's factor, without memory), its box off by bias + scale x
+        N(0, 1) of the followed person's tables, delayed by the latency, merged with its
+        neighbour's as the followed person's.
 
-        Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the model's; its `others` of
-        another length than N (the initial state's: none) starts each chain as boxed.
+        Args: u (N,) iid U(0, 1); targets: (N,) fields; state: the model's after this step's
+        `sample` of the followed person; its `others` of another length than N (the initial
+        state's: none) starts each chain as boxed.
         """
         b, c = jax.vmap(self.bin_of)(targets), jax.vmap(self.crowd_bin_of)(targets)
         n = targets.x_box.shape[0]
@@ -253,7 +256,8 @@ class TableDetector:
             rate = jnp.minimum(self.crowd_detect[c] * rate, 1.0)
         else:
             far = jnp.sum(targets.range[:, None] >= self.crowd_others_edges, -1).astype(jnp.int32)
-            cell = far * self.crowd_detect.shape[0] + c
+            given = state.detected.astype(jnp.int32) * (self.crowd_others_stay.shape[0] // 2)
+            cell = given + far * self.crowd_detect.shape[0] + c
             rate = jnp.where(boxed, self.crowd_others_stay[cell], self.crowd_others_recover[cell])
         # One uniform each: found (u < rate), then u / rate, U(0, 1) given found, splits into the
         # merge (below crowd_merge) and, rescaled, the error's normal.
@@ -361,7 +365,8 @@ def noise_model_from(data: dict, path: str | pathlib.Path = "<fields>") -> Table
 def _crowd_tables(path, crowd) -> dict:
     """The TableDetector fields of a file's optional `crowd` section (`jaxnav.noise.crowd_fit`):
     {"axes": {covered: edges, apart: edges}, "detect": table, "merge": table, "others_range_m": edges,
-    "others_stay": table, "others_recover": table (each: range bins, covered, apart)}; none: one neutral bin."""
+    "others_stay": table, "others_recover": table (each: the followed person's box none / one, range
+    bins, covered, apart; or without the first axis: the same either way)}; none: one neutral bin."""
     if crowd is None:
         return {}
     if not isinstance(crowd, dict) or not isinstance(crowd.get("axes"), dict) or tuple(crowd["axes"]) != CROWD_AXES:
@@ -389,7 +394,10 @@ def _crowd_tables(path, crowd) -> dict:
             _fail(path, f"crowd.others_range_m: expected increasing inner bin edges [m], got {crowd.get('others_range_m')!r}")
         tables["crowd_others_edges"] = jnp.asarray(far)
         for name in ("others_stay", "others_recover"):
-            table = _numbers(path, f"crowd.{name}", crowd.get(name), (len(far) + 1, *shape))
+            plain = np.ndim(crowd.get(name)) == 3  # a file of before 2026-12-24: the same chain either way
+            table = _numbers(path, f"crowd.{name}", crowd.get(name), (len(far) + 1, *shape) if plain else
+                             (2, len(far) + 1, *shape))
+            table = np.stack([table, table]) if plain else table
             if not np.all((table >= 0) & (table <= 1)):
                 _fail(path, f"crowd.{name}: expected probabilities in [0, 1], got {table[(table < 0) | (table > 1)].flat[0]:g}")
             tables[f"crowd_{name}"] = jnp.asarray(table.reshape(-1))

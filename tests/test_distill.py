@@ -320,6 +320,8 @@ def test_the_crowd_table_scales_the_chance_of_a_box_and_merges_with_the_neighbou
     (_crowd([[1.0, -1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]]), r"crowd.detect: expected values in \[0, inf\], got -1"),
     (_crowd([[1.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 1.5]]), r"crowd.merge: expected values in \[0, 1\], got 1.5"),
     (_crowd([[1.0]], [[0.0]], covered=(), apart=(2.0, 1.0)), "crowd.axes.apart: expected increasing inner bin edges"),
+    ({**_crowd([[1.0]], [[0.0]], covered=(), apart=()), "others_range_m": [3.0], "others_stay": np.ones((3, 2, 1, 1)).tolist(),
+      "others_recover": np.ones((2, 2, 1, 1)).tolist()}, r"crowd.others_stay: expected numbers of shape \(2, 2, 1, 1\)"),
 ])
 def test_a_bad_crowd_table_is_named_with_its_field(tmp_path, crowd, message):
     path = tmp_path / "bad.json"
@@ -359,11 +361,45 @@ def test_the_crowd_fit_recovers_a_stand_ins_factor_and_merges():
     assert detect[0, -1] == 1.0 and merge[0, -1] == 0.0  # alone: the one-person tables
     assert merge[0, 0] == pytest.approx(0.25, abs=0.03) and merge[-1, 0] == pytest.approx(0.25, abs=0.05)
     stay, recover = np.asarray(crowd["others_stay"]), np.asarray(crowd["others_recover"])
-    assert stay.shape == (len(crowd_fit.OTHERS_RANGE_M) + 1, 3, 3)  # all at 2 m: the first range bin
-    # The stand-in has no memory: both chains at its chance where they have many samples (a box
-    # before is common when uncovered, rare when covered), shrunk toward the range's pooled one elsewhere.
-    assert stay[0, 0, -1] == pytest.approx(0.9, abs=0.03) and recover[0, -1, 0] == pytest.approx(0.3, abs=0.03)
-    assert max(stay[0, -1, 0], recover[0, -1, 0]) < 0.45 < min(stay[0, 0, -1], recover[0, 0, -1])
+    # Given the followed person's box (none / one), all at 2 m: the first range bin.
+    assert stay.shape == (2, len(crowd_fit.OTHERS_RANGE_M) + 1, 3, len(crowd_fit.EDGES["apart"]) + 1)
+    # The stand-in has no memory and boxes each person on their own: both chains at its chance
+    # where they have many samples (a box before is common when uncovered, rare when covered),
+    # whatever the followed person's box, shrunk toward the range's pooled one elsewhere.
+    assert stay[:, 0, 0, -1] == pytest.approx([0.9, 0.9], abs=0.05)
+    assert recover[1, 0, -1, 0] == pytest.approx(0.3, abs=0.05)
+    assert max(stay[1, 0, -1, 0], recover[1, 0, -1, 0]) < 0.45 < min(stay[1, 0, 0, -1], recover[1, 0, 0, -1])
+
+
+def test_the_crowd_fit_finds_the_others_boxed_when_the_followed_person_is_not():
+    from jaxnav.noise import crowd_fit
+
+    rng = np.random.default_rng(1)
+    s, t, p = 200, 20, 2
+    # Two people side by side: the stand-in boxes one of them, the followed one 70 % of the time.
+    followed = rng.uniform(size=(s, t)) < 0.7
+    found = np.stack([followed, ~followed], -1)
+    x = np.broadcast_to(np.array([150.0, 190.0]), (s, t, p))
+    boxes = np.stack([x - 10.0, np.zeros_like(x), x + 10.0, np.zeros_like(x)], -1)
+    boxes[~found] = np.nan
+    records = crowd_fit.CrowdRecords(
+        visible=np.ones((s, t, p), bool), x_true=x, offset=np.zeros((s, t, p)), range_m=np.full((s, t, p), 2.0),
+        image_speed=np.zeros((s, t, p)), walk_speed=np.full((s, t, p), 1.0), behind=np.full((s, t, p), 9.0),
+        covered=np.zeros((s, t, p)), apart=np.full((s, t, p), 2.0), neighbour_x=x[..., ::-1], boxes=boxes,
+        boxes_on=np.where(found, np.arange(p), -1), start_x=np.full(s, 150.0),
+        start_unassociated=np.zeros(s, np.int32), box_on=np.zeros((s, t), np.int32))
+    fields = _table(p_stay=[[[[[0.7]]]]], p_recover=[[[[[0.7]]]]])
+    crowd = crowd_fit.fit(records, detection.noise_model_from(fields), fields)
+    j = int(np.searchsorted(crowd_fit.EDGES["apart"], 2.0, side="right"))  # apart 2: someone else in view
+    stay, recover = np.asarray(crowd["others_stay"])[:, 0, 0, j], np.asarray(crowd["others_recover"])[:, 0, 0, j]
+    assert stay[0] > 0.95 and recover[0] > 0.95  # the followed person missed: the other boxed, whatever before
+    assert stay[1] < 0.05 and recover[1] < 0.05
+    model = detection.noise_model_from({**fields, "crowd": crowd})
+    other = jax.tree.map(lambda v: v[None], _person(190.0, 20.0, 2.0, apart=2.0, neighbour=150.0))
+    for detected, boxed in ((False, True), (True, False)):
+        state = model.initial()._replace(detected=jnp.asarray(detected), others=jnp.array([True]))
+        candidates, _ = jax.vmap(lambda u: model.sample_crowd(u, other, state))(jax.random.uniform(jax.random.key(0), (500, 1)))
+        assert np.asarray(candidates.detected).mean() == pytest.approx(float(boxed), abs=0.06)
 
 
 def test_the_others_chain_carries_their_boxes_from_step_to_step(tmp_path):

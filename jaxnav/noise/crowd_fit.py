@@ -4,16 +4,22 @@ Closed-loop records with a crowd (`python -m eval.record --crowd N`: the shipped
 the loop, every person's ideal view and every box it gave, each matched to whom it is on by the
 loop, IoU >= 0.3) fit the model's crowd table (`jaxnav.detection.CROWD_AXES`), per bin of a
 person's place among the others in the image (`jaxnav.camera.crowding`: the share of its box
-that a nearer person's covers; how far the nearest other person's box centre is, in box widths):
+that a nearer person's covers; how far the nearest other person's box centre is, in box widths,
+or nobody else in view):
 
 - `detect`: the factor on the followed person's chance of a box from the one-person tables (its
   chain, given a box on them the step before), (boxes on them + k) / (the tables' chances + k)
   over the steps they are visible in the bin, k = `noise_fit.PSEUDO_COUNT`: a bin with few
   samples stays near 1;
 - `others_stay`, `others_recover`: the others' two-state chain, P(a box on them | one the step
-  before) and P(a box | none), per bin of their range (`OTHERS_RANGE_M`) and the crowd bins,
-  each (boxes + k x the range's pooled chance) / (visible steps + k) over the steps into the
-  bin with (without) a box on them before: a box on someone else lasts as the detector's did. The
+  before) and P(a box | none), given whether the followed person has a box the same step, per
+  bin of their range (`OTHERS_RANGE_M`) and the crowd bins, each (boxes + k x the range's pooled
+  chance) / (visible steps + k) over the steps into the bin with (without) a box on them before:
+  a box on someone else lasts as the detector's did. The YOLOv5s boxes the one or the other of
+  two people near each other more often than both (in the 2026-12-24 records, 0.63 of the others
+  within 0.75 box widths of the followed person when it missed the followed person, 0.24 when it
+  boxed them); a chain that ignores the followed person's box sends the robot's box to someone
+  else about half as often as the loop does. The
   others walk anywhere along the route, most of them farther away (a median of 5.8 m in the
   first records, a tenth beyond 11 m) and smaller in the image than the one-person tables were
   fitted for (the followed person at 1.5-3 m): the YOLOv5s boxes a fifth of them where the
@@ -52,7 +58,12 @@ from jaxnav.noise import fit as noise_fit
 from jaxnav.camera import Target
 from jaxnav.env import associate, make_env
 
-EDGES = {"covered": (0.25, 0.5), "apart": (0.75, 1.5)}  # inner edges per jaxnav.detection.CROWD_AXES
+# Inner edges per jaxnav.detection.CROWD_AXES. apart is inf when nobody else is in view: past
+# NOBODY is the bin of a person alone in the image, and below it, 1.5 box widths or more apart,
+# others are in view (in the 2026-12-24 records the followed person was boxed 10 % less often
+# then than the one-person tables say, and as often as they say with nobody in view).
+NOBODY = 1e6
+EDGES = {"covered": (0.25, 0.5), "apart": (0.75, 1.5, NOBODY)}
 OTHERS_RANGE_M = (3.0, 5.0, 7.0, 9.0)  # inner edges of the others' range bins
 
 
@@ -186,13 +197,18 @@ def fit(records: CrowdRecords, model: detection.TableDetector, fields: dict, edg
     cell = far * nb + c[:, 1:, 1:]
     cells = (len(others_range) + 1) * nb
     now, before = det[:, 1:, 1:], det[:, :-1, 1:]
+    followed = np.broadcast_to(det[:, 1:, :1], now.shape)
     chains = []
     for mask in (records.visible[:, 1:, 1:] & before, records.visible[:, 1:, 1:] & ~before):
-        boxed = np.bincount(cell[mask], weights=now[mask].astype(float), minlength=cells).reshape(-1, nb)
-        steps = np.bincount(cell[mask], minlength=cells).astype(float).reshape(-1, nb)
-        pooled_all = boxed.sum() / max(steps.sum(), 1.0)
-        row = np.where(steps.sum(1) > 0, boxed.sum(1) / np.maximum(steps.sum(1), 1.0), pooled_all)[:, None]
-        chains.append(((boxed + k * row) / (steps + k), steps))
+        given = []
+        for with_box in (False, True):
+            m = mask & (followed == with_box)
+            boxed = np.bincount(cell[m], weights=now[m].astype(float), minlength=cells).reshape(-1, nb)
+            steps = np.bincount(cell[m], minlength=cells).astype(float).reshape(-1, nb)
+            pooled_all = boxed.sum() / max(steps.sum(), 1.0)
+            row = np.where(steps.sum(1) > 0, boxed.sum(1) / np.maximum(steps.sum(1), 1.0), pooled_all)[:, None]
+            given.append(((boxed + k * row) / (steps + k), steps))
+        chains.append(tuple(np.stack(x) for x in zip(*given)))
     (stay, stay_n), (recover, recover_n) = chains
     on, spans = merged(records)
     boxed = np.bincount(c[on], minlength=nb).astype(float)
@@ -207,10 +223,10 @@ def fit(records: CrowdRecords, model: detection.TableDetector, fields: dict, edg
 
     return {"axes": {name: list(edges[name]) for name in detection.CROWD_AXES}, "detect": table(factor),
             "merge": table(merge), "others_range_m": list(others_range),
-            "others_stay": np.round(stay.reshape(-1, *shape), 5).tolist(),
-            "others_recover": np.round(recover.reshape(-1, *shape), 5).tolist(),
+            "others_stay": np.round(stay.reshape(2, -1, *shape), 5).tolist(),
+            "others_recover": np.round(recover.reshape(2, -1, *shape), 5).tolist(),
             "samples_per_bin": table(np.bincount(c[records.visible], minlength=nb)),
-            "others_samples": (stay_n + recover_n).reshape(-1, *shape).astype(int).tolist()}
+            "others_samples": (stay_n + recover_n).reshape(2, -1, *shape).astype(int).tolist()}
 
 
 def _targets(records: CrowdRecords) -> Target:
@@ -393,8 +409,9 @@ def card(fields: dict, report: dict, config: CrowdFitConfig, commands: list[str]
              f"- Data: {counts['fitted']} sequences fitted, {counts['held']} held out (by episode), "
              f"{counts['people']} people per step, {counts['visible']} fitted person-steps in view "
              f"({seconds:.0f} s to fit and validate).",
-             f"- Bins: covered {fields['axes']['covered']}, apart {fields['axes']['apart']} box widths (inner edges); "
-             "the bin of a person alone (the first covered bin, the last apart bin) keeps factor 1 and no merges.", "",
+             f"- Bins: covered {fields['axes']['covered']}, apart {fields['axes']['apart']} box widths (inner edges; "
+             f"apart is inf with nobody else in view, past {NOBODY:g}); the bin of a person alone (the first covered "
+             "bin, the last apart bin) keeps factor 1 and no merges.", "",
              "The followed person's factor and everyone's merge share, by crowd bin:", "",
              "| covered | apart | person-steps | detect factor | merge |", "|---|---|---|---|---|"]
     shape = (len(fields["axes"]["covered"]) + 1, len(fields["axes"]["apart"]) + 1)
@@ -402,16 +419,19 @@ def card(fields: dict, report: dict, config: CrowdFitConfig, commands: list[str]
         for j in range(shape[1]):
             lines.append(f"| {_range(fields['axes']['covered'], i)} | {_range(fields['axes']['apart'], j)} | "
                          f"{fields['samples_per_bin'][i][j]} | {fields['detect'][i][j]:.3f} | {fields['merge'][i][j]:.3f} |")
-    lines += ["", "The others' chain, P(a box | one before) and P(a box | none before), where at least 30 "
-              "steps fitted it:", "", "| range m | covered | apart | steps | stay | recover |", "|---|---|---|---|---|---|"]
+    lines += ["", "The others' chain, P(a box | one before) and P(a box | none before), given the followed "
+              "person's box the same step, where at least 30 steps fitted it:", "",
+              "| followed | range m | covered | apart | steps | stay | recover |", "|---|---|---|---|---|---|---|"]
     edges = fields["others_range_m"]
-    for r, block in enumerate(fields["others_samples"]):
-        for i in range(shape[0]):
-            for j in range(shape[1]):
-                if block[i][j] >= 30:
-                    lines.append(f"| {_range(edges, r)} | {_range(fields['axes']['covered'], i)} | "
-                                 f"{_range(fields['axes']['apart'], j)} | {block[i][j]} | "
-                                 f"{fields['others_stay'][r][i][j]:.3f} | {fields['others_recover'][r][i][j]:.3f} |")
+    for g, blocks in enumerate(fields["others_samples"]):
+        for r, block in enumerate(blocks):
+            for i in range(shape[0]):
+                for j in range(shape[1]):
+                    if block[i][j] >= 30:
+                        lines.append(f"| {'a box' if g else 'no box'} | {_range(edges, r)} | "
+                                     f"{_range(fields['axes']['covered'], i)} | {_range(fields['axes']['apart'], j)} | "
+                                     f"{block[i][j]} | {fields['others_stay'][g][r][i][j]:.3f} | "
+                                     f"{fields['others_recover'][g][r][i][j]:.3f} |")
     lines += ["", "## Validation on the held-out sequences", "", "```text", *report_lines(report), "```", ""]
     return "\n".join(lines)
 
