@@ -250,11 +250,13 @@ def observe(params: Params, config: EnvConfig, pose, vel, ped: pedestrian.Pedest
     (`unassociated`: steps since it last took one), nearest the last box's column or, with the
     person's track (`tracked`: its state before this period, None at a start), nearest the
     column the track predicts. Without others it takes the detector's box, as in the paper."""
-    local, target, views = _sense_target(params, pose, vel, ped, others)
+    # The view and the draws are computed once (optimisation barriers): XLA would fuse them into
+    # each of their many readers (the detection, the depth read, the LIDAR) and compute them again.
+    local, target, views = jax.lax.optimization_barrier(_sense_target(params, pose, vel, ped, others))
     n = 0 if others is None else others.xy.shape[0]
     # One draw per step for every noise source: depth, LIDAR, scan offset, the detector's, then one per other.
     k = 3 + params.detector.num_uniforms
-    u = jax.random.uniform(key, (k + n,), minval=1e-7, maxval=1.0 - 1e-7)
+    u = jax.lax.optimization_barrier(jax.random.uniform(key, (k + n,), minval=1e-7, maxval=1.0 - 1e-7))
     det, tracker = params.detector.sample(u[3:k], target, tracker)
     noise = math.sqrt(2.0) * jax.lax.erf_inv(2.0 * u[:2] - 1.0)  # standard normals: depth, LIDAR
     if held is None:
@@ -412,7 +414,8 @@ def step(params: Params, config: EnvConfig, state: brax_base.State, action: jnp.
     params = _on_map(params, sim.world_id)
     key, key_obs = jax.random.split(sim.key)
     vel = robot.apply_action(sim.vel, action, params.robot)
-    pose = robot.integrate(sim.pose, vel, params.robot.dt)
+    # Computed once: XLA would fuse the new pose into each of its many readers.
+    vel, pose = jax.lax.optimization_barrier((vel, robot.integrate(sim.pose, vel, params.robot.dt)))
     ped_v = _walk_speed(params, config, sim.walk, sim.steps * params.robot.dt)
     ped_s = sim.ped_s + ped_v * params.robot.dt
     ped = pedestrian.locate(params.world, ped_s, ped_v, params.person.ped_stride)

@@ -72,7 +72,8 @@ class Local(NamedTuple):
 
 def to_frame(x, y, pose: jnp.ndarray):
     """World coordinates (arrays of any shape) into the frame at `pose` (3,) = x, y, theta."""
-    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    # Computed once: XLA would fuse them into every segment's and every other's transform.
+    c, s = jax.lax.optimization_barrier((jnp.cos(pose[2]), jnp.sin(pose[2])))
     dx, dy = x - pose[0], y - pose[1]
     return dx * c + dy * s, dy * c - dx * s
 
