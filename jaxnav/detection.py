@@ -276,6 +276,14 @@ def _fail(path, message):
     raise NoiseModelError(f"{path}: {message}")
 
 
+def _ndim(value) -> int:
+    """How many axes a table of the file has (-1 where it is ragged: `_numbers` names it)."""
+    try:
+        return np.ndim(value)
+    except ValueError:
+        return -1
+
+
 def _numbers(path, name: str, value, shape: tuple | None) -> np.ndarray:
     """`value` as a float32 array of finite numbers (of `shape`, if given), or a NoiseModelError."""
     try:
@@ -394,7 +402,7 @@ def _crowd_tables(path, crowd) -> dict:
             _fail(path, f"crowd.others_range_m: expected increasing inner bin edges [m], got {crowd.get('others_range_m')!r}")
         tables["crowd_others_edges"] = jnp.asarray(far)
         for name in ("others_stay", "others_recover"):
-            plain = np.ndim(crowd.get(name)) == 3  # a file of before 2026-12-24: the same chain either way
+            plain = _ndim(crowd.get(name)) == 3  # a file of before 2026-12-24: the same chain either way
             table = _numbers(path, f"crowd.{name}", crowd.get(name), (len(far) + 1, *shape) if plain else
                              (2, len(far) + 1, *shape))
             table = np.stack([table, table]) if plain else table

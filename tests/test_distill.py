@@ -322,6 +322,8 @@ def test_the_crowd_table_scales_the_chance_of_a_box_and_merges_with_the_neighbou
     (_crowd([[1.0]], [[0.0]], covered=(), apart=(2.0, 1.0)), "crowd.axes.apart: expected increasing inner bin edges"),
     ({**_crowd([[1.0]], [[0.0]], covered=(), apart=()), "others_range_m": [3.0], "others_stay": np.ones((3, 2, 1, 1)).tolist(),
       "others_recover": np.ones((2, 2, 1, 1)).tolist()}, r"crowd.others_stay: expected numbers of shape \(2, 2, 1, 1\)"),
+    ({**_crowd([[1.0]], [[0.0]], covered=(), apart=()), "others_range_m": [3.0], "others_stay": [[[[1.0]]], [[[1.0]], [[1.0]]]],
+      "others_recover": np.ones((2, 2, 1, 1)).tolist()}, "crowd.others_stay: expected numbers of shape .*ragged"),
 ])
 def test_a_bad_crowd_table_is_named_with_its_field(tmp_path, crowd, message):
     path = tmp_path / "bad.json"
