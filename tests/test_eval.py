@@ -351,7 +351,6 @@ def test_bootstrap_intervals_on_hand_made_episodes_with_known_answers():
     """40 one-step episodes, half of them returning 1 and half 0: the mean 0.5 has the normal
     approximation's 95 % interval 0.5 +- 1.96 sqrt(0.25 / 40) = [0.345, 0.655]. An RL that returns
     100 more than the PD on every start differs by exactly [100, 100]: the pairing is kept."""
-
     params = make_env("paper").params
     n = 40
     obs = np.zeros((1, n, 6))
