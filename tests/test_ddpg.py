@@ -113,11 +113,13 @@ def _learner(env, config):
     return make_learner(config, env, Mesh(jax.devices()[:1], (AXIS,)))
 
 
-@pytest.mark.parametrize("td3, calls", [(False, 3), pytest.param(True, 12, marks=pytest.mark.slow)], ids=["ddpg", "td3"])
+@pytest.mark.parametrize("td3, calls", [(False, 4), pytest.param(True, 12, marks=pytest.mark.slow)], ids=["ddpg", "td3"])
 def test_learning_on_an_easy_setting(ideal_env, td3, calls):
     """From a random actor, a short run learns to follow with the ideal detector: the random
-    actor never finishes an episode of the paper scenario; after 150k env-steps (3 calls) most
-    episodes succeed (all 64 from 2 calls on in our runs of 2026-12-24). TD3 is the same run
+    actor never finishes an episode of the paper scenario; after 200k env-steps (4 calls) most
+    episodes succeed and earn more than its episodes (in our runs of 2026-12-24 all 64 succeed
+    from 2 calls on, and their mean return, below the random actor's at 2 and 3 calls, is above
+    it from 4 on, -882 against 11232 in the suite's XLA flags). TD3 is the same run
     with its three switches on; its delayed actor learns later (all 64 episodes succeed from 10
     calls on in our runs, none at 8), so it gets 12."""
     from train.evaluate import evaluate
@@ -372,6 +374,28 @@ def test_the_kept_actor_holds_the_pds_success_at_every_crowd_size_then_has_the_h
     assert kept_better(holds, richer, pd) and not kept_better(richer, holds, pd)
     assert kept_better(at((0.88, 9000.0), (0.355, 4100.0)), holds, pd)  # within the tie: return decides
     assert kept_better(at((0.90, 0.0), (0.30, 0.0)), at((0.80, 9e4), (0.30, 9e4)), pd)  # neither holds: success first
+
+
+def test_the_prefill_and_the_calls_run_one_compiled_program_and_a_longer_prefill_begins_as_a_shorter_one(env):
+    """The prefill is the call's program with no updates, so it compiles nothing of its own; its
+    random numbers are drawn for the longer of the two, and a longer draw begins with a shorter
+    one's numbers, so the first steps of a prefill of 3 calls' length collect what a prefill of
+    one call's length does."""
+    def prefilled(steps: int):
+        learner = _learner(env, DDPGConfig(**{**TINY, "learning_starts": 16 * steps}))
+        state = learner.prefill(learner.init(jax.random.key(0), learner.actor.init(jax.random.key(1), jnp.zeros(6))))
+        return learner, state
+
+    learner, state = prefilled(10)
+    ten = jax.tree.map(np.array, state.shards.replay)  # copies: the calls donate the state's buffers
+    for _ in range(2):
+        state, _ = learner.run(state)
+    assert learner.steps._cache_size() == 1 and int(state.env_steps) == 16 * 30
+    _, longer = prefilled(30)
+    thirty = jax.tree.map(np.array, longer.shards.replay)
+    assert int(longer.env_steps) == 16 * 30 and int(thirty.size[0]) == 8 * 30  # per shard: 8 envs x 30 steps
+    for x, y in zip(jax.tree.leaves(ten.data), jax.tree.leaves(thirty.data)):
+        np.testing.assert_array_equal(x[:, :80], y[:, :80])
 
 
 @pytest.mark.parametrize("overrides, terminal", [({"time_limit": 0.5}, False), ({"d_ped_max": 1.2}, True)],

@@ -1,8 +1,8 @@
 """DDPG / TD3 as pure functions: collection, replay and updates of a whole call under one jit.
 
 `make_learner(config, env, mesh)` returns `init`, `prefill` and `run`: `run(state)` steps the env
-batch `config.steps_per_call` times in a `lax.scan`, each step followed by
-`config.updates_per_step` gradient updates (paper Alg. 2). The state is split into
+batch `config.steps_per_call` times in a loop, each step followed by `config.updates_per_step`
+gradient updates (paper Alg. 2); `prefill` is the same compiled program with no updates. The state is split into
 `config.shards` shards (envs, OU noise, replay, key), mapped over the mesh's devices with
 `shard_map`; the networks are replicated and their gradients averaged over shards, so every
 device count that divides the shards computes the same run.
@@ -14,6 +14,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
@@ -79,6 +80,7 @@ class Learner(NamedTuple):
     init: Any  # (key, actor_params) -> State, sharded
     prefill: Any  # State -> State: collect config.prefill_steps steps, no updates
     run: Any  # State -> (State, Metrics): one call
+    steps: Any  # (State, num_steps, num_updates) -> (State, Metrics): the jitted program of both
     actor: Actor
     abstract: Any  # State of ShapeDtypeStructs with their shardings: a restore target
 
@@ -171,50 +173,54 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     # -- one call: steps of the env batch, each followed by updates ---------------------------
 
-    def local_call(agent: Agent, shards: Shard, num_steps: int, num_updates: int):
-        """On one device: its L shards, `num_steps` steps of `num_updates` updates each."""
+    # The prefill and every call run one compiled program: the counts are traced. A call's random
+    # numbers are drawn for the longer of the two; a longer draw begins with a shorter one's numbers
+    # (jax's partitionable threefry), so either count sees the same numbers it would alone.
+    max_steps = max(config.steps_per_call, config.prefill_steps)
+
+    def local_call(agent: Agent, shards: Shard, num_steps, num_updates):
+        """On one device: its L shards, `num_steps` steps (at most max_steps) of `num_updates`
+        updates each (at most config.updates_per_step; 0 collects only)."""
 
         def draws(key):  # a whole call's random numbers for one shard, in three RNG calls
             key, key_noise, key_rows, key_smooth = jax.random.split(key, 4)
-            z = jax.random.normal(key_noise, (num_steps, envs_per_shard, 2))
-            u = jax.random.uniform(key_rows, (num_steps, num_updates, rows_per_shard))
-            smoothing = (num_steps, num_updates, rows_per_shard, 2 if config.target_noise > 0 else 0)
+            z = jax.random.normal(key_noise, (max_steps, envs_per_shard, 2))
+            u = jax.random.uniform(key_rows, (max_steps, config.updates_per_step, rows_per_shard))
+            smoothing = (max_steps, config.updates_per_step, rows_per_shard, 2 if config.target_noise > 0 else 0)
             return key, (z, u, jax.random.normal(key_smooth, smoothing))
 
-        keys, per_shard = jax.vmap(draws)(shards.key)
-        z, u, eps = (jnp.moveaxis(x, 1, 0) for x in per_shard)  # time-major: (T, L, ...)
+        keys, (z, u, eps) = jax.vmap(draws)(shards.key)
+        z, u, eps = jnp.moveaxis(z, 1, 0), jnp.moveaxis(u, (1, 2), (0, 1)), jnp.moveaxis(eps, (1, 2), (0, 1))  # (T, [U,] L, ...)
 
-        def step(carry, xs):
-            agent, shards = carry
-            z, u, eps = xs
-            shards, stats = jax.vmap(collect, in_axes=(None, 0, 0))(agent.actor, shards, z)
+        def step(t, carry):
+            agent, shards, losses, stats = carry
+            shards, new = jax.vmap(collect, in_axes=(None, 0, 0))(agent.actor, shards, z[t])
 
-            def one(agent, xs):
-                return update(agent, shards, *xs)
+            def one(i, carry):
+                agent, total = carry
+                agent, loss = update(agent, shards, u[t, i], eps[t, i])
+                return agent, total + loss
 
-            agent, losses = jax.lax.scan(one, agent, (jnp.moveaxis(u, 1, 0), jnp.moveaxis(eps, 1, 0)))
-            return (agent, shards), (losses.mean(0) if num_updates else jnp.zeros(3), stats)
+            agent, total = jax.lax.fori_loop(0, num_updates, one, (agent, jnp.zeros(3)))
+            return agent, shards, losses + total / jnp.maximum(num_updates, 1), jax.tree.map(jnp.add, stats, new)
 
-        (agent, shards), (losses, stats) = jax.lax.scan(step, (agent, shards), (z, u, eps))
+        zero = jnp.zeros(shards.ret.shape[:1])
+        stats = (zero.astype(jnp.int32), zero.astype(jnp.int32), zero)  # per shard: episodes, successes, returns
+        agent, shards, losses, stats = jax.lax.fori_loop(0, num_steps, step, (agent, shards, jnp.zeros(3), stats))
         episodes, successes, returns = (jax.lax.psum(jnp.sum(x), AXIS) for x in stats)
         leaves = jax.tree.leaves((agent.actor, agent.critic))
         finite = jnp.all(jnp.isfinite(losses)) & jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-        losses = losses.mean(0)
+        losses = losses / jnp.maximum(num_steps, 1)
         metrics = Metrics(losses[0], losses[1], losses[2], episodes, successes, returns, finite)
         return agent, shards.replace(key=keys), metrics
 
     shard_spec, replicated = PartitionSpec(AXIS), PartitionSpec()
+    call = jax.shard_map(local_call, mesh=mesh, in_specs=(replicated, shard_spec, replicated, replicated),
+                         out_specs=(replicated, shard_spec, replicated), check_vma=False)
 
-    def sharded(num_steps: int, num_updates: int):
-        call = jax.shard_map(lambda a, s: local_call(a, s, num_steps, num_updates), mesh=mesh,
-                             in_specs=(replicated, shard_spec), out_specs=(replicated, shard_spec, replicated),
-                             check_vma=False)
-
-        def run(state: State):
-            agent, shards, metrics = call(state.agent, state.shards)
-            return State(agent, shards, state.env_steps + num_steps * config.num_envs), metrics
-
-        return run
+    def steps(state: State, num_steps, num_updates):
+        agent, shards, metrics = call(state.agent, state.shards, num_steps, num_updates)
+        return State(agent, shards, state.env_steps + num_steps * config.num_envs), metrics
 
     def init(key: jax.Array, actor_params) -> State:
         key_critic, key_envs = jax.random.split(key)
@@ -234,10 +240,12 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     # A prefix of State: each part's leaves share one sharding.
     shardings = State(NamedSharding(mesh, replicated), NamedSharding(mesh, shard_spec), NamedSharding(mesh, replicated))
-    prefill = jax.jit(sharded(config.prefill_steps, 0), donate_argnums=0, out_shardings=(shardings, None))
-    run = jax.jit(sharded(config.steps_per_call, config.updates_per_step), donate_argnums=0, out_shardings=(shardings, None))
+    steps = jax.jit(steps, donate_argnums=0, out_shardings=(shardings, None))
+    counts = {"prefill": (np.int32(config.prefill_steps), np.int32(0)),
+              "call": (np.int32(config.steps_per_call), np.int32(config.updates_per_step))}
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
     # traced once: the first init call reuses this trace
     template = init.eval_shape(jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), template)
-    return Learner(init, lambda s: prefill(s)[0], run, actor, abstract)
+    return Learner(init, lambda s: steps(s, *counts["prefill"])[0], lambda s: steps(s, *counts["call"]), steps,
+                   actor, abstract)
