@@ -380,7 +380,7 @@ def test_the_prefill_and_the_calls_run_one_compiled_program_and_a_longer_prefill
     """The prefill is the call's program with no updates, so it compiles nothing of its own; its
     random numbers are drawn for the longer of the two, and a longer draw begins with a shorter
     one's numbers, so the first steps of a prefill of 3 calls' length collect what a prefill of
-    one call's length does."""
+    one call's length does. Counts it has no random numbers for are refused, by name."""
     def prefilled(steps: int):
         learner = _learner(env, DDPGConfig(**{**TINY, "learning_starts": 16 * steps}))
         state = learner.prefill(learner.init(jax.random.key(0), learner.actor.init(jax.random.key(1), jnp.zeros(6))))
@@ -390,7 +390,12 @@ def test_the_prefill_and_the_calls_run_one_compiled_program_and_a_longer_prefill
     ten = jax.tree.map(np.array, state.shards.replay)  # copies: the calls donate the state's buffers
     for _ in range(2):
         state, _ = learner.run(state)
-    assert learner.steps._cache_size() == 1 and int(state.env_steps) == 16 * 30
+    assert learner.program._cache_size() == 1 and int(state.env_steps) == 16 * 30
+    for count in (11, -1, 1.0):  # TINY's call is 10 steps of 2 updates: no random numbers for an 11th
+        with pytest.raises(ValueError, match=r"num_steps: expected an integer from 0 to 10, got"):
+            learner.steps(state, count, 2)
+    with pytest.raises(ValueError, match=r"num_updates: expected an integer from 0 to 2, got 3"):
+        learner.steps(state, 10, 3)
     _, longer = prefilled(30)
     thirty = jax.tree.map(np.array, longer.shards.replay)
     assert int(longer.env_steps) == 16 * 30 and int(thirty.size[0]) == 8 * 30  # per shard: 8 envs x 30 steps

@@ -80,7 +80,8 @@ class Learner(NamedTuple):
     init: Any  # (key, actor_params) -> State, sharded
     prefill: Any  # State -> State: collect config.prefill_steps steps, no updates
     run: Any  # State -> (State, Metrics): one call
-    steps: Any  # (State, num_steps, num_updates) -> (State, Metrics): the jitted program of both
+    steps: Any  # (State, num_steps, num_updates) -> (State, Metrics): both, with counts of one's choosing
+    program: Any  # the jitted program that `steps` runs: compiled once for all three
     actor: Actor
     abstract: Any  # State of ShapeDtypeStructs with their shardings: a restore target
 
@@ -240,12 +241,17 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     # A prefix of State: each part's leaves share one sharding.
     shardings = State(NamedSharding(mesh, replicated), NamedSharding(mesh, shard_spec), NamedSharding(mesh, replicated))
-    steps = jax.jit(steps, donate_argnums=0, out_shardings=(shardings, None))
-    counts = {"prefill": (np.int32(config.prefill_steps), np.int32(0)),
-              "call": (np.int32(config.steps_per_call), np.int32(config.updates_per_step))}
+    program = jax.jit(steps, donate_argnums=0, out_shardings=(shardings, None))
+
+    def checked(state: State, num_steps: int, num_updates: int):
+        """`program` for counts it has random numbers for (a larger count would read past them)."""
+        for name, count, most in (("num_steps", num_steps, max_steps), ("num_updates", num_updates, config.updates_per_step)):
+            if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 0 <= count <= most:
+                raise ValueError(f"{name}: expected an integer from 0 to {most}, got {count!r}")
+        return program(state, np.int32(num_steps), np.int32(num_updates))
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
     # traced once: the first init call reuses this trace
     template = init.eval_shape(jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
     abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), template)
-    return Learner(init, lambda s: steps(s, *counts["prefill"])[0], lambda s: steps(s, *counts["call"]), steps,
-                   actor, abstract)
+    return Learner(init, lambda s: checked(s, config.prefill_steps, 0)[0],
+                   lambda s: checked(s, config.steps_per_call, config.updates_per_step), checked, program, actor, abstract)
