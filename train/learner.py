@@ -249,6 +249,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
             if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 0 <= count <= most:
                 raise ValueError(f"{name}: expected an integer from 0 to {most}, got {count!r}")
         return program(state, np.int32(num_steps), np.int32(num_updates))
+
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
     # traced once: the first init call reuses this trace
     template = init.eval_shape(jax.random.key(0), actor.init(jax.random.key(0), jnp.zeros(obs_size)))
