@@ -2,10 +2,10 @@
 
 `make_learner(config, env, mesh)` returns `init`, `prefill` and `run`: `run(state)` steps the env
 batch `config.steps_per_call` times in a loop, each step followed by `config.updates_per_step`
-gradient updates (paper Alg. 2); `prefill` is the same compiled program with no updates. The state is split into
-`config.shards` shards (envs, OU noise, replay, key), mapped over the mesh's devices with
-`shard_map`; the networks are replicated and their gradients averaged over shards, so every
-device count that divides the shards computes the same run.
+gradient updates (paper Alg. 2); `prefill` is the same compiled program with no updates. The
+state is split into `config.shards` shards (envs, OU noise, replay, key), mapped over the mesh's
+devices with `shard_map`; the networks are replicated and their gradients averaged over
+shards, so every device count that divides the shards computes the same run.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxnav.flags import require
 from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset, Batch
 from train import replay
@@ -246,8 +247,8 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
     def checked(state: State, num_steps: int, num_updates: int):
         """`program` for counts it has random numbers for (a larger count would read past them)."""
         for name, count, most in (("num_steps", num_steps, max_steps), ("num_updates", num_updates, config.updates_per_step)):
-            if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or not 0 <= count <= most:
-                raise ValueError(f"{name}: expected an integer from 0 to {most}, got {count!r}")
+            whole = isinstance(count, (int, np.integer)) and not isinstance(count, bool)
+            require(name, count, whole and 0 <= count <= most, f"an integer from 0 to {most}")
         return program(state, np.int32(num_steps), np.int32(num_updates))
 
     init = jax.jit(init, in_shardings=NamedSharding(mesh, replicated), out_shardings=shardings)
