@@ -15,6 +15,7 @@ from jaxnav.detection import GaussianDetector
 from jaxnav.env import OBS_NAMES, make_env
 from jaxnav.policies import make_pd_policy
 from jaxnav.reward import Cause
+from jaxnav.world import pick, pooled
 from jaxnav.wrappers import AutoReset, OneEpisode
 
 GEO = track.Geometry(fx=293.0, cx=173.0, ped_radius=0.25, depth_noise_2m=0.02, dt=0.1)
@@ -270,3 +271,68 @@ def test_the_shared_evaluation_runs_the_baseline_among_others(capsys):
     with pytest.raises(SystemExit):
         evaluate.main(["--policy", "pd", "--crowd", "65"])
     assert "crowd: expected at most 64 others, got 65" in capsys.readouterr().err
+
+
+def _privileged_reference(params, sim) -> np.ndarray:
+    """jaxnav.privileged.features of one episode, written as a plain loop over the others."""
+    world = pick(params.world, sim.world_id) if pooled(params.world) else params.world
+    x, y, th = (float(v) for v in sim.pose)
+    c, s = math.cos(th), math.sin(th)
+
+    def frame(dx, dy):
+        return [c * dx + s * dy, c * dy - s * dx]
+
+    stride = params.person.ped_stride
+    person = pedestrian.locate(world, sim.ped_s, sim.ped_v, stride)
+    later = pedestrian.locate(world, sim.ped_s + sim.ped_v * 2.0, sim.ped_v, stride)
+    out = frame(float(person.xy[0]) - x, float(person.xy[1]) - y) + frame(*map(float, person.velocity))
+    out += frame(float(later.xy[0]) - x, float(later.xy[1]) - y)
+    others = []
+    for k in range(sim.crowd.xy.shape[0]):
+        if sim.crowd.present is None or bool(sim.crowd.present[k]):
+            ox, oy = (float(v) for v in sim.crowd.xy[k])
+            others.append((math.hypot(ox - x, oy - y), frame(ox - x, oy - y) + frame(*map(float, sim.crowd.velocity[k]))))
+    others.sort(key=lambda pair: pair[0])
+    for k in range(4):
+        out += others[k][1] if k < len(others) else [10.0, 0.0, 0.0, 0.0]
+    return np.array(out + [int(sim.lost_steps) * params.robot.dt, float(int(sim.box_on) == 0)])
+
+
+def test_the_privileged_readings_match_a_plain_loop_and_leave_the_actors_observation_alone(env):
+    """A critic's true-state readings (jaxnav.privileged) are the person's and the nearest
+    others' places and velocities in the robot's frame, nearest first, a missing other far
+    ahead; a learner with the privileged critic collects the same observations (its actor sees
+    nothing more; the two programs round the LIDAR's last bits apart) and keeps the readings
+    beside them in its replay."""
+    from jax.sharding import Mesh
+
+    from jaxnav import privileged
+    from train.config import DDPGConfig
+    from train.learner import AXIS, make_learner
+
+    crowded = make_env("procedural", crowd=8, crowd_min=0)
+    batch = AutoReset(crowded, 6)
+    action = jnp.tile(jnp.array([0.5, 0.1]), (6, 1))
+    run = jax.jit(lambda key: jax.lax.fori_loop(0, 30, lambda i, s: batch.step(s, action), batch.reset(key)))
+    sims = run(jax.random.key(4)).state.pipeline_state
+    got = np.asarray(jax.vmap(lambda s: privileged.features(crowded.params, s))(sims))
+    assert got.shape == (6, len(privileged.NAMES))
+    present = np.asarray(sims.crowd.present).sum(1)
+    assert present.min() < 4 < present.max(), present  # both a short crowd and a long one
+    for i in range(6):
+        sim = jax.tree.map(lambda x: x[i], sims)
+        np.testing.assert_allclose(got[i], _privileged_reference(crowded.params, sim), atol=1e-4)
+
+    config = dict(scenario="paper", crowd=0, final_crowds=(0,), track=False, sectors=0, num_envs=16, shards=2, steps_per_call=10, updates_per_step=2,
+                  batch_size=16, buffer_size=2000, learning_starts=64)
+    mesh = Mesh(jax.devices()[:1], (AXIS,))
+    rows = []
+    for flag in (False, True):
+        learner = make_learner(DDPGConfig(privileged_critic=flag, **config), env, mesh)
+        params = learner.actor.init(jax.random.key(1), jnp.zeros(len(env.obs_names)))
+        rows.append(np.asarray(learner.prefill(learner.init(jax.random.key(0), params)).shards.replay.data.obs))
+    size = len(env.obs_names)
+    assert rows[0].shape[-1] == size and rows[1].shape[-1] == size + len(privileged.NAMES)
+    filled = rows[0][:, :32]
+    np.testing.assert_allclose(rows[1][:, :32, :size], filled, rtol=1e-5)  # XLA fuses the two programs apart
+    assert np.all(np.abs(rows[1][:, :32, size:size + 2]) > 0)  # the person's true place, beside

@@ -181,6 +181,10 @@ class DDPGConfig:
     larger here: --ou-sigma 1.0 0.6. The noise restarts at 0 with each episode; with theta = 0
     the dv noise is a random walk."""
 
+    privileged_critic: bool = False
+    """An asymmetric actor-critic: the critic reads, beside the observation, the true state's
+    readings of jaxnav.privileged (the person's true place and velocity, the nearest others'); the
+    actor, which the robot runs, the observation alone."""
     twin_critics: bool = False
     """TD3's clipped double Q: two critics, the TD target takes the smaller."""
     target_noise: float = 0.0

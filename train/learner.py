@@ -10,6 +10,7 @@ shards, so every device count that divides the shards computes the same run.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -20,6 +21,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from jaxnav import privileged
 from jaxnav.flags import require
 from jaxnav.reward import Cause
 from jaxnav.wrappers import AutoReset, Batch
@@ -93,12 +95,22 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
     (`train.networks.Actor`)."""
     num_devices = mesh.devices.size
     obs_size = len(env.obs_names)
+    # With a privileged critic a replay row is the observation, then the true state's readings
+    # (jaxnav.privileged): the actor reads the first obs_size numbers, the critic all.
+    critic_names = env.obs_names + (privileged.NAMES if config.privileged_critic else ())
+    row_size = len(critic_names)
     if config.shards % num_devices:
         raise ValueError(f"shards: expected a multiple of the device count ({num_devices}), got {config.shards}")
     envs_per_shard = config.num_envs // config.shards
     rows_per_shard = config.batch_size // config.shards
     num_critics = 2 if config.twin_critics else 1
-    actor, critic = Actor(tuple(hidden), env.obs_names, base), Critic(tuple(config.critic_hidden), env.obs_names)
+    actor, critic = Actor(tuple(hidden), env.obs_names, base), Critic(tuple(config.critic_hidden), critic_names)
+    truth = jax.vmap(functools.partial(privileged.features, env.params))
+
+    def row(state):  # what the replay keeps of a batch's observation
+        if not config.privileged_critic:
+            return state.obs
+        return jnp.concatenate([state.obs, truth(state.pipeline_state)], -1)
     actor_optimiser, critic_optimiser = optax.adam(config.actor_lr), optax.adam(config.critic_lr)
     batched = AutoReset(env, envs_per_shard)
     mu, theta, sigma = (jnp.asarray(p) for p in (config.ou_mu, config.ou_theta, config.ou_sigma))
@@ -110,11 +122,10 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     def collect(actor_params, shard: Shard, z):
         noise = ou_update(shard.noise, z, mu, theta, sigma)
-        obs = shard.envs.state.obs
-        action = jnp.clip(actor.apply(actor_params, obs) + noise, -1.0, 1.0)
+        action = jnp.clip(actor.apply(actor_params, shard.envs.state.obs) + noise, -1.0, 1.0)
         envs = batched.step(shard.envs, action)
         final = envs.final
-        transitions = replay.Transition(obs, action, final.reward, final.obs, envs.terminated)
+        transitions = replay.Transition(row(shard.envs.state), action, final.reward, row(final), envs.terminated)
         ret = shard.ret + final.reward
         done = envs.done
         stats = (jnp.sum(done), jnp.sum(envs.cause == Cause.PATH_END), jnp.sum(jnp.where(done, ret, 0.0)))
@@ -130,7 +141,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         return unflatten(jax.lax.pmean(flat, AXIS))
 
     def critic_objective(critic_params, agent: Agent, batch: replay.Transition, eps):
-        next_action = actor.apply(agent.target_actor, batch.next_obs)
+        next_action = actor.apply(agent.target_actor, batch.next_obs[:, :obs_size])
         if config.target_noise > 0:
             next_action = smoothed(next_action, eps, config.target_noise, config.target_noise_clip)
         next_q = clipped_double_q(q_values(agent.target_critic, batch.next_obs, next_action))
@@ -139,8 +150,8 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         return sum(critic_loss(q[i], target) for i in range(num_critics)), jnp.mean(q[0])  # paper Eq. 8
 
     def actor_objective(actor_params, critic_params, anchor_params, obs):
-        action = actor.apply(actor_params, obs)
-        anchor_action = actor.apply(anchor_params, obs) if config.anchor > 0 else None
+        action = actor.apply(actor_params, obs[:, :obs_size])
+        anchor_action = actor.apply(anchor_params, obs[:, :obs_size]) if config.anchor > 0 else None
         return actor_loss(q_values(critic_params, obs, action)[0], action, anchor_action, config.anchor)  # paper Eq. 10
 
     def update(agent: Agent, shards: Shard, u, eps):
@@ -226,7 +237,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
 
     def init(key: jax.Array, actor_params) -> State:
         key_critic, key_envs = jax.random.split(key)
-        obs, act = jnp.zeros((1, obs_size)), jnp.zeros((1, 2))
+        obs, act = jnp.zeros((1, row_size)), jnp.zeros((1, 2))
         critic_params = jax.vmap(lambda k: critic.init(k, obs, act))(jax.random.split(key_critic, num_critics))
         agent = Agent(actor_params, critic_params, actor_params, critic_params,
                       actor_optimiser.init(actor_params), critic_optimiser.init(critic_params),
@@ -235,7 +246,7 @@ def make_learner(config: DDPGConfig, env, mesh: Mesh, hidden: tuple[int, ...] = 
         def one_shard(key):
             key_reset, key_own = jax.random.split(key)
             return Shard(batched.reset(key_reset), jnp.zeros((envs_per_shard, 2)), jnp.zeros(envs_per_shard),
-                         replay.init(config.buffer_size // config.shards, obs_size), key_own)
+                         replay.init(config.buffer_size // config.shards, row_size), key_own)
 
         shards = jax.vmap(one_shard)(jax.random.split(key_envs, config.shards))
         return State(agent, shards, jnp.zeros((), jnp.int32))

@@ -4,6 +4,7 @@ fixed scales, so every policy takes the env's physical-unit observation."""
 from __future__ import annotations
 
 import functools
+import re
 from typing import Callable, Sequence
 
 import flax.linen as nn
@@ -18,14 +19,19 @@ from jaxnav.policies import PDGains, pd_action
 # time since a box [0, 2.5] s. A stacked reading (`name@-k`) is scaled as its newest.
 SCALES = {"v_r": (0.5, 0.5), "w_r": (0.0, 0.5), "x_box": (173.0, 173.0), "d_ped": (2.0, 1.0), "d_obs": (2.8, 2.8),
           "theta_obs": (0.0, 2.1), "track_range": (2.0, 1.5), "track_bearing": (0.0, 0.5),
-          "track_range_rate": (0.0, 1.0), "track_sigma": (1.0, 1.0), "track_since": (1.25, 1.25), "sector": (2.8, 2.8)}
+          "track_range_rate": (0.0, 1.0), "track_sigma": (1.0, 1.0), "track_since": (1.25, 1.25), "sector": (2.8, 2.8),
+          # a critic's privileged readings (jaxnav.privileged), robot frame: m and m/s; an other's as the nearest's
+          "true_person_x": (2.0, 2.5), "true_person_y": (0.0, 2.5), "true_person_vx": (0.0, 1.0),
+          "true_person_vy": (0.0, 1.0), "true_ahead_x": (2.0, 2.5), "true_ahead_y": (0.0, 2.5),
+          "true_other_x": (2.0, 4.0), "true_other_y": (0.0, 4.0), "true_other_vx": (0.0, 1.0),
+          "true_other_vy": (0.0, 1.0), "true_lost_s": (2.0, 2.0), "true_on_person": (0.5, 0.5)}
 
 
 def scales(names) -> tuple[tuple[float, ...], tuple[float, ...]]:
     """(offsets, scales) of the readings `names` (`jaxnav.env.obs_names`)."""
     pairs = []
     for name in names:
-        base = name.split("@")[0]
+        base = re.sub(r"^true_other\d+_", "true_other_", name.split("@")[0])
         pairs.append(SCALES["sector" if base.startswith("sector_") else base])
     return tuple(o for o, _ in pairs), tuple(s for _, s in pairs)
 
