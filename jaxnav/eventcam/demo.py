@@ -143,8 +143,13 @@ def write_frames(out: pathlib.Path, images, boxes, fps: float, prefix: str = "sa
     return video
 
 
-def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
-    """ms per window: rendering its sub-frames, events plus SAE from them, both; batch 1 and vmapped."""
+def bench(env, batch: int = 16, repeats: int = 20, rounds: int = 5, log=print) -> dict:
+    """ms per window: rendering its sub-frames, events plus SAE from them, both; batch 1 and vmapped.
+
+    Each stage runs a round of `repeats` calls untimed first: the first calls after a compile run
+    up to twice as slow as the rest (its buffers are new), and the loop (eval) makes thousands.
+    Then each stage's `rounds` rounds of `repeats` calls are timed in turn, and the median round
+    is reported."""
     camera = make_window_camera(env, dvs.PRESETS["clean"], eventcam.SUBFRAMES, every_event=False)
     run = drive(env, make_pd_policy(env.params), jax.random.key(0), 20)._replace(t0=jnp.float32(0.5))
     w, h = render.image_size(env.params)
@@ -158,19 +163,24 @@ def bench(env, batch: int = 16, repeats: int = 20, log=print) -> dict:
         events_b = jax.jit(jax.vmap(lambda px, img, k, bx: camera.shot(camera.events(px, img, k)[1], bx).sae))
         keys = jax.random.split(jax.random.key(2), b)
         images = jax.block_until_ready(render_b(motions))
-        jax.block_until_ready(events_b(pixels, images, keys, boxes))
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            images = render_b(motions)
-        jax.block_until_ready(images)
-        t1 = time.perf_counter()
-        for _ in range(repeats):
-            out = events_b(pixels, images, keys, boxes)
-        jax.block_until_ready(out)
-        t2 = time.perf_counter()
-        per = lambda dt: dt / repeats / b * 1e3  # noqa: E731
-        results[b] = {"render_ms": per(t1 - t0), "events_sae_ms": per(t2 - t1), "total_ms": per(t2 - t0)}
+        stages = {"render_ms": lambda: render_b(motions), "events_sae_ms": lambda: events_b(pixels, images, keys, boxes)}
+
+        def one_round(call) -> float:
+            t = time.perf_counter()
+            for _ in range(repeats):
+                out = call()
+            jax.block_until_ready(out)
+            return time.perf_counter() - t
+
+        for call in stages.values():
+            one_round(call)  # the warm-up round
+        times = {name: [] for name in stages}
+        for _ in range(rounds):
+            for name, call in stages.items():
+                times[name].append(one_round(call))
+        per = {name: float(np.median(t)) / repeats / b * 1e3 for name, t in times.items()}
+        results[b] = {**per, "total_ms": per["render_ms"] + per["events_sae_ms"]}
         log(f"batch {b:3d}: per 10 ms window ({eventcam.SUBFRAMES} sub-frames, {w} x {h}): render "
             f"{results[b]['render_ms']:.2f} ms, events + SAE {results[b]['events_sae_ms']:.2f} ms, "
-            f"total {results[b]['total_ms']:.2f} ms")
+            f"total {results[b]['total_ms']:.2f} ms (the median of {rounds} rounds of {repeats})")
     return results
