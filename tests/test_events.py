@@ -237,3 +237,22 @@ def test_the_count_window_matches_the_sorted_events_fixed_count_sae():
         ours = np.asarray(eventcam.count_window(dense, count))
         assert ((sorted_sae > 0) != (ours > 0)).sum() <= 0.02 * (sorted_sae > 0).sum(), count
         assert np.abs(sorted_sae - ours).max() < 12  # of 255: the start placed to 1/32 of a sub-frame
+
+
+@pytest.mark.parametrize("batch", [1, 3])
+def test_a_batch_of_episodes_one_after_another_is_the_vmapped_batch(batch):
+    """`eventcam.one_after_another` (how `eventcam.batched` runs the events: a batch's pixel
+    arrays outgrow the cache) gives each episode's events bit for bit as vmapping does."""
+    params = dvs.PRESETS["noisy"]
+    frames = jnp.stack([jnp.stack([_edge(5.0 + 3 * k + 2 * s) for s in range(5)]) for k in range(batch)])
+    keys = jax.random.split(jax.random.key(3), batch)
+    pixels = jax.vmap(lambda f, k: dvs.power_on(params, k, f[0], 0.0))(frames, keys)
+    times = 2500.0 * jnp.arange(1, 5)
+
+    def events(px, f, key):
+        return dvs.simulate(params, px, f[1:], times, key, True)
+
+    mapped = jax.jit(eventcam.one_after_another(events))(pixels, frames, keys)
+    for a, b in zip(jax.tree.leaves(mapped), jax.tree.leaves(jax.jit(jax.vmap(events))(pixels, frames, keys))):
+        np.testing.assert_array_equal(a, b)
+    assert int(jnp.sum(mapped[1].dt >= 0)) > 0

@@ -6,7 +6,7 @@ a demo, converts recordings and times the camera.
 """
 
 from jaxnav.eventcam.camera import (HISTORIES, SUBFRAMES, WARMUP, WINDOW_US, WINDOWS, Camera, Person, Scene, SceneAt,
-                                    Shot, batched, count_window, make_camera, scene_of)
+                                    Shot, batched, count_window, make_camera, one_after_another, scene_of)
 
 __all__ = ["Camera", "HISTORIES", "Person", "SUBFRAMES", "Scene", "SceneAt", "Shot", "WARMUP", "WINDOWS", "WINDOW_US",
-           "batched", "count_window", "make_camera", "scene_of"]
+           "batched", "count_window", "make_camera", "one_after_another", "scene_of"]

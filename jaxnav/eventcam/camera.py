@@ -208,11 +208,26 @@ def make_camera(params, scene: Scene, scene_at: SceneAt, end: float, *, reads: i
 _FULL_OPTIMISATION = {"xla_backend_optimization_level": 3}  # XLA's default
 
 
+def one_after_another(f):
+    """`f` of one episode over a leading batch axis of its arguments, one episode after the other
+    (`lax.map`; a batch of one is vmapped, with no loop around it)."""
+    def each(*args):
+        if jax.tree.leaves(args)[0].shape[0] == 1:
+            return jax.vmap(f)(*args)
+        return jax.lax.map(lambda xs: f(*xs), args)
+
+    return each
+
+
 def batched(camera: Camera) -> Camera:
-    """The stages vmapped over a leading batch axis of motions (pixels, keys) and jitted; rendering
-    and events at XLA's default backend optimisation (3) even where the process asks for less (the
-    test suite's level 0): their runs, not their compiles, are what costs."""
-    frames, events, power_on = (jax.jit(jax.vmap(f), compiler_options=_FULL_OPTIMISATION)
-                                for f in (camera.frames, camera.events, camera.power_on))
+    """The stages over a leading batch axis of motions (pixels, keys), jitted; rendering and events
+    at XLA's default backend optimisation (3) even where the process asks for less (the test
+    suite's level 0): their runs, not their compiles, are what costs. Rendering and the power-on
+    are vmapped; the events run one episode after the other (`lax.map`): a batch's pixel arrays
+    outgrow the cache, and one episode's do not (the same events bit for bit, 2.2-2.8x faster per
+    episode at 16: docs/eventcam.md)."""
+    frames, power_on = (jax.jit(jax.vmap(f), compiler_options=_FULL_OPTIMISATION)
+                        for f in (camera.frames, camera.power_on))
+    events = jax.jit(one_after_another(camera.events), compiler_options=_FULL_OPTIMISATION)
     shot = jax.jit(jax.vmap(camera.shot))
     return camera._replace(frames=frames, events=events, shot=shot, power_on=power_on)

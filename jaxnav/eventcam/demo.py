@@ -144,7 +144,9 @@ def write_frames(out: pathlib.Path, images, boxes, fps: float, prefix: str = "sa
 
 
 def bench(env, batch: int = 16, repeats: int = 20, rounds: int = 5, log=print) -> dict:
-    """ms per window: rendering its sub-frames, events plus SAE from them, both; batch 1 and vmapped.
+    """ms per window: rendering its sub-frames, events plus SAE from them, both; at batch 1 and
+    `batch`, as the loop runs a batch (`eventcam.batched`: rendering vmapped, events one episode
+    after the other, `eventcam.one_after_another`).
 
     Each stage runs a round of `repeats` calls untimed first: the first calls after a compile run
     up to twice as slow as the rest (its buffers are new), and the loop (eval) makes thousands.
@@ -153,14 +155,14 @@ def bench(env, batch: int = 16, repeats: int = 20, rounds: int = 5, log=print) -
     camera = make_window_camera(env, dvs.PRESETS["clean"], eventcam.SUBFRAMES, every_event=False)
     run = drive(env, make_pd_policy(env.params), jax.random.key(0), 20)._replace(t0=jnp.float32(0.5))
     w, h = render.image_size(env.params)
+    render_b = jax.jit(jax.vmap(lambda m: camera.frames(m)[0]))
+    events_b = jax.jit(eventcam.one_after_another(lambda px, img, k, bx: camera.shot(camera.events(px, img, k)[1], bx).sae))
     results = {}
     for b in (1, batch):
         motions = jax.tree.map(lambda x: jnp.broadcast_to(x, (b,) + x.shape), run)
-        render_b = jax.jit(jax.vmap(lambda m: camera.frames(m)[0]))
         boxes = (jnp.full((b, eventcam.SUBFRAMES, 4), -1.0), jnp.zeros((b, eventcam.SUBFRAMES, 0, 4)))  # nobody else
         pixels = jax.vmap(lambda k: dvs.power_on(dvs.PRESETS["clean"], k, jnp.full((h, w), 0.5), 0.0))(
             jax.random.split(jax.random.key(1), b))
-        events_b = jax.jit(jax.vmap(lambda px, img, k, bx: camera.shot(camera.events(px, img, k)[1], bx).sae))
         keys = jax.random.split(jax.random.key(2), b)
         images = jax.block_until_ready(render_b(motions))
         stages = {"render_ms": lambda: render_b(motions), "events_sae_ms": lambda: events_b(pixels, images, keys, boxes)}
