@@ -310,11 +310,11 @@ def test_the_privileged_readings_match_a_plain_loop_and_leave_the_actors_observa
     from train.config import DDPGConfig
     from train.learner import AXIS, make_learner
 
-    crowded = make_env("procedural", crowd=8, crowd_min=0)
+    crowded = make_env("paper", crowd=6, crowd_min=0)
     batch = AutoReset(crowded, 6)
     action = jnp.tile(jnp.array([0.5, 0.1]), (6, 1))
     run = jax.jit(lambda key: jax.lax.fori_loop(0, 30, lambda i, s: batch.step(s, action), batch.reset(key)))
-    sims = run(jax.random.key(4)).state.pipeline_state
+    sims = run(jax.random.key(0)).state.pipeline_state
     got = np.asarray(jax.vmap(lambda s: privileged.features(crowded.params, s))(sims))
     assert got.shape == (6, len(privileged.NAMES))
     present = np.asarray(sims.crowd.present).sum(1)
