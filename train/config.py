@@ -184,7 +184,9 @@ class DDPGConfig:
     privileged_critic: bool = False
     """An asymmetric actor-critic: the critic reads, beside the observation, the true state's
     readings of jaxnav.privileged (the person's true place and velocity, the nearest others'); the
-    actor, which the robot runs, the observation alone."""
+    actor, which the robot runs, the observation alone. Off by default: the main job with it held
+    out 88.5 / 38.7 / 19.4 % alone, with 4 and with 8 others (without: 88.5 / 38.5 / 19.9 %; the PD
+    88.3 / 39.5 / 20.3 %), and earned 1.05-1.12x the return (docs/training.md)."""
     twin_critics: bool = False
     """TD3's clipped double Q: two critics, the TD target takes the smaller."""
     target_noise: float = 0.0
