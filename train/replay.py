@@ -16,7 +16,7 @@ from flax import struct
 class Transition:
     """Rows of experience; leading axis = rows."""
 
-    obs: jnp.ndarray  # (..., 6) observation the action was chosen from
+    obs: jnp.ndarray  # (..., 6) observation the action was chosen from (a privileged critic's readings after it)
     action: jnp.ndarray  # (..., 2) normalised action
     reward: jnp.ndarray  # (...,)
     next_obs: jnp.ndarray  # (..., 6) observation after the step (before any reset)
