@@ -298,17 +298,11 @@ def _privileged_reference(params, sim) -> np.ndarray:
     return np.array(out + [int(sim.lost_steps) * params.robot.dt, float(int(sim.box_on) == 0)])
 
 
-def test_the_privileged_readings_match_a_plain_loop_and_leave_the_actors_observation_alone(env):
+def test_the_privileged_readings_match_a_plain_loop():
     """A critic's true-state readings (jaxnav.privileged) are the person's and the nearest
     others' places and velocities in the robot's frame, nearest first, a missing other far
-    ahead; a learner with the privileged critic collects the same observations (its actor sees
-    nothing more; the two programs round the LIDAR's last bits apart) and keeps the readings
-    beside them in its replay."""
-    from jax.sharding import Mesh
-
+    ahead."""
     from jaxnav import privileged
-    from train.config import DDPGConfig
-    from train.learner import AXIS, make_learner
 
     crowded = make_env("paper", crowd=6, crowd_min=0)
     batch = AutoReset(crowded, 6)
@@ -322,6 +316,18 @@ def test_the_privileged_readings_match_a_plain_loop_and_leave_the_actors_observa
     for i in range(6):
         sim = jax.tree.map(lambda x: x[i], sims)
         np.testing.assert_allclose(got[i], _privileged_reference(crowded.params, sim), atol=1e-4)
+
+
+@pytest.mark.slow  # 28 s in one process on 2026-12-24: two learners compiled
+def test_a_privileged_critic_leaves_the_actors_observation_alone(env):
+    """A learner with the privileged critic collects the same observations as one without (its
+    actor sees nothing more; the two programs round the LIDAR's last bits apart) and keeps the
+    readings beside them in its replay."""
+    from jax.sharding import Mesh
+
+    from jaxnav import privileged
+    from train.config import DDPGConfig
+    from train.learner import AXIS, make_learner
 
     config = dict(scenario="paper", crowd=0, final_crowds=(0,), track=False, sectors=0, num_envs=16, shards=2, steps_per_call=10, updates_per_step=2,
                   batch_size=16, buffer_size=2000, learning_starts=64)
