@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from jaxnav import pedestrian
+from jaxnav import lidar, pedestrian
 from jaxnav.env import Params, Sim, _on_map
 
 OTHERS = 4  # the nearest others a critic reads
@@ -25,9 +25,10 @@ NAMES = (("true_person_x", "true_person_y", "true_person_vx", "true_person_vy", 
 """The privileged readings, in `features`' order; `train.networks.SCALES` normalises each."""
 
 
-def _in_robot_frame(pose, x, y):
+def _rotated(pose, vx, vy):
+    """A world-frame velocity in the robot's frame (`lidar.to_frame` without the translation)."""
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    return c * x + s * y, c * y - s * x
+    return c * vx + s * vy, c * vy - s * vx
 
 
 def features(params: Params, sim: Sim) -> jnp.ndarray:
@@ -36,14 +37,13 @@ def features(params: Params, sim: Sim) -> jnp.ndarray:
     pose = sim.pose
     person = pedestrian.locate(params.world, sim.ped_s, sim.ped_v, params.person.ped_stride)
     later = pedestrian.locate(params.world, sim.ped_s + sim.ped_v * AHEAD_S, sim.ped_v, params.person.ped_stride)
-    rows = [_in_robot_frame(pose, *(person.xy - pose[:2])), _in_robot_frame(pose, *person.velocity),
-            _in_robot_frame(pose, *(later.xy - pose[:2]))]
+    rows = [lidar.to_frame(*person.xy, pose), _rotated(pose, *person.velocity), lidar.to_frame(*later.xy, pose)]
     if sim.crowd is None:
         xs, ys = jnp.full(OTHERS, ABSENT_M), jnp.zeros(OTHERS)
         vxs = vys = jnp.zeros(OTHERS)
     else:
-        xs, ys = _in_robot_frame(pose, sim.crowd.xy[:, 0] - pose[0], sim.crowd.xy[:, 1] - pose[1])
-        vxs, vys = _in_robot_frame(pose, sim.crowd.velocity[:, 0], sim.crowd.velocity[:, 1])
+        xs, ys = lidar.to_frame(sim.crowd.xy[:, 0], sim.crowd.xy[:, 1], pose)
+        vxs, vys = _rotated(pose, sim.crowd.velocity[:, 0], sim.crowd.velocity[:, 1])
         far = jnp.hypot(xs, ys)
         if sim.crowd.present is not None:
             far = jnp.where(sim.crowd.present, far, jnp.inf)
