@@ -2,7 +2,9 @@
 
 It reads the episode's true state: the robot's pose and speeds, the person's place on the route
 and the walk still to come (the scripted path and speed profile), and the others, whose next
-seconds it forecasts by the crowd's own model (`crowd_ahead`). Each control period it tries
+seconds it forecasts by the crowd's own model (`crowd_ahead`); with `OracleConfig.forecast`
+"constant" it foresees everyone walking on at their present velocity instead (`constant_ahead`:
+what perfect perception of the present allows). Each control period it tries
 every manoeuvre of a small set (a target (v, w) held for 0, 4 or 12 steps, then either pursuit
 of the true person or trailing along their route) over `OracleConfig.horizon` steps (8 s), and
 takes the first action of the best: the one that keeps every termination rule longest (the
@@ -64,6 +66,10 @@ class OracleConfig:
     k_bearing: float = 2.0  # cost per rad^2 of the person's bearing (centring)
     k_unseen: float = 0.5  # cost per check with the person out of sight
     with_pd: bool = struct.field(pytree_node=False, default=False)  # one more manoeuvre: the PD's law on the true box and distance
+    # What it foresees: "script", the person's scripted walk and the others by the crowd's model;
+    # "constant", everyone walking on at their present velocity (what a follower that perceived
+    # everyone's place and velocity perfectly, and knew nothing of where they go, could foresee).
+    forecast: str = struct.field(pytree_node=False, default="script")
 
 
 BIG = 1e4  # a manoeuvre that breaks a rule costs this, more the sooner it does
@@ -106,6 +112,21 @@ def crowd_ahead(params: Params, sim: Sim, ped_xy: jnp.ndarray, horizon: int) -> 
     frac = (jnp.arange(1, k + 1) / k)[None, :, None, None]
     fine = before[:, None] + frac * (xy - before)[:, None]  # (H / k, k, N, 2): in between, on the straight
     return fine.reshape((steps * k,) + xy.shape[1:])[:horizon]
+
+
+def constant_ahead(params: Params, sim: Sim, horizon: int):
+    """The forecast "constant": the person's next `horizon` positions (H, 2), walking on at
+    their present speed along their present heading, and the point `carrot` behind each on that
+    line (H, 2); the others' (H, N, 2) at their present velocities (None without a crowd)."""
+    t = (jnp.arange(horizon) + 1.0) * params.robot.dt
+    here = _on_route(params, jnp.stack([sim.ped_s, sim.ped_s + 0.05])).xy
+    heading = here[1] - here[0]
+    heading = heading / jnp.maximum(jnp.sqrt(jnp.sum(heading**2)), 1e-9)
+    person = sim.ped_xy + (sim.ped_v * t)[:, None] * heading
+    others = None
+    if sim.crowd is not None:
+        others = sim.crowd.xy + t[:, None, None] * sim.crowd.velocity
+    return person, heading, others
 
 
 def _manoeuvres(oracle: OracleConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -151,10 +172,16 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
     """The oracle's action (2,) for one episode in state `sim` (vmap for a batch)."""
     params = _on_map(params, sim.world_id)
     h = oracle.horizon
-    s = person_ahead(params, config, sim, h)
-    ped = _on_route(params, s)
-    ped_xy, at_end = ped.xy, ped.at_end
-    others = None if sim.crowd is None else crowd_ahead(params, sim, ped_xy, h)
+    if oracle.forecast == "script":
+        s = person_ahead(params, config, sim, h)
+        ped = _on_route(params, s)
+        ped_xy, at_end = ped.xy, ped.at_end
+        others = None if sim.crowd is None else crowd_ahead(params, sim, ped_xy, h)
+        carrots = _on_route(params, s - oracle.carrot).xy
+    else:  # the route's end unforeseen: every check counts
+        ped_xy, heading, others = constant_ahead(params, sim, h)
+        at_end = jnp.zeros(h, bool)
+        carrots = ped_xy - oracle.carrot * heading
     checks = jnp.arange(oracle.check_every - 1, h, oracle.check_every)  # (K,) step indices checked
     task, cam = params.task, params.camera
     half_fov = math.atan2(cam.davis.width - cam.davis.cx, cam.davis.fx) - oracle.view_margin
@@ -165,7 +192,6 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
                                jnp.sqrt(jnp.sum(jnp.diff(ped_xy, axis=0) ** 2, -1))]) / params.robot.dt
     before = jnp.concatenate([sim.ped_xy[None], ped_xy[:-1]])  # where the person is when each step's action is chosen
 
-    carrots = _on_route(params, s - oracle.carrot).xy
     carrots = jnp.concatenate([carrots[:1], carrots[:-1]])
 
     def drive(target, hold, then):
@@ -272,6 +298,7 @@ def failures_won(cause: np.ndarray, oracle_cause: np.ndarray) -> dict[str, tuple
 
 
 PERCEPTIONS = ("ideal", "shipped")  # --perception
+FORECASTS = ("script", "constant")  # --forecast
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,10 +325,13 @@ class OracleRun:
     """rad inside the camera's half field of view where the oracle counts the person as seen."""
     with_pd: bool = False
     """Also try the PD's law on the true box and distance as a manoeuvre (the oracle then drives as the PD does unless it foresees the PD's course breaking a rule sooner, or costing more)."""
+    forecast: str = "script"
+    """What the oracle foresees: 'script' (the person's scripted walk, the others by the crowd's own model) or 'constant' (everyone walking on at their present velocity: what perfect perception of the present allows, knowing nothing of where anyone goes)."""
 
     def __post_init__(self):
         flags.integer("episodes", self.episodes, 1)
         flags.require("perception", self.perception, self.perception in PERCEPTIONS, " or ".join(map(repr, PERCEPTIONS)))
+        flags.require("forecast", self.forecast, self.forecast in FORECASTS, " or ".join(map(repr, FORECASTS)))
         flags.require("k_bearing", self.k_bearing, flags.finite(self.k_bearing) and self.k_bearing >= 0, "a number >= 0")
         flags.require("view_margin", self.view_margin, flags.finite(self.view_margin) and 0 <= self.view_margin < 0.5,
                       "a number in [0, 0.5) rad (the camera's half field of view is 0.53 rad)")
@@ -347,15 +377,18 @@ def main(argv=None) -> None:
         sys.exit(f"error: --policies: expected pd, pd-ideal, pd-track, baseline or a checkpoint directory: {e}")
     key = seeds.stream(args.seed, "evaluation")
     t0 = time.perf_counter()
-    searched = OracleConfig(k_bearing=args.k_bearing, view_margin=args.view_margin, with_pd=args.with_pd)
+    searched = OracleConfig(k_bearing=args.k_bearing, view_margin=args.view_margin, with_pd=args.with_pd,
+                            forecast=args.forecast)
     oracle_cause = episodes(env, key, args.episodes, oracle=searched).cause
     won = oracle_cause == Cause.PATH_END
     ends = {c.name.lower(): int(np.sum(oracle_cause == c)) for c in Cause if np.any(oracle_cause == c)}
-    seen_by = "" if args.perception == "ideal" else ", the controllers' perception"
+    seen_by = ("" if args.perception == "ideal" else ", the controllers' perception") + (
+        "" if args.forecast == "script" else ", foreseeing constant velocities")
     print(f"oracle on {args.scenario}, {args.crowd} others{seen_by}: {won.mean():.1%} of {args.episodes} "
           f"({time.perf_counter() - t0:.0f} s); ends: " + ", ".join(f"{c} {n}" for c, n in ends.items()))
     table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes, "perception": args.perception,
-             "k_bearing": args.k_bearing, "view_margin": args.view_margin, "with_pd": args.with_pd, "oracle": ends,
+             "k_bearing": args.k_bearing, "view_margin": args.view_margin, "with_pd": args.with_pd,
+             "forecast": args.forecast, "oracle": ends,
              "controllers": {}, "oracle_causes": [Cause(int(c)).name.lower() for c in oracle_cause]}
     width = max(len("controller"), *(len(name) for name in controllers))
     print(f"  {'controller':<{width}} {'cause':<17} {'failed':>7} {'oracle wins':>12}")

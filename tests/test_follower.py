@@ -229,6 +229,7 @@ def test_oracle_command_refuses_bad_policies_before_work(tmp_path, capsys):
     (["--perception", "truth"], "perception: expected 'ideal' or 'shipped', got 'truth'"),
     (["--k-bearing", "-1"], "k_bearing: expected a number >= 0, got -1.0"),
     (["--view-margin", "0.6"], "view_margin: expected a number in [0, 0.5) rad"),
+    (["--forecast", "cv"], "forecast: expected 'script' or 'constant', got 'cv'"),
 ])
 def test_oracle_command_refuses_bad_search_settings_before_work(argv, message, capsys):
     with pytest.raises(SystemExit):
@@ -253,13 +254,32 @@ def test_the_oracles_pd_manoeuvre_is_the_pds_law_on_the_truth():
     assert float(oracle.pd_on_truth(params, pose, jnp.array([0.6, 0.0]), left)[1]) > 0.1  # the person to the left: turn left
 
 
+def test_the_constant_forecast_walks_everyone_on_at_their_present_velocity():
+    env = make_env("paper", crowd=3)  # the paper's walk: a constant speed along the route
+    sim, h, dt = jax.jit(env.reset)(jax.random.key(2)).pipeline_state, 5, float(env.params.robot.dt)
+    sim = sim.replace(crowd=sim.crowd._replace(velocity=jnp.array([[0.5, 0.0], [0.0, -0.8], [0.3, 0.4]])))
+
+    @jax.jit
+    def forecasts(sim):
+        scripted = oracle._on_route(env.params, oracle.person_ahead(env.params, env.config, sim, h)).xy
+        return oracle.constant_ahead(env.params, sim, h), scripted
+
+    (person, heading, others), scripted = forecasts(sim)
+    assert float(jnp.linalg.norm(heading)) == pytest.approx(1.0, abs=1e-5)
+    assert np.allclose(person, scripted, atol=0.02)  # half a second ahead on a straight stretch of the route
+    t = dt * np.arange(1, h + 1)[:, None, None]
+    assert np.allclose(others, np.asarray(sim.crowd.xy) + t * np.asarray(sim.crowd.velocity), atol=1e-5)
+
+
 @pytest.mark.slow
 def test_the_oracle_runs_in_the_controllers_perception(tmp_path):
     out = tmp_path / "table.json"
     oracle.main(["--scenario", "procedural:3", "--crowd", "2", "--episodes", "2", "--perception", "shipped",
-                 "--k-bearing", "50", "--view-margin", "0.3", "--with-pd", "--policies", "pd-track", "--json", str(out)])
+                 "--k-bearing", "50", "--view-margin", "0.3", "--with-pd", "--forecast", "constant", "--policies", "pd-track",
+                 "--json", str(out)])
     table = json.loads(out.read_text())
-    assert (table["perception"], table["k_bearing"], table["view_margin"]) == ("shipped", 50.0, 0.3)
+    assert (table["perception"], table["k_bearing"], table["view_margin"], table["forecast"]) == (
+        "shipped", 50.0, 0.3, "constant")
     assert table["with_pd"] and len(table["oracle_causes"]) == 2 and set(table["controllers"]) == {"pd-track"}
 
 
