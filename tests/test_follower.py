@@ -325,11 +325,11 @@ def test_the_privileged_readings_match_a_plain_loop():
     from jaxnav import privileged
 
     crowded = make_env("paper", crowd=6, crowd_min=0)
-    batch = AutoReset(crowded, 6)
+    batch = OneEpisode(crowded, 6)  # an episode that ends keeps its last state: readings as good as any
     action = jnp.tile(jnp.array([0.5, 0.1]), (6, 1))
     run = jax.jit(lambda key: jax.lax.fori_loop(0, 30, lambda i, s: batch.step(s, action), batch.reset(key)))
-    sims = run(jax.random.key(0)).state.pipeline_state
-    got = np.asarray(jax.vmap(lambda s: privileged.features(crowded.params, s))(sims))
+    sims = run(jax.random.key(0)).pipeline_state
+    got = np.asarray(jax.jit(jax.vmap(lambda s: privileged.features(crowded.params, s)))(sims))
     assert got.shape == (6, len(privileged.NAMES))
     present = np.asarray(sims.crowd.present).sum(1)
     assert present.min() < 4 < present.max(), present  # both a short crowd and a long one
