@@ -4,7 +4,8 @@ It reads the episode's true state: the robot's pose and speeds, the person's pla
 and the walk still to come (the scripted path and speed profile), and the others, whose next
 seconds it forecasts by the crowd's own model (`crowd_ahead`); with `OracleConfig.forecast`
 "constant" it foresees everyone walking on at their present velocity instead (`constant_ahead`:
-what perfect perception of the present allows). Each control period it tries
+what perfect perception of the present allows), with "track" the person where the robot's track
+puts them (`track_ahead`). Each control period it tries
 every manoeuvre of a small set (a target (v, w) held for 0, 4 or 12 steps, then either pursuit
 of the true person or trailing along their route) over `OracleConfig.horizon` steps (8 s), and
 takes the first action of the best: the one that keeps every termination rule longest (the
@@ -68,7 +69,8 @@ class OracleConfig:
     with_pd: bool = struct.field(pytree_node=False, default=False)  # one more manoeuvre: the PD's law on the true box and distance
     # What it foresees: "script", the person's scripted walk and the others by the crowd's model;
     # "constant", everyone walking on at their present velocity (what a follower that perceived
-    # everyone's place and velocity perfectly, and knew nothing of where they go, could foresee).
+    # everyone's place and velocity perfectly, and knew nothing of where they go, could foresee);
+    # "track", as "constant" with the person where the robot's track puts them (`track_ahead`).
     forecast: str = struct.field(pytree_node=False, default="script")
 
 
@@ -116,17 +118,35 @@ def crowd_ahead(params: Params, sim: Sim, ped_xy: jnp.ndarray, horizon: int) -> 
 
 def constant_ahead(params: Params, sim: Sim, horizon: int):
     """The forecast "constant": the person's next `horizon` positions (H, 2), walking on at
-    their present speed along their present heading, and the point `carrot` behind each on that
-    line (H, 2); the others' (H, N, 2) at their present velocities (None without a crowd)."""
-    t = (jnp.arange(horizon) + 1.0) * params.robot.dt
-    here = _on_route(params, jnp.stack([sim.ped_s, sim.ped_s + 0.05])).xy
-    heading = here[1] - here[0]
+    their present speed along their present heading, and that heading (2,); the others' (H, N,
+    2) at their present velocities (None without a crowd)."""
+    route = _on_route(params, jnp.stack([sim.ped_s, sim.ped_s + 0.05])).xy
+    heading = route[1] - route[0]
     heading = heading / jnp.maximum(jnp.sqrt(jnp.sum(heading**2)), 1e-9)
-    person = sim.ped_xy + (sim.ped_v * t)[:, None] * heading
-    others = None
-    if sim.crowd is not None:
-        others = sim.crowd.xy + t[:, None, None] * sim.crowd.velocity
-    return person, heading, others
+    return _walked_on(params, sim, sim.ped_xy, sim.ped_v * heading, heading, horizon)
+
+
+def track_ahead(params: Params, sim: Sim, horizon: int):
+    """The forecast "track": as "constant", but the person where the robot's track puts them
+    (`jaxnav.track`: its position and velocity, from the robot's frame into the world's), so the
+    person's part is what the robot perceives. The env must observe the track."""
+    x, y, vx, vy = (sim.track.mean[i] for i in range(4))
+    c, s = jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])
+    here = sim.pose[:2] + jnp.stack([c * x - s * y, s * x + c * y])
+    velocity = jnp.stack([c * vx - s * vy, s * vx + c * vy])
+    speed, toward = jnp.sqrt(jnp.sum(velocity**2)), here - sim.pose[:2]
+    heading = jnp.where(speed > 0.05, velocity / jnp.maximum(speed, 1e-9),  # standing: away from the robot
+                        toward / jnp.maximum(jnp.sqrt(jnp.sum(toward**2)), 1e-9))
+    return _walked_on(params, sim, here, velocity, heading, horizon)
+
+
+def _walked_on(params: Params, sim: Sim, here, velocity, heading, horizon: int):
+    """The person from `here` (2,) at `velocity` (2,) and the others at theirs over `horizon`
+    periods: where the person is now (2,), their positions (H, 2), `heading` (2,) (where
+    trailing's point behind them lies) and the others' positions (H, N, 2) or None."""
+    t = (jnp.arange(horizon) + 1.0) * params.robot.dt
+    others = None if sim.crowd is None else sim.crowd.xy + t[:, None, None] * sim.crowd.velocity
+    return here, here + t[:, None] * velocity, heading, others
 
 
 def _manoeuvres(oracle: OracleConfig) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -172,6 +192,7 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
     """The oracle's action (2,) for one episode in state `sim` (vmap for a batch)."""
     params = _on_map(params, sim.world_id)
     h = oracle.horizon
+    here = sim.ped_xy
     if oracle.forecast == "script":
         s = person_ahead(params, config, sim, h)
         ped = _on_route(params, s)
@@ -179,7 +200,8 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
         others = None if sim.crowd is None else crowd_ahead(params, sim, ped_xy, h)
         carrots = _on_route(params, s - oracle.carrot).xy
     else:  # the route's end unforeseen: every check counts
-        ped_xy, heading, others = constant_ahead(params, sim, h)
+        ahead = constant_ahead if oracle.forecast == "constant" else track_ahead
+        here, ped_xy, heading, others = ahead(params, sim, h)
         at_end = jnp.zeros(h, bool)
         carrots = ped_xy - oracle.carrot * heading
     checks = jnp.arange(oracle.check_every - 1, h, oracle.check_every)  # (K,) step indices checked
@@ -188,9 +210,9 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
     lo, hi = task.d_ped_min, task.d_ped_max
     lost_limit = int(round(task.lost_time / params.robot.dt)) - oracle.lost_margin
 
-    walking = jnp.concatenate([jnp.sqrt(jnp.sum((ped_xy[:1] - sim.ped_xy) ** 2, -1)),
+    walking = jnp.concatenate([jnp.sqrt(jnp.sum((ped_xy[:1] - here) ** 2, -1)),
                                jnp.sqrt(jnp.sum(jnp.diff(ped_xy, axis=0) ** 2, -1))]) / params.robot.dt
-    before = jnp.concatenate([sim.ped_xy[None], ped_xy[:-1]])  # where the person is when each step's action is chosen
+    before = jnp.concatenate([here[None], ped_xy[:-1]])  # where the person is when each step's action is chosen
 
     carrots = jnp.concatenate([carrots[:1], carrots[:-1]])
 
@@ -298,7 +320,7 @@ def failures_won(cause: np.ndarray, oracle_cause: np.ndarray) -> dict[str, tuple
 
 
 PERCEPTIONS = ("ideal", "shipped")  # --perception
-FORECASTS = ("script", "constant")  # --forecast
+FORECASTS = ("script", "constant", "track")  # --forecast
 
 
 @dataclasses.dataclass(frozen=True)
@@ -326,12 +348,15 @@ class OracleRun:
     with_pd: bool = False
     """Also try the PD's law on the true box and distance as a manoeuvre (the oracle then drives as the PD does unless it foresees the PD's course breaking a rule sooner, or costing more)."""
     forecast: str = "script"
-    """What the oracle foresees: 'script' (the person's scripted walk, the others by the crowd's own model) or 'constant' (everyone walking on at their present velocity: what perfect perception of the present allows, knowing nothing of where anyone goes)."""
+    """What the oracle foresees: 'script' (the person's scripted walk, the others by the crowd's own model), 'constant' (everyone walking on at their present velocity: what perfect perception of the present allows, knowing nothing of where anyone goes) or 'track' (as 'constant', the person where the robot's track puts them; with --perception shipped)."""
 
     def __post_init__(self):
         flags.integer("episodes", self.episodes, 1)
         flags.require("perception", self.perception, self.perception in PERCEPTIONS, " or ".join(map(repr, PERCEPTIONS)))
-        flags.require("forecast", self.forecast, self.forecast in FORECASTS, " or ".join(map(repr, FORECASTS)))
+        flags.require("forecast", self.forecast, self.forecast in FORECASTS,
+                      ", ".join(map(repr, FORECASTS[:-1])) + f" or {FORECASTS[-1]!r}")
+        flags.require("forecast", self.forecast, self.forecast != "track" or self.perception == "shipped",
+                      "'track' only with --perception shipped (the env that keeps the person's track)")
         flags.require("k_bearing", self.k_bearing, flags.finite(self.k_bearing) and self.k_bearing >= 0, "a number >= 0")
         flags.require("view_margin", self.view_margin, flags.finite(self.view_margin) and 0 <= self.view_margin < 0.5,
                       "a number in [0, 0.5) rad (the camera's half field of view is 0.53 rad)")
@@ -382,8 +407,9 @@ def main(argv=None) -> None:
     oracle_cause = episodes(env, key, args.episodes, oracle=searched).cause
     won = oracle_cause == Cause.PATH_END
     ends = {c.name.lower(): int(np.sum(oracle_cause == c)) for c in Cause if np.any(oracle_cause == c)}
-    seen_by = ("" if args.perception == "ideal" else ", the controllers' perception") + (
-        "" if args.forecast == "script" else ", foreseeing constant velocities")
+    seen_by = ("" if args.perception == "ideal" else ", the controllers' perception") + {
+        "script": "", "constant": ", foreseeing constant velocities",
+        "track": ", foreseeing the track's person and the others at constant velocities"}[args.forecast]
     print(f"oracle on {args.scenario}, {args.crowd} others{seen_by}: {won.mean():.1%} of {args.episodes} "
           f"({time.perf_counter() - t0:.0f} s); ends: " + ", ".join(f"{c} {n}" for c, n in ends.items()))
     table = {"scenario": args.scenario, "crowd": args.crowd, "episodes": args.episodes, "perception": args.perception,

@@ -229,7 +229,8 @@ def test_oracle_command_refuses_bad_policies_before_work(tmp_path, capsys):
     (["--perception", "truth"], "perception: expected 'ideal' or 'shipped', got 'truth'"),
     (["--k-bearing", "-1"], "k_bearing: expected a number >= 0, got -1.0"),
     (["--view-margin", "0.6"], "view_margin: expected a number in [0, 0.5) rad"),
-    (["--forecast", "cv"], "forecast: expected 'script' or 'constant', got 'cv'"),
+    (["--forecast", "cv"], "forecast: expected 'script', 'constant' or 'track', got 'cv'"),
+    (["--forecast", "track"], "forecast: expected 'track' only with --perception shipped"),
 ])
 def test_oracle_command_refuses_bad_search_settings_before_work(argv, message, capsys):
     with pytest.raises(SystemExit):
@@ -254,17 +255,24 @@ def test_the_oracles_pd_manoeuvre_is_the_pds_law_on_the_truth():
     assert float(oracle.pd_on_truth(params, pose, jnp.array([0.6, 0.0]), left)[1]) > 0.1  # the person to the left: turn left
 
 
-def test_the_constant_forecast_walks_everyone_on_at_their_present_velocity():
-    env = make_env("paper", crowd=3)  # the paper's walk: a constant speed along the route
+def test_the_constant_and_track_forecasts_walk_everyone_on_at_their_present_velocity():
+    env = make_env("paper", crowd=3, track=True)  # the paper's walk: a constant speed along the route
     sim, h, dt = jax.jit(env.reset)(jax.random.key(2)).pipeline_state, 5, float(env.params.robot.dt)
-    sim = sim.replace(crowd=sim.crowd._replace(velocity=jnp.array([[0.5, 0.0], [0.0, -0.8], [0.3, 0.4]])))
+    sim = sim.replace(crowd=sim.crowd._replace(velocity=jnp.array([[0.5, 0.0], [0.0, -0.8], [0.3, 0.4]])),
+                      pose=jnp.array([1.0, 2.0, math.pi / 2]),
+                      track=sim.track._replace(mean=jnp.array([2.0, 0.5, 0.3, -0.2])))
 
     @jax.jit
     def forecasts(sim):
         scripted = oracle._on_route(env.params, oracle.person_ahead(env.params, env.config, sim, h)).xy
-        return oracle.constant_ahead(env.params, sim, h), scripted
+        return oracle.constant_ahead(env.params, sim, h), oracle.track_ahead(env.params, sim, h), scripted
 
-    (person, heading, others), scripted = forecasts(sim)
+    (here, person, heading, others), tracked, scripted = forecasts(sim)
+    # The track's person from the robot's frame (facing +y) into the world's: 2 m ahead is +y, 0.5 m left is -x.
+    np.testing.assert_allclose(tracked[0], [0.5, 4.0], atol=1e-5)
+    np.testing.assert_allclose(tracked[1][-1], [0.5 + 0.2 * h * dt, 4.0 + 0.3 * h * dt], atol=1e-5)
+    np.testing.assert_allclose(tracked[2], np.array([0.2, 0.3]) / math.hypot(0.2, 0.3), atol=1e-5)
+    assert np.array_equal(here, sim.ped_xy)
     assert float(jnp.linalg.norm(heading)) == pytest.approx(1.0, abs=1e-5)
     assert np.allclose(person, scripted, atol=0.02)  # half a second ahead on a straight stretch of the route
     t = dt * np.arange(1, h + 1)[:, None, None]
