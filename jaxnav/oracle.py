@@ -74,6 +74,7 @@ class OracleConfig:
     forecast: str = struct.field(pytree_node=False, default="script")
 
 
+FORECASTS = ("script", "constant", "track")  # OracleConfig.forecast, --forecast
 BIG = 1e4  # a manoeuvre that breaks a rule costs this, more the sooner it does
 
 
@@ -121,8 +122,7 @@ def constant_ahead(params: Params, sim: Sim, horizon: int):
     their present speed along their present heading, and that heading (2,); the others' (H, N,
     2) at their present velocities (None without a crowd)."""
     route = _on_route(params, jnp.stack([sim.ped_s, sim.ped_s + 0.05])).xy
-    heading = route[1] - route[0]
-    heading = heading / jnp.maximum(jnp.sqrt(jnp.sum(heading**2)), 1e-9)
+    heading = _unit(route[1] - route[0])
     return _walked_on(params, sim, sim.ped_xy, sim.ped_v * heading, heading, horizon)
 
 
@@ -134,10 +134,14 @@ def track_ahead(params: Params, sim: Sim, horizon: int):
     c, s = jnp.cos(sim.pose[2]), jnp.sin(sim.pose[2])
     here = sim.pose[:2] + jnp.stack([c * x - s * y, s * x + c * y])
     velocity = jnp.stack([c * vx - s * vy, s * vx + c * vy])
-    speed, toward = jnp.sqrt(jnp.sum(velocity**2)), here - sim.pose[:2]
-    heading = jnp.where(speed > 0.05, velocity / jnp.maximum(speed, 1e-9),  # standing: away from the robot
-                        toward / jnp.maximum(jnp.sqrt(jnp.sum(toward**2)), 1e-9))
+    walks = jnp.sum(velocity**2) > 0.05**2
+    heading = jnp.where(walks, _unit(velocity), _unit(here - sim.pose[:2]))  # standing: away from the robot
     return _walked_on(params, sim, here, velocity, heading, horizon)
+
+
+def _unit(v):
+    """v (2,) scaled to length 1 (0 stays 0)."""
+    return v / jnp.maximum(jnp.sqrt(jnp.sum(v**2)), 1e-9)
 
 
 def _walked_on(params: Params, sim: Sim, here, velocity, heading, horizon: int):
@@ -192,6 +196,10 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
     """The oracle's action (2,) for one episode in state `sim` (vmap for a batch)."""
     params = _on_map(params, sim.world_id)
     h = oracle.horizon
+    if oracle.forecast not in FORECASTS:
+        raise ValueError(f"forecast: expected one of {FORECASTS}, got {oracle.forecast!r}")
+    if oracle.forecast == "track" and sim.track is None:
+        raise ValueError("forecast 'track': expected an env that keeps the person's track (make_env(..., track=True))")
     here = sim.ped_xy
     if oracle.forecast == "script":
         s = person_ahead(params, config, sim, h)
@@ -320,7 +328,6 @@ def failures_won(cause: np.ndarray, oracle_cause: np.ndarray) -> dict[str, tuple
 
 
 PERCEPTIONS = ("ideal", "shipped")  # --perception
-FORECASTS = ("script", "constant", "track")  # --forecast
 
 
 @dataclasses.dataclass(frozen=True)

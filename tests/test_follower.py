@@ -277,6 +277,11 @@ def test_the_constant_and_track_forecasts_walk_everyone_on_at_their_present_velo
     assert np.allclose(person, scripted, atol=0.02)  # half a second ahead on a straight stretch of the route
     t = dt * np.arange(1, h + 1)[:, None, None]
     assert np.allclose(others, np.asarray(sim.crowd.xy) + t * np.asarray(sim.crowd.velocity), atol=1e-5)
+    untracked = sim.replace(track=None)
+    with pytest.raises(ValueError, match="forecast 'track': expected an env that keeps the person's track"):
+        oracle.plan(env.params, env.config, oracle.OracleConfig(forecast="track"), untracked)
+    with pytest.raises(ValueError, match="forecast: expected one of"):
+        oracle.plan(env.params, env.config, oracle.OracleConfig(forecast="cv"), sim)
 
 
 @pytest.mark.slow
