@@ -12,6 +12,9 @@ from detector import train as detector_train
 from detector.detector import Detector
 
 
+ON_DATA = pytest.mark.xdist_group("sae-data")  # the tests that read `data`: one worker makes it once (13 s)
+
+
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     out = tmp_path_factory.mktemp("data") / "sae"
@@ -19,6 +22,7 @@ def data(tmp_path_factory):
     return out
 
 
+@ON_DATA
 def test_the_dataset_command_writes_the_ultralytics_layout(data):
     manifest = json.loads((data / "manifest.json").read_text())
     frames = manifest["frames"]
@@ -44,6 +48,7 @@ def test_the_dataset_command_writes_the_ultralytics_layout(data):
     assert (data / "data.yaml").read_text().splitlines()[-1].strip() == "0: person"
 
 
+@ON_DATA
 def test_the_dataset_command_refuses_to_overwrite(data, capsys):
     with pytest.raises(SystemExit):
         dataset.main(["--out", str(data), "--images", "2"])
@@ -93,6 +98,7 @@ def _tiny(data, out, **changes):
     return detector_train.TrainConfig(**{**settings, **changes})
 
 
+@ON_DATA
 def test_training_resumes_where_it_stopped_and_writes_loadable_weights(data, tmp_path):
     config = _tiny(data, tmp_path / "run", epochs=1)
     detector_train.train(config, log=lambda line: None)
@@ -109,6 +115,7 @@ def test_training_resumes_where_it_stopped_and_writes_loadable_weights(data, tmp
     assert model.config.width == 0.25 and not model.training
 
 
+@ON_DATA
 def test_training_can_start_from_weights(data, tmp_path):
     detector_train.train(_tiny(data, tmp_path / "first", epochs=1), log=lambda line: None)
     weights = tmp_path / "first" / "best.pt"
@@ -126,6 +133,7 @@ def test_training_can_start_from_weights(data, tmp_path):
     assert all(torch.allclose(trained[k], start[k], atol=1e-6) for k in convs)
 
 
+@ON_DATA
 def test_training_on_several_data_sets_takes_their_union(data, tmp_path):
     counts = json.loads((data / "manifest.json").read_text())["splits"]
     missing = tmp_path / "nowhere"
@@ -144,6 +152,7 @@ def test_training_on_several_data_sets_takes_their_union(data, tmp_path):
                               f"frames from {data},{data}")
 
 
+@ON_DATA
 def test_a_bad_label_is_reported_by_file_before_training(data, tmp_path):
     import shutil
 
@@ -210,6 +219,7 @@ def test_onnxruntime_gives_the_same_boxes_as_torch():
         Detector(model, runtime="tensorrt")
 
 
+@ON_DATA
 def test_the_card_counts_every_test_frame_once(data, tmp_path):
     from detector import card
 
@@ -223,6 +233,7 @@ def test_the_card_counts_every_test_frame_once(data, tmp_path):
     assert "false positives per empty frame" in card.format_card(c)
 
 
+@ON_DATA
 def test_infer_draws_boxes_on_an_sae_png_and_a_pedro_sample(data, tmp_path, capsys):
     from detector import infer
 
