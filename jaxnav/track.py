@@ -32,7 +32,8 @@ FEATURES = ("track_range", "track_bearing", "track_range_rate", "track_sigma", "
 class TrackParams:
     """The filter's noise and gates; `Params.tracking` (a pytree: `jaxnav.env` registers it)."""
 
-    accel_sigma: float = 1.0  # m/s^2, the person's unmodelled acceleration (white, per axis)
+    accel_sigma: float = 0.5  # m/s^2, the person's unmodelled acceleration (white, per axis); chosen on
+    # the training maps among others (docs/world.md#the-tracks-gate)
     depth_floor: float = 0.05  # m, the depth's error at any range, beside the camera's own (depth_noise_2m)
     box_sigma_px: float = 6.0  # px, the box centre's error
     init_speed_sigma: float = 1.0  # m/s, the velocity's uncertainty when a track starts
