@@ -197,7 +197,7 @@ def plan(params: Params, config: EnvConfig, oracle: OracleConfig, sim: Sim) -> j
     params = _on_map(params, sim.world_id)
     h = oracle.horizon
     if oracle.forecast not in FORECASTS:
-        raise ValueError(f"forecast: expected one of {FORECASTS}, got {oracle.forecast!r}")
+        raise ValueError(f"forecast: expected one of {', '.join(FORECASTS)}, got {oracle.forecast!r}")
     if oracle.forecast == "track" and sim.track is None:
         raise ValueError("forecast 'track': expected an env that keeps the person's track (make_env(..., track=True))")
     here = sim.ped_xy
